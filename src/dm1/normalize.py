@@ -1,0 +1,114 @@
+"""Min-max normalisation of TensorDict entries to ``[-1, 1]`` (the paper's convention).
+
+For a feature with dataset minimum ``low`` and maximum ``high`` the map is
+``x_n = 2 (x - low) / (high - low) - 1``; a constant feature (``high - low < eps``) maps to 0 and
+denormalises back to ``low``. Statistics are per feature: ``low``/``high`` have the entry's trailing
+feature shape (e.g. ``[obs_dim]`` for an ``observation`` of shape ``[*B, T_obs, obs_dim]``) and
+broadcast over leading batch/time dims.
+
+The statistics travel with a policy: :meth:`MinMaxNormalizer.state` returns a plain dict of tensors and
+strings that ``torch.save`` stores and ``torch.load(..., weights_only=True)`` reads back, and
+:meth:`MinMaxNormalizer.from_state` rebuilds the normaliser.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor, nn
+
+__all__ = ["MinMaxNormalizer"]
+
+
+class MinMaxNormalizer(nn.Module):
+    """Per-feature affine map of selected TensorDict keys to ``[-1, 1]`` and back.
+
+    Args:
+        stats: ``{key: (low, high)}``; ``low`` and ``high`` are tensors of the feature shape.
+        eps: ranges narrower than this are treated as constant features. Defaults to ``1e-6``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> norm = MinMaxNormalizer({"action": (torch.zeros(2), torch.tensor([1.0, 4.0]))})
+        >>> td = norm.normalize(TensorDict({"action": torch.tensor([[0.5, 4.0]])}, [1]))
+        >>> td["action"]
+        tensor([[0., 1.]])
+    """
+
+    def __init__(self, stats: Mapping[str, tuple[Tensor, Tensor]], eps: float = 1e-6) -> None:
+        super().__init__()
+        if not stats:
+            raise ValueError("MinMaxNormalizer needs statistics for at least one key")
+        self.keys = list(stats)
+        self.eps = eps
+        for i, key in enumerate(self.keys):
+            low, high = (torch.as_tensor(s, dtype=torch.float32) for s in stats[key])
+            if low.shape != high.shape:
+                raise ValueError(f"stats for {key!r}: low shape {tuple(low.shape)} != high {tuple(high.shape)}")
+            if not torch.isfinite(low).all() or not torch.isfinite(high).all():
+                raise ValueError(f"stats for {key!r} contain non-finite values")
+            if (high < low).any():
+                raise ValueError(f"stats for {key!r}: some high < low")
+            self.register_buffer(f"low_{i}", low)
+            self.register_buffer(f"high_{i}", high)
+
+    @classmethod
+    def from_data(cls, data: Mapping[str, Tensor], feature_ndim: Mapping[str, int] | None = None) -> MinMaxNormalizer:
+        """Statistics over all leading dims of each tensor; ``feature_ndim[key]`` trailing dims are kept
+        (default 1)."""
+        stats = {}
+        for key, value in data.items():
+            nd = (feature_ndim or {}).get(key, 1)
+            flat = torch.as_tensor(value, dtype=torch.float32).reshape(-1, *value.shape[value.ndim - nd :])
+            if flat.shape[0] == 0:
+                raise ValueError(f"cannot compute statistics for {key!r}: no samples")
+            stats[key] = (flat.amin(0), flat.amax(0))
+        return cls(stats)
+
+    def _bounds(self, key: str) -> tuple[Tensor, Tensor, Tensor]:
+        i = self.keys.index(key)
+        low, high = getattr(self, f"low_{i}"), getattr(self, f"high_{i}")
+        span = high - low
+        constant = span < self.eps
+        return low, torch.where(constant, torch.ones_like(span), span), constant
+
+    def normalize_tensor(self, key: str, x: Tensor) -> Tensor:
+        low, span, constant = self._bounds(key)
+        out = 2.0 * (x - low) / span - 1.0
+        return torch.where(constant, torch.zeros_like(out), out)
+
+    def denormalize_tensor(self, key: str, x: Tensor) -> Tensor:
+        low, span, _ = self._bounds(key)
+        return (x + 1.0) * 0.5 * span + low
+
+    def normalize(self, td: TensorDictBase, keys: Iterable[str] | None = None) -> TensorDictBase:
+        """Normalise ``keys`` (default: every key with statistics) of ``td`` in place and return it."""
+        for key in self.keys if keys is None else keys:
+            td.set(key, self.normalize_tensor(key, td.get(key)))
+        return td
+
+    def denormalize(self, td: TensorDictBase, keys: Iterable[str] | None = None) -> TensorDictBase:
+        """Inverse of :meth:`normalize`, in place."""
+        for key in self.keys if keys is None else keys:
+            td.set(key, self.denormalize_tensor(key, td.get(key)))
+        return td
+
+    def state(self) -> dict:
+        """Plain dict (strings and tensors) for checkpoints loadable with ``weights_only=True``."""
+        return {
+            "keys": list(self.keys),
+            "eps": self.eps,
+            "low": [getattr(self, f"low_{i}").clone() for i in range(len(self.keys))],
+            "high": [getattr(self, f"high_{i}").clone() for i in range(len(self.keys))],
+        }
+
+    @classmethod
+    def from_state(cls, state: Mapping) -> MinMaxNormalizer:
+        try:
+            stats = {k: (lo, hi) for k, lo, hi in zip(state["keys"], state["low"], state["high"], strict=True)}
+            return cls(stats, eps=state["eps"])
+        except (KeyError, ValueError, TypeError) as err:
+            raise ValueError(f"invalid normaliser state: {err}") from err

@@ -1,0 +1,92 @@
+"""The four RoboMimic tasks dm1 knows, as robosuite environments (shared by envs, experts, data, eval).
+
+Each :class:`TaskSpec` names robosuite's environment, the robots, robomimic's rollout horizon (control
+steps), the low-dim observation keys in the order they are concatenated into ``observation``, and the
+default camera for image policies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["TASKS", "TaskSpec", "get_task"]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Static description of one task.
+
+    Attributes:
+        name: dm1's name (``"lift"``...).
+        env_name: robosuite environment class name.
+        robots: robosuite robot names, one per arm.
+        horizon: robomimic's rollout horizon in control steps.
+        low_dim_keys: robosuite observation keys concatenated (in this order) into ``observation``.
+        cameras: cameras robosuite offers for this task; the first is the default.
+        env_kwargs: extra keyword arguments for ``robosuite.make``.
+    """
+
+    name: str
+    env_name: str
+    robots: tuple[str, ...]
+    horizon: int
+    low_dim_keys: tuple[str, ...]
+    cameras: tuple[str, ...]
+    env_kwargs: tuple[tuple[str, object], ...] = ()
+
+
+_ARM0 = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+_ARM1 = ("robot1_eef_pos", "robot1_eef_quat", "robot1_gripper_qpos")
+
+TASKS: dict[str, TaskSpec] = {
+    "lift": TaskSpec(
+        "lift",
+        "Lift",
+        ("Panda",),
+        400,
+        (*_ARM0, "object-state"),
+        ("robot0_eye_in_hand", "agentview", "frontview", "birdview", "sideview", "robot0_robotview"),
+    ),
+    "can": TaskSpec(
+        "can",
+        "PickPlaceCan",
+        ("Panda",),
+        400,
+        (*_ARM0, "object-state"),
+        ("robot0_eye_in_hand", "agentview", "frontview", "birdview", "robot0_robotview"),
+    ),
+    "square": TaskSpec(
+        "square",
+        "NutAssemblySquare",
+        ("Panda",),
+        400,
+        (*_ARM0, "object-state"),
+        ("agentview", "robot0_eye_in_hand", "frontview", "birdview", "sideview", "robot0_robotview"),
+    ),
+    "transport": TaskSpec(
+        "transport",
+        "TwoArmTransport",
+        ("Panda", "Panda"),
+        700,
+        (*_ARM0, *_ARM1, "object-state"),
+        (
+            "shouldercamera0",
+            "shouldercamera1",
+            "robot0_eye_in_hand",
+            "robot1_eye_in_hand",
+            "frontview",
+            "birdview",
+            "agentview",
+            "sideview",
+        ),
+        (("env_configuration", "opposed"),),
+    ),
+}
+
+
+def get_task(name: str) -> TaskSpec:
+    """The :class:`TaskSpec` called ``name``; a ``KeyError`` listing the valid names otherwise."""
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise KeyError(f"unknown task {name!r}; valid tasks: {sorted(TASKS)}") from None

@@ -47,7 +47,9 @@ class MinMaxNormalizer(nn.Module):
         for i, key in enumerate(self.keys):
             low, high = (torch.as_tensor(s, dtype=torch.float32) for s in stats[key])
             if low.shape != high.shape:
-                raise ValueError(f"stats for {key!r}: low shape {tuple(low.shape)} != high {tuple(high.shape)}")
+                raise ValueError(
+                    f"stats for {key!r}: low shape {tuple(low.shape)} != high {tuple(high.shape)}"
+                )
             if not torch.isfinite(low).all() or not torch.isfinite(high).all():
                 raise ValueError(f"stats for {key!r} contain non-finite values")
             if (high < low).any():
@@ -56,7 +58,9 @@ class MinMaxNormalizer(nn.Module):
             self.register_buffer(f"high_{i}", high)
 
     @classmethod
-    def from_data(cls, data: Mapping[str, Tensor], feature_ndim: Mapping[str, int] | None = None) -> MinMaxNormalizer:
+    def from_data(
+        cls, data: Mapping[str, Tensor], feature_ndim: Mapping[str, int] | None = None
+    ) -> MinMaxNormalizer:
         """Statistics over all leading dims of each tensor; ``feature_ndim[key]`` trailing dims are kept
         (default 1)."""
         stats = {}
@@ -108,7 +112,9 @@ class MinMaxNormalizer(nn.Module):
     @classmethod
     def from_state(cls, state: Mapping) -> MinMaxNormalizer:
         try:
-            stats = {k: (lo, hi) for k, lo, hi in zip(state["keys"], state["low"], state["high"], strict=True)}
+            stats = {
+                k: (lo, hi) for k, lo, hi in zip(state["keys"], state["low"], state["high"], strict=True)
+            }
             return cls(stats, eps=state["eps"])
         except (KeyError, ValueError, TypeError) as err:
             raise ValueError(f"invalid normaliser state: {err}") from err

@@ -1,0 +1,234 @@
+"""robomimic demonstrations as normalised step tensors and a torchrl replay buffer of chunk batches.
+
+A batch (from ``dataset.replay_buffer(...).sample()`` or ``dataset[index]``) is a TensorDict ``[B]``:
+
+- ``observation`` float32 ``[B, obs_horizon, obs_dim]``: the low-dim keys concatenated in order, min-max
+  normalised to ``[-1, 1]``; history before a demo's start repeats its first frame;
+- ``<camera>_image`` uint8 ``[B, obs_horizon, 3, H, W]`` for each requested image key (channel-first);
+- ``action`` float32 ``[B, horizon, action_dim]`` normalised to ``[-1, 1]``, starting at the current step;
+  past the demo's end the last action is repeated;
+- ``action_mask`` bool ``[B, horizon]``: True for real steps, False for that padding;
+- ``episode`` int64 ``[B]``: index into :attr:`RobomimicDataset.demo_names`;
+- ``index`` int64 ``[B]`` (replay buffer only): the chunk's start step in the concatenated demos.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torch import Tensor
+from torchrl.data import RandomSampler, SamplerWithoutReplacement, TensorDictReplayBuffer, TensorStorage
+
+from dm1.data.chunks import GatherChunks, chunk_indices
+from dm1.data.errors import DatasetError
+from dm1.data.robomimic_file import Demo, RobomimicFile, file_obs_key
+from dm1.normalize import MinMaxNormalizer
+from dm1.tasks import TASKS
+
+__all__ = ["RobomimicDataset", "task_for_env"]
+
+
+def task_for_env(env_name: str | None) -> str | None:
+    """dm1's task name (key of :data:`dm1.tasks.TASKS`) for robosuite environment ``env_name``, or None."""
+    return next((name for name, spec in TASKS.items() if spec.env_name == env_name), None)
+
+
+class RobomimicDataset:
+    """The demos of one robomimic HDF5 file, in memory, normalised, with their chunk index records.
+
+    Args:
+        path: the HDF5 file (robomimic ``low_dim`` or ``image`` layout, or one written by ``dm1.experts``).
+        obs_keys: low-dim observation keys concatenated, in this order, into ``observation``. robosuite's
+            ``object-state`` may be given for the file's ``object``. Default: the task's
+            :attr:`~dm1.tasks.TaskSpec.low_dim_keys` when ``env_args.env_name`` names a dm1 task, otherwise
+            every low-dim key of the first demo in file order.
+        image_keys: image observation keys (``"agentview_image"``...) to return as uint8 ``[3, H, W]``.
+        horizon: action chunk length (>= 1).
+        obs_horizon: observation history length (>= 1).
+        split: ``None`` for all demos, or the name of a mask in the file (``"train"``, ``"valid"``...).
+        normalizer: a :class:`~dm1.normalize.MinMaxNormalizer` with ``observation`` and ``action`` statistics
+            (e.g. the training set's, for a validation set). Default: fitted on the training demos, i.e. the
+            file's ``mask/train`` when ``split`` is given and the file has one, else the selected demos.
+
+    Attributes:
+        normalizer: the :class:`~dm1.normalize.MinMaxNormalizer` (keys ``observation``, ``action``).
+        meta: plain dict for checkpoints: ``obs_keys``, ``obs_key_dims``, ``image_keys``, ``image_shapes``
+            (``{key: [3, H, W]}``), ``obs_dim``, ``action_dim``, ``horizon``, ``obs_horizon``, ``task``,
+            ``env_name``, ``split``.
+        env_args: the file's parsed ``env_args`` (``None`` if absent).
+        demo_names: the loaded demos, in order; ``episode`` indexes this list.
+        frames: TensorDict ``[num_steps]``: normalised ``observation``/``action`` and channel-first images of
+            every step, demos back to back.
+        chunks: TensorDict ``[num_steps]`` of index records (see :func:`~dm1.data.chunks.chunk_indices`).
+
+    Raises:
+        DatasetError: the file is missing, unreadable or malformed, or lacks a requested key or split.
+        ValueError: invalid arguments (horizons < 1, duplicate keys, normalizer of the wrong shape).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        obs_keys: Sequence[str] | None = None,
+        image_keys: Sequence[str] = (),
+        horizon: int = 4,
+        obs_horizon: int = 1,
+        split: str | None = None,
+        normalizer: MinMaxNormalizer | None = None,
+    ) -> None:
+        if horizon < 1 or obs_horizon < 1:
+            raise ValueError(f"horizon and obs_horizon must be >= 1, got {horizon} and {obs_horizon}")
+        image_keys = list(image_keys)
+        with RobomimicFile(path) as file:
+            task = task_for_env(file.env_name)
+            low_dim_keys = _low_dim_keys(file, obs_keys, task)
+            _check_unique([*low_dim_keys, *image_keys])
+            self.demo_names = _split_demos(file, split)
+            demos = file.read_demos(self.demo_names, low_dim_keys, image_keys)
+            if normalizer is None:
+                normalizer = _fit_normalizer(file, demos, low_dim_keys, split)
+            self.env_args = file.env_args
+        shapes = demos[0].feature_shapes()
+        self.meta = {
+            "obs_keys": low_dim_keys,
+            "obs_key_dims": {key: shapes[key][0] for key in low_dim_keys},
+            "image_keys": image_keys,
+            "image_shapes": {key: [shapes[key][2], *shapes[key][:2]] for key in image_keys},
+            "obs_dim": sum(shapes[key][0] for key in low_dim_keys),
+            "action_dim": shapes["actions"][0],
+            "horizon": horizon,
+            "obs_horizon": obs_horizon,
+            "task": task,
+            "env_name": file.env_name,
+            "split": split,
+        }
+        _check_normalizer(normalizer, self.meta["obs_dim"], self.meta["action_dim"])
+        self.normalizer = normalizer
+        self.frames = _frames(demos, low_dim_keys, image_keys, normalizer)
+        self.chunks = chunk_indices(torch.tensor([len(d) for d in demos]), horizon, obs_horizon)
+
+    def __len__(self) -> int:
+        """Number of chunks, i.e. of steps over all loaded demos."""
+        return len(self.chunks)
+
+    def __getitem__(self, index: int | slice | Tensor) -> TensorDict:
+        """The batch of the chunks at ``index`` (deterministic; e.g. for validation sweeps)."""
+        return GatherChunks(self.frames)(self.chunks[index])
+
+    def replay_buffer(
+        self,
+        batch_size: int,
+        seed: int | None = None,
+        device: torch.device | str | None = None,
+        replacement: bool = True,
+    ) -> TensorDictReplayBuffer:
+        """A torchrl replay buffer over the chunk records whose ``.sample()`` returns a batch (module doc).
+
+        Args:
+            batch_size: samples per ``.sample()``.
+            seed: seeds the buffer's own ``torch.Generator``, making the sequence of batches reproducible;
+                ``None`` uses torch's global generator.
+            device: where the step tensors live and batches are gathered (e.g. ``"cuda"``); default CPU.
+            replacement: ``True`` samples uniformly with replacement (:class:`~torchrl.data.RandomSampler`),
+                ``False`` sweeps shuffled epochs (:class:`~torchrl.data.SamplerWithoutReplacement`).
+        """
+        frames = self.frames if device is None else self.frames.to(device)
+        return TensorDictReplayBuffer(
+            storage=TensorStorage(self.chunks),
+            sampler=RandomSampler() if replacement else SamplerWithoutReplacement(),
+            batch_size=batch_size,
+            generator=None if seed is None else torch.Generator().manual_seed(seed),
+            transform=GatherChunks(frames),
+        )
+
+
+def _low_dim_keys(file: RobomimicFile, obs_keys: Sequence[str] | None, task: str | None) -> list[str]:
+    if obs_keys is not None:
+        return [file_obs_key(key) for key in obs_keys]
+    if task is not None:
+        return [file_obs_key(key) for key in TASKS[task].low_dim_keys]
+    keys = file.available_obs_keys()[0]
+    if not keys:
+        raise DatasetError(f"{file.path}: no low-dim observation keys in 'data/{file.demo_names[0]}/obs'")
+    return keys
+
+
+def _check_unique(keys: Sequence[str]) -> None:
+    duplicates = sorted({key for key in keys if keys.count(key) > 1})
+    if duplicates:
+        raise ValueError(f"observation keys requested more than once: {duplicates}")
+
+
+def _split_demos(file: RobomimicFile, split: str | None) -> list[str]:
+    if split is None:
+        return file.demo_names
+    if split not in file.masks:
+        raise DatasetError(
+            f"{file.path}: no split {split!r} ('mask/{split}'); available: {sorted(file.masks)}"
+        )
+    if not file.masks[split]:
+        raise DatasetError(f"{file.path}: split 'mask/{split}' is empty")
+    return file.masks[split]
+
+
+def _fit_normalizer(
+    file: RobomimicFile, demos: list[Demo], low_dim_keys: list[str], split: str | None
+) -> MinMaxNormalizer:
+    """Min-max statistics over the training demos: ``mask/train`` when ``split`` is given and the file has
+    that mask (demos not yet read are read without images), else ``demos``."""
+    if split is not None and "train" in file.masks:
+        loaded = {demo.name: demo for demo in demos}
+        missing = [name for name in file.masks["train"] if name not in loaded]
+        extra = file.read_demos(missing, low_dim_keys) if missing else []
+        file.check_same_shapes([*demos, *extra])
+        loaded.update((demo.name, demo) for demo in extra)
+        demos = [loaded[name] for name in file.masks["train"]]
+    return MinMaxNormalizer.from_data(
+        {
+            "observation": torch.from_numpy(_concat_low_dim(demos, low_dim_keys)),
+            "action": torch.from_numpy(np.concatenate([demo.actions for demo in demos])),
+        }
+    )
+
+
+def _check_normalizer(normalizer: MinMaxNormalizer, obs_dim: int, action_dim: int) -> None:
+    state = normalizer.state()
+    shapes = {key: tuple(low.shape) for key, low in zip(state["keys"], state["low"], strict=True)}
+    expected = {"observation": (obs_dim,), "action": (action_dim,)}
+    for key, shape in expected.items():
+        if shapes.get(key) != shape:
+            raise ValueError(
+                f"normalizer statistics for {key!r} must have shape {shape}, got {shapes.get(key)}"
+            )
+
+
+def _concat_low_dim(demos: Sequence[Demo], low_dim_keys: Sequence[str]) -> np.ndarray:
+    """float32 ``[num_steps, obs_dim]``: each demo's keys side by side, demos back to back."""
+    return np.concatenate(
+        [np.concatenate([demo.low_dim[key] for key in low_dim_keys], axis=1) for demo in demos]
+        if low_dim_keys
+        else [np.zeros((len(demo), 0), np.float32) for demo in demos]
+    )
+
+
+def _frames(
+    demos: Sequence[Demo],
+    low_dim_keys: Sequence[str],
+    image_keys: Sequence[str],
+    normalizer: MinMaxNormalizer,
+) -> TensorDict:
+    """Per-step TensorDict ``[num_steps]``: normalised ``observation``/``action``, images ``[3, H, W]``."""
+    observation = torch.from_numpy(_concat_low_dim(demos, low_dim_keys))
+    action = torch.from_numpy(np.concatenate([demo.actions for demo in demos]))
+    frames = {
+        "observation": normalizer.normalize_tensor("observation", observation),
+        "action": normalizer.normalize_tensor("action", action),
+    }
+    for key in image_keys:
+        images = torch.from_numpy(np.concatenate([demo.images[key] for demo in demos]))
+        frames[key] = images.permute(0, 3, 1, 2).contiguous()
+    return TensorDict(frames, batch_size=[len(action)], device="cpu")

@@ -110,6 +110,7 @@ class RobomimicDataset:
         self.normalizer = normalizer
         self.frames = _frames(demos, low_dim_keys, image_keys, normalizer)
         self.chunks = chunk_indices(torch.tensor([len(d) for d in demos]), horizon, obs_horizon)
+        self._gather = GatherChunks(self.frames)
 
     def __len__(self) -> int:
         """Number of chunks, i.e. of steps over all loaded demos."""
@@ -117,7 +118,7 @@ class RobomimicDataset:
 
     def __getitem__(self, index: int | slice | Tensor) -> TensorDict:
         """The batch of the chunks at ``index`` (deterministic; e.g. for validation sweeps)."""
-        return GatherChunks(self.frames)(self.chunks[index])
+        return self._gather(self.chunks[index])
 
     def replay_buffer(
         self,

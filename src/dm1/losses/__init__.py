@@ -1,0 +1,33 @@
+"""Flow objectives and dispersive regularizers (TensorDict in, TensorDict out; torchrl ``LossModule``).
+
+Objectives return ``loss_<name>`` (and ``loss_dispersive`` with a :class:`Dispersion`) plus detached
+diagnostics; torchrl's convention is to optimise the sum of the ``loss_*`` entries.
+"""
+
+from dm1.losses.dispersion import Dispersion, FeatureStore
+from dm1.losses.dispersive import Covariance, DispersiveLoss, Hinge, InfoNCECosine, InfoNCEL2
+from dm1.losses.flow_base import FlowLoss
+from dm1.losses.meanflow import MeanFlowLoss, meanflow_target
+from dm1.losses.reflow import ReFlowLoss
+from dm1.losses.shortcut import ShortCutLoss, shortcut_target
+from dm1.losses.time_sampling import LogitNormal, TimeSampler, Uniform, sample_interval
+
+__all__ = [
+    "Covariance",
+    "Dispersion",
+    "DispersiveLoss",
+    "FeatureStore",
+    "FlowLoss",
+    "Hinge",
+    "InfoNCECosine",
+    "InfoNCEL2",
+    "LogitNormal",
+    "MeanFlowLoss",
+    "ReFlowLoss",
+    "ShortCutLoss",
+    "TimeSampler",
+    "Uniform",
+    "meanflow_target",
+    "sample_interval",
+    "shortcut_target",
+]

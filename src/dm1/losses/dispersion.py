@@ -1,0 +1,139 @@
+"""``Dispersion``: attach a dispersive regularizer to named layers of any ``nn.Module``.
+
+Forward hooks on the chosen submodules record their outputs while a :meth:`Dispersion.capture` block is
+open *and* gradients are enabled; nothing is recorded otherwise (evaluation, ``torch.no_grad()`` target
+passes), and the recorded tensors are dropped when the block closes. Because the features are the
+outputs of the very forward pass whose loss is back-propagated, the regularizer's gradient reaches the
+hooked layers' parameters (the reference code computed it in a second pass under ``no_grad``, which
+made it a constant). Inside ``torch.func.jvp`` the captured tensors must leave the transform as its
+auxiliary output (``has_aux=True``); :class:`~dm1.losses.MeanFlowLoss` does that.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from functools import partial
+
+import torch
+from tensordict import TensorDict
+from torch import Tensor, nn
+
+from dm1.losses.dispersive import DispersiveLoss, InfoNCEL2
+
+__all__ = ["Dispersion", "FeatureStore"]
+
+#: layer name -> outputs recorded during one capture (one entry per call of the layer)
+FeatureStore = dict[str, list[Tensor]]
+
+
+def _diagnostic_key(layer: str) -> str:
+    return "dispersive_" + layer.replace(".", "_")
+
+
+class Dispersion(nn.Module):
+    """Dispersive regularization on the outputs of named submodules.
+
+    Args:
+        module: any ``nn.Module`` (the user's own included) containing the layers.
+        layers: dotted names from ``module.named_modules()``, e.g. ``["time_embed", "cond_embed"]``.
+        loss: the regularizer applied to each layer's output. Defaults to ``InfoNCEL2(tau=0.5)``.
+        weight: ``alpha_disp``; ``loss_dispersive = weight * sum_l loss(H_l)``. Defaults to ``0.5``.
+
+    Outputs of :meth:`forward` (a TensorDict with empty batch size): ``loss_dispersive`` (weighted sum,
+    differentiable) and ``dispersive_<layer>`` (unweighted, detached; dots in names become ``_``). A layer
+    called several times in one pass contributes the mean of its per-call values.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> net = nn.Sequential(nn.Linear(3, 8), nn.Tanh(), nn.Linear(8, 1))
+        >>> disp = Dispersion(net, ["0"], InfoNCEL2(0.5), weight=0.5)
+        >>> with disp.capture() as features:
+        ...     out = net(torch.randn(16, 3))
+        >>> losses = disp(features)
+        >>> (out.mean() + losses["loss_dispersive"]).backward()
+        >>> net[0].weight.grad is not None
+        True
+    """
+
+    def __init__(
+        self,
+        module: nn.Module,
+        layers: Sequence[str],
+        loss: DispersiveLoss | None = None,
+        weight: float = 0.5,
+    ) -> None:
+        super().__init__()
+        if isinstance(layers, str):
+            layers = [layers]
+        if not layers:
+            raise ValueError("Dispersion needs at least one layer name")
+        available = dict(module.named_modules())
+        unknown = [name for name in layers if name not in available or name == ""]
+        if unknown:
+            valid = sorted(name for name in available if name)
+            raise KeyError(f"unknown layer(s) {unknown} in {type(module).__name__}; valid names: {valid}")
+        if weight < 0:
+            raise ValueError(f"weight must be >= 0, got {weight}")
+        self.layers = list(dict.fromkeys(layers))
+        self.loss = loss if loss is not None else InfoNCEL2()
+        self.weight = weight
+        self._store: FeatureStore | None = None
+        self._handles = [
+            available[name].register_forward_hook(partial(self._record, name)) for name in self.layers
+        ]
+
+    def _record(self, name: str, _module: nn.Module, _args: tuple, output: object) -> None:
+        if self._store is None or not torch.is_grad_enabled():
+            return
+        if not isinstance(output, Tensor):
+            raise TypeError(
+                f"layer {name!r} returned {type(output).__name__}; Dispersion needs a tensor output [B, ...]"
+            )
+        self._store.setdefault(name, []).append(output)
+
+    @contextmanager
+    def capture(self) -> Iterator[FeatureStore]:
+        """Record the hooked layers' outputs of the forward passes run inside the block.
+
+        Yields the :data:`FeatureStore` being filled; the hooks stop recording when the block exits.
+        """
+        if self._store is not None:
+            raise RuntimeError("Dispersion.capture() blocks cannot be nested")
+        store: FeatureStore = {}
+        self._store = store
+        try:
+            yield store
+        finally:
+            self._store = None
+
+    @property
+    def capturing(self) -> bool:
+        return self._store is not None
+
+    def forward(self, features: Mapping[str, Sequence[Tensor]]) -> TensorDict:
+        missing = [name for name in self.layers if not features.get(name)]
+        if missing:
+            raise RuntimeError(
+                f"no output recorded for layer(s) {missing}: were they called inside Dispersion.capture() "
+                "with gradients enabled, and is the regularizer attached to the network being trained?"
+            )
+        out = TensorDict({}, batch_size=[])
+        total = 0.0
+        for name in self.layers:
+            calls = features[name]
+            value = torch.stack([self.loss(f) for f in calls]).mean()
+            out.set(_diagnostic_key(name), value.detach())
+            total = total + value
+        out.set("loss_dispersive", self.weight * total)
+        return out
+
+    def remove(self) -> None:
+        """Detach the hooks; the module behaves as if this object had never existed."""
+        for handle in self._handles:
+            handle.remove()
+        self._handles.clear()
+
+    def extra_repr(self) -> str:
+        return f"layers={self.layers}, weight={self.weight}"

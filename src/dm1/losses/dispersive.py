@@ -1,0 +1,171 @@
+"""Dispersive regularizers: scalar losses that are lowest when a batch of features is spread apart.
+
+Every regularizer maps features ``h`` of shape ``[B, ...]`` (flattened per sample to ``[B, d]``) to a
+scalar and needs ``B >= 2``. Pairs are all ordered pairs ``i != j`` (no positive pairs, as in
+"Diffuse and Disperse", Wang & He 2025): the paper's InfoNCE formulas with a positive ``j`` in the
+numerator would *pull* every pair together and push them apart at once; without positives the loss is
+a pure repulsion, which is what dispersion means. Distances are per dimension,
+``D_ij = ||h_i - h_j||^2 / d``, so one temperature or margin means the same thing for a 16-d time
+embedding and a 256-d condition embedding. See ``docs/conventions.md`` for the mapping to the paper.
+
+No value is clamped: every pair contributes gradient (the reference code clamped distances to
+``[-10, 10]``, which zeroes the gradient of distant pairs).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["Covariance", "DispersiveLoss", "Hinge", "InfoNCECosine", "InfoNCEL2"]
+
+
+def _flatten(features: Tensor) -> Tensor:
+    if features.ndim < 2:
+        raise ValueError(f"dispersive loss expects features of shape [B, ...], got {tuple(features.shape)}")
+    if features.shape[0] < 2:
+        raise ValueError(
+            f"dispersive loss needs a batch of at least 2 samples, got batch size {features.shape[0]} "
+            f"(features of shape {tuple(features.shape)})"
+        )
+    flat = features.reshape(features.shape[0], -1)
+    return flat if flat.dtype in (torch.float32, torch.float64) else flat.float()
+
+
+def _off_diagonal(matrix: Tensor) -> Tensor:
+    """The ``B (B - 1)`` off-diagonal entries of a square ``[B, B]`` matrix, flattened."""
+    b = matrix.shape[0]
+    return matrix.flatten()[1:].view(b - 1, b + 1)[:, :-1].flatten()
+
+
+def _pairwise_sq_dist(h: Tensor) -> Tensor:
+    """``[B, B]`` squared Euclidean distances divided by the feature dimension ``d``."""
+    diff = h.unsqueeze(1) - h.unsqueeze(0)
+    return diff.pow(2).mean(-1)
+
+
+def _log_mean_exp(x: Tensor) -> Tensor:
+    return torch.logsumexp(x, dim=0) - math.log(x.numel())
+
+
+class DispersiveLoss(nn.Module, metaclass=abc.ABCMeta):
+    """Base class: ``forward(features [B, ...]) -> scalar``; subclasses implement :meth:`dispersion`."""
+
+    def forward(self, features: Tensor) -> Tensor:
+        return self.dispersion(_flatten(features))
+
+    @abc.abstractmethod
+    def dispersion(self, h: Tensor) -> Tensor:
+        """The regularizer on flattened features ``h`` of shape ``[B, d]`` (``B >= 2``)."""
+
+
+class InfoNCEL2(DispersiveLoss):
+    r"""InfoNCE with squared L2 distance and no positive pairs.
+
+    .. math:: \mathcal{L} = \log \frac{1}{B(B-1)} \sum_{i \ne j} \exp(-D_{ij} / \tau),
+              \qquad D_{ij} = \|h_i - h_j\|_2^2 / d
+
+    Range ``(-inf, 0]``; 0 for a collapsed batch (all ``h_i`` equal). Invariant to batch permutation and
+    to a common translation of all features. The paper's ``2 tau^2`` denominator corresponds to
+    ``d * tau`` here.
+
+    Args:
+        tau: temperature. Defaults to ``0.5``.
+    """
+
+    def __init__(self, tau: float = 0.5) -> None:
+        super().__init__()
+        if tau <= 0:
+            raise ValueError(f"tau must be > 0, got {tau}")
+        self.tau = tau
+
+    def dispersion(self, h: Tensor) -> Tensor:
+        return _log_mean_exp(_off_diagonal(-_pairwise_sq_dist(h) / self.tau))
+
+
+class InfoNCECosine(DispersiveLoss):
+    r"""InfoNCE with cosine similarity and no positive pairs.
+
+    .. math:: \mathcal{L} = \log \frac{1}{B(B-1)} \sum_{i \ne j} \exp(\cos(h_i, h_j) / \tau)
+
+    Range ``[-1/tau, 1/tau]``; ``1/tau`` for a batch whose features all point the same way. Invariant to
+    batch permutation and to a positive rescaling of each feature vector.
+
+    Args:
+        tau: temperature. Defaults to ``0.5``.
+        eps: norm floor of :func:`torch.nn.functional.normalize` (only matters for all-zero features).
+            Defaults to ``1e-8``.
+    """
+
+    def __init__(self, tau: float = 0.5, eps: float = 1e-8) -> None:
+        super().__init__()
+        if tau <= 0:
+            raise ValueError(f"tau must be > 0, got {tau}")
+        self.tau = tau
+        self.eps = eps
+
+    def dispersion(self, h: Tensor) -> Tensor:
+        unit = nn.functional.normalize(h, dim=-1, eps=self.eps)
+        return _log_mean_exp(_off_diagonal(unit @ unit.T / self.tau))
+
+
+class Hinge(DispersiveLoss):
+    r"""Hinge on the per-dimension (RMS) distance: pairs closer than ``margin`` are pushed apart.
+
+    .. math:: \mathcal{L} = \frac{1}{B(B-1)} \sum_{i \ne j} \max(0, \delta - \sqrt{D_{ij} + \epsilon})
+
+    Range ``[0, margin]``; ``margin`` (minus ``sqrt(eps)``) for a collapsed batch, 0 once every pair is at
+    least ``margin`` apart. The ``eps`` inside the square root keeps the gradient finite (zero, by
+    symmetry) for identical pairs instead of NaN.
+
+    Args:
+        margin: minimum desired RMS distance ``delta``. Defaults to ``1.0``.
+        eps: Defaults to ``1e-12``.
+    """
+
+    def __init__(self, margin: float = 1.0, eps: float = 1e-12) -> None:
+        super().__init__()
+        if margin <= 0:
+            raise ValueError(f"margin must be > 0, got {margin}")
+        self.margin = margin
+        self.eps = eps
+
+    def dispersion(self, h: Tensor) -> Tensor:
+        dist = torch.sqrt(_off_diagonal(_pairwise_sq_dist(h)) + self.eps)
+        return torch.relu(self.margin - dist).mean()
+
+
+class Covariance(DispersiveLoss):
+    r"""Decorrelation of feature dimensions plus a floor on each dimension's variance.
+
+    .. math:: \mathcal{L} = \frac{1}{d} \sum_{k \ne l} C_{kl}^2
+              + \lambda_{var} \frac{1}{d} \sum_k \max(0, \sigma_{min} - C_{kk}),
+              \qquad C = \mathrm{Cov}(H) \ (\text{unbiased})
+
+    The paper's form divided by ``d`` (so the value does not grow with the width). Invariant to batch
+    permutation and translation. A collapsed batch has ``C = 0`` and the largest variance term
+    (``lambda_var * sigma_min``); batches with strongly correlated dimensions can score higher through the
+    off-diagonal term, which is the point of that term.
+
+    Args:
+        lambda_var: weight of the variance floor. Defaults to ``1.0``.
+        sigma_min: minimum desired variance per dimension. Defaults to ``1.0``.
+    """
+
+    def __init__(self, lambda_var: float = 1.0, sigma_min: float = 1.0) -> None:
+        super().__init__()
+        if lambda_var < 0 or sigma_min <= 0:
+            raise ValueError(f"need lambda_var >= 0 and sigma_min > 0, got {lambda_var}, {sigma_min}")
+        self.lambda_var = lambda_var
+        self.sigma_min = sigma_min
+
+    def dispersion(self, h: Tensor) -> Tensor:
+        centered = h - h.mean(0, keepdim=True)
+        cov = centered.T @ centered / (h.shape[0] - 1)
+        d = h.shape[1]
+        off = _off_diagonal(cov).pow(2).sum() / d if d > 1 else cov.new_zeros(())
+        var = torch.relu(self.sigma_min - cov.diagonal()).sum() / d
+        return off + self.lambda_var * var

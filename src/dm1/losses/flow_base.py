@@ -1,0 +1,199 @@
+"""Shared machinery of the flow objectives (ReFlow, ShortCut, MeanFlow).
+
+Time convention (``docs/conventions.md``): data at ``t = 0``, noise at ``t = 1``,
+
+    x_t = (1 - t) a + t eps,        v = dx_t/dt = eps - a,
+
+and a velocity network ``u(x_t, r, t, obs)`` returns the *average* velocity over ``[r, t]`` (``r <= t``),
+so that ``x_r = x_t - (t - r) u``. ``r = t`` gives the instantaneous velocity (ReFlow always uses it).
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.objectives import LossModule
+
+from dm1.losses.dispersion import Dispersion, FeatureStore
+
+__all__ = ["FlowLoss"]
+
+_REDUCTIONS = ("mean", "sum", "none")
+
+
+class FlowLoss(LossModule):
+    """Base class of dm1's flow objectives (not used directly).
+
+    Subclasses implement :meth:`forward` with :meth:`_read_batch`, :meth:`_velocity`, :meth:`_capture`
+    and :meth:`_output`.
+
+    Args:
+        velocity_net: a ``TensorDictModuleBase`` reading ``noisy_action``, ``interval_start``, ``time`` and
+            its observation keys, writing ``velocity`` of the action's shape ``[B, horizon, action_dim]``.
+
+    Keyword Args:
+        dispersion: optional :class:`~dm1.losses.Dispersion` hooked on layers of ``velocity_net``; adds
+            ``loss_dispersive`` and per-layer ``dispersive_<layer>`` to the output. Defaults to ``None``.
+        action_bounds: data actions are clamped to ``[low, high]`` before the loss (normalised actions
+            live in ``[-1, 1]``); ``None`` disables it. Defaults to ``(-1.0, 1.0)``.
+        reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample losses ``[B]``) over the batch.
+            Defaults to ``"mean"``.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys.
+
+        Attributes:
+            action: clean action chunk, ``[B, horizon, action_dim]``. Defaults to ``"action"``.
+            action_mask: optional bool ``[B, horizon]``; False marks padded steps past an episode's end,
+                which are excluded from the loss. Defaults to ``"action_mask"``.
+            noisy_action: where the loss writes ``x_t`` for the network. Defaults to ``"x_t"``.
+            time: where the loss writes ``t`` ``[B]``. Defaults to ``"t"``.
+            interval_start: where the loss writes ``r`` ``[B]``. Defaults to ``"r"``.
+            velocity: the network's output. Defaults to ``"velocity"``.
+        """
+
+        action: NestedKey = "action"
+        action_mask: NestedKey = "action_mask"
+        noisy_action: NestedKey = "x_t"
+        time: NestedKey = "t"
+        interval_start: NestedKey = "r"
+        velocity: NestedKey = "velocity"
+
+    default_keys = _AcceptedKeys
+    #: suffix of the main loss key, ``loss_<loss_name>``
+    loss_name: str = "flow"
+
+    def __init__(
+        self,
+        velocity_net: TensorDictModuleBase,
+        *,
+        dispersion: Dispersion | None = None,
+        action_bounds: tuple[float, float] | None = (-1.0, 1.0),
+        reduction: str = "mean",
+    ) -> None:
+        super().__init__()
+        if reduction not in _REDUCTIONS:
+            raise ValueError(f"reduction must be one of {_REDUCTIONS}, got {reduction!r}")
+        if action_bounds is not None and not action_bounds[0] < action_bounds[1]:
+            raise ValueError(f"action_bounds must be (low, high) with low < high, got {action_bounds}")
+        self.velocity_net = velocity_net
+        self.dispersion = dispersion
+        self.action_bounds = action_bounds
+        self.reduction = reduction
+        self._check_net_keys()
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        """No value estimator; only re-checks that the network reads the configured keys."""
+        self._check_net_keys()
+
+    def _check_net_keys(self) -> None:
+        in_keys = getattr(self.velocity_net, "in_keys", None)
+        if in_keys is None:
+            return
+        keys = self.tensor_keys
+        missing = [k for k in (keys.noisy_action, keys.interval_start, keys.time) if k not in in_keys]
+        if missing:
+            raise KeyError(
+                f"velocity_net does not read {missing} (its in_keys are {list(in_keys)}); "
+                "rename the network's inputs or call set_keys(noisy_action=..., time=..., interval_start=...)"
+            )
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        net_keys = [k for k in getattr(self.velocity_net, "in_keys", []) if k not in self._written_keys()]
+        return [keys.action, keys.action_mask, *net_keys]
+
+    @property
+    def out_keys(self) -> list[str]:
+        out = [f"loss_{self.loss_name}"]
+        if self.dispersion is not None:
+            out.append("loss_dispersive")
+        return out
+
+    def _written_keys(self) -> tuple[NestedKey, ...]:
+        keys = self.tensor_keys
+        return (keys.noisy_action, keys.interval_start, keys.time, keys.velocity)
+
+    # -- pieces used by the subclasses -------------------------------------------------------------
+
+    def _read_batch(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor | None]:
+        """The clean action chunk ``[B, H, A]`` (clamped to ``action_bounds``) and the mask ``[B, H]``."""
+        keys = self.tensor_keys
+        action = tensordict.get(keys.action, None)
+        if action is None:
+            raise KeyError(f"{type(self).__name__}: input has no action key {keys.action!r}")
+        if action.ndim < 2 or action.shape[0] == 0:
+            raise ValueError(
+                f"{type(self).__name__}: action {keys.action!r} must be [B, horizon, action_dim], "
+                f"got shape {tuple(action.shape)}"
+            )
+        if self.action_bounds is not None:
+            action = action.clamp(*self.action_bounds)
+        mask = tensordict.get(keys.action_mask, None)
+        if mask is not None and mask.shape != action.shape[: mask.ndim]:
+            raise ValueError(
+                f"{type(self).__name__}: action_mask {keys.action_mask!r} of shape {tuple(mask.shape)} "
+                f"does not match action {keys.action!r} of shape {tuple(action.shape)}"
+            )
+        return action, mask
+
+    def _velocity(self, tensordict: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor) -> Tensor:
+        """``u(x_t, r, t, obs)`` from the network, on a shallow copy of ``tensordict``."""
+        keys = self.tensor_keys
+        td = tensordict.copy()
+        td.set(keys.noisy_action, x_t)
+        td.set(keys.interval_start, r)
+        td.set(keys.time, t)
+        u = self.velocity_net(td).get(keys.velocity)
+        if u.shape != x_t.shape:
+            raise ValueError(
+                f"velocity_net wrote {keys.velocity!r} of shape {tuple(u.shape)}, expected {tuple(x_t.shape)}"
+            )
+        return u
+
+    def _capture(self):
+        """Context recording the dispersion features (a no-op yielding ``None`` without dispersion)."""
+        return self.dispersion.capture() if self.dispersion is not None else nullcontext()
+
+    @staticmethod
+    def _per_sample_sq_error(pred: Tensor, target: Tensor, mask: Tensor | None) -> Tensor:
+        """Mean squared error per sample ``[B]`` over the valid (unmasked) entries."""
+        err = (pred - target).pow(2)
+        if mask is None:
+            return err.flatten(1).mean(1)
+        weight = mask.to(err.dtype).reshape(*mask.shape, *([1] * (err.ndim - mask.ndim))).expand_as(err)
+        return (err * weight).flatten(1).sum(1) / weight.flatten(1).sum(1).clamp_min(1.0)
+
+    def _reduce(self, per_sample: Tensor) -> Tensor:
+        if self.reduction == "mean":
+            return per_sample.mean()
+        if self.reduction == "sum":
+            return per_sample.sum()
+        return per_sample
+
+    def _output(self, per_sample: Tensor, features: FeatureStore | None, **diagnostics: Tensor) -> TensorDict:
+        """``loss_<name>``, optional dispersion terms, and detached diagnostics."""
+        out = TensorDict({f"loss_{self.loss_name}": self._reduce(per_sample)}, batch_size=[])
+        if self.dispersion is not None:
+            out.update(self.dispersion(features))
+        for name, value in diagnostics.items():
+            out.set(name, value.detach())
+        return out
+
+    @staticmethod
+    def _expand_time(t: Tensor, like: Tensor) -> Tensor:
+        """``[B]`` times broadcastable against ``[B, ...]``."""
+        return t.reshape(-1, *([1] * (like.ndim - 1)))
+
+    def _interpolate(self, action: Tensor, noise: Tensor, t: Tensor) -> Tensor:
+        """``x_t = (1 - t) a + t eps``."""
+        tt = self._expand_time(t, action)
+        return (1 - tt) * action + tt * noise

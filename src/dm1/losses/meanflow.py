@@ -1,0 +1,173 @@
+"""MeanFlow objective with a JVP target (Geng et al. 2025; DM1, Zou et al. 2026)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from contextlib import contextmanager
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
+from torch.func import jvp
+from torch.nn.attention import SDPBackend, sdpa_kernel
+
+from dm1.losses.dispersion import Dispersion, FeatureStore
+from dm1.losses.flow_base import FlowLoss
+from dm1.losses.time_sampling import LogitNormal, TimeSampler, sample_interval
+
+__all__ = ["MeanFlowLoss", "meanflow_target"]
+
+_JVP_MODES = ("split", "fused")
+
+
+@contextmanager
+def forward_ad_safe_attention():
+    """Attention kernels usable under forward-mode AD: flash / memory-efficient SDPA have no JVP rule."""
+    with sdpa_kernel(SDPBackend.MATH):
+        yield
+
+
+def meanflow_target(
+    velocity: Callable, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor, *, has_aux: bool = False
+) -> tuple:
+    r"""``(u, u_tgt)`` for the MeanFlow identity ``u = v - (t - r) du/dt`` (``(u, u_tgt, aux)`` with aux).
+
+    ``du/dt = v . grad_x u + d_t u`` is one Jacobian-vector product of ``velocity(x, r, t)`` with tangent
+    ``(v, 0, 1)`` for ``(x, r, t)`` (``r`` is held fixed along the trajectory). ``x_t``, ``v``: ``[B, ...]``;
+    ``r``, ``t``: ``[B]``. ``u_tgt`` is detached (stop-gradient); ``u`` keeps its graph. With
+    ``has_aux=True`` the function returns ``(u, aux)`` and ``aux`` is passed through (tensors captured
+    inside the JVP carry gradient only when they leave it this way).
+    """
+    tangents = (v, torch.zeros_like(r), torch.ones_like(t))
+    with forward_ad_safe_attention():
+        u, dudt, *aux = jvp(velocity, (x_t, r, t), tangents, has_aux=has_aux)
+    gap = (t - r).reshape(-1, *([1] * (x_t.ndim - 1)))
+    return (u, (v - gap * dudt).detach(), *aux)
+
+
+class MeanFlowLoss(FlowLoss):
+    r"""MeanFlow: regress the average velocity on a stop-gradient target from the MeanFlow identity.
+
+    .. math:: \mathcal{L} = \mathbb{E}\, w \,\| u_\theta(x_t, r, t, o) - \mathrm{sg}(u_{tgt}) \|^2,
+              \qquad u_{tgt} = v - (t - r)\,(v \cdot \nabla_x u_\theta + \partial_t u_\theta),
+              \qquad v = \epsilon - a
+
+    with ``x_t = (1 - t) a + t eps`` (noise at ``t = 1``), ``(r, t)`` from :func:`sample_interval` (two
+    draws of ``time_sampler``, ``t`` the larger, a fraction ``flow_ratio`` with ``r = t``), and the
+    adaptive weight ``w = sg(1 / (||delta||^2 + c)^p)`` (``p = adaptive_p``, off by default). One-step
+    sampling: ``a = eps - u(eps, 0, 1)`` (:class:`~dm1.samplers.MeanFlowSampler`).
+
+    Two ways to get ``du/dt`` (same values and gradients; tested):
+
+    - ``jvp="split"`` (default): ``u`` from an ordinary forward pass over the batch (it carries the
+      gradient and the dispersion features), ``du/dt`` from a no-grad JVP over only the samples with
+      ``r < t`` (``r = t`` multiplies ``du/dt`` by zero). Cheapest. The JVP's primal output is compared
+      with ``u``: a network that is not deterministic in training mode (dropout, augmentation inside the
+      network) raises an error asking for ``jvp="fused"``.
+    - ``jvp="fused"``: one JVP over the whole batch with gradient enabled; ``u`` is its primal output and
+      the dispersion features leave the JVP as auxiliary outputs. Use for stochastic networks.
+
+    Args:
+        mean_velocity_net: see :class:`~dm1.losses.flow_base.FlowLoss`.
+
+    Keyword Args:
+        flow_ratio: fraction of the batch with ``r = t``. Defaults to ``0.5`` (DM1).
+        time_sampler: distribution of the two time draws. Defaults to ``LogitNormal(-0.4, 1.0)``.
+        adaptive_p: power of the adaptive weight; 0 disables it. Defaults to ``0.0``.
+        adaptive_c: its offset ``c``. Defaults to ``1e-3``.
+        jvp: ``"split"`` or ``"fused"``. Defaults to ``"split"``.
+        dispersion, action_bounds, reduction: see :class:`~dm1.losses.flow_base.FlowLoss`.
+
+    Output keys: ``loss_meanflow``, optional dispersion terms, ``mse`` (unweighted), ``frac_r_eq_t``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from dm1.losses import Dispersion, InfoNCEL2
+        >>> from dm1.nn import FlowVelocityNet, MLPObsEncoder
+        >>> net = FlowVelocityNet((4, 2), MLPObsEncoder(obs_dim=3), width=32, depth=1)
+        >>> disp = Dispersion(net, ["time_embed", "r_embed", "cond_embed"], InfoNCEL2(0.5), weight=0.5)
+        >>> loss = MeanFlowLoss(net, dispersion=disp)
+        >>> td = TensorDict({"observation": torch.randn(8, 1, 3), "action": torch.rand(8, 4, 2)}, [8])
+        >>> out = loss(td)
+        >>> (out["loss_meanflow"] + out["loss_dispersive"]).backward()
+    """
+
+    loss_name = "meanflow"
+
+    def __init__(
+        self,
+        mean_velocity_net: TensorDictModuleBase,
+        *,
+        flow_ratio: float = 0.5,
+        time_sampler: TimeSampler | None = None,
+        adaptive_p: float = 0.0,
+        adaptive_c: float = 1e-3,
+        jvp: str = "split",
+        dispersion: Dispersion | None = None,
+        action_bounds: tuple[float, float] | None = (-1.0, 1.0),
+        reduction: str = "mean",
+    ) -> None:
+        super().__init__(
+            mean_velocity_net, dispersion=dispersion, action_bounds=action_bounds, reduction=reduction
+        )
+        if not 0.0 <= flow_ratio <= 1.0:
+            raise ValueError(f"flow_ratio must be in [0, 1], got {flow_ratio}")
+        if adaptive_p < 0 or adaptive_c <= 0:
+            raise ValueError(f"need adaptive_p >= 0 and adaptive_c > 0, got {adaptive_p}, {adaptive_c}")
+        if jvp not in _JVP_MODES:
+            raise ValueError(f"jvp must be one of {_JVP_MODES}, got {jvp!r}")
+        self.flow_ratio = flow_ratio
+        self.time_sampler = time_sampler if time_sampler is not None else LogitNormal(-0.4, 1.0)
+        self.adaptive_p = adaptive_p
+        self.adaptive_c = adaptive_c
+        self.jvp = jvp
+
+    def _split_target(
+        self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor
+    ) -> tuple[Tensor, Tensor, FeatureStore | None]:
+        with self._capture() as features:
+            u = self._velocity(td, x_t, r, t)
+        target = v.clone()
+        idx = (r < t).nonzero().squeeze(-1)
+        if idx.numel():
+            sub = td[idx]
+            with torch.no_grad():
+                u_sub, target_sub = meanflow_target(
+                    lambda x, r_, t_: self._velocity(sub, x, r_, t_), x_t[idx], r[idx], t[idx], v[idx]
+                )
+            if not torch.allclose(u_sub, u[idx].detach(), rtol=1e-4, atol=1e-5):
+                raise RuntimeError(
+                    "MeanFlowLoss(jvp='split'): the network gave different outputs for the same inputs "
+                    "(dropout or augmentation inside it?); use jvp='fused', which runs a single pass"
+                )
+            target[idx] = target_sub
+        return u, target, features
+
+    def _fused_target(
+        self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor
+    ) -> tuple[Tensor, Tensor, FeatureStore | None]:
+        def velocity_and_features(x, r_, t_):
+            with self._capture() as features:
+                u_ = self._velocity(td, x, r_, t_)
+            return u_, features if features is not None else {}
+
+        u, target, features = meanflow_target(velocity_and_features, x_t, r, t, v, has_aux=True)
+        return u, target, features if self.dispersion is not None else None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        action, mask = self._read_batch(tensordict)
+        noise = torch.randn_like(action)
+        r, t = sample_interval(self.time_sampler, action.shape[0], self.flow_ratio, device=action.device)
+        x_t = self._interpolate(action, noise, t)
+        v = noise - action
+        compute = self._split_target if self.jvp == "split" else self._fused_target
+        u, target, features = compute(tensordict, x_t, r, t, v)
+        sq_error = self._per_sample_sq_error(u, target, mask)
+        if self.adaptive_p > 0:
+            weight = (sq_error.detach() + self.adaptive_c).pow(-self.adaptive_p)
+            per_sample = weight * sq_error
+        else:
+            per_sample = sq_error
+        return self._output(per_sample, features, mse=sq_error.mean(), frac_r_eq_t=(r == t).float().mean())

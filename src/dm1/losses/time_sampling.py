@@ -1,0 +1,63 @@
+"""Distributions of flow times ``t in (0, 1)`` for training, and the MeanFlow ``(r, t)`` pair scheme."""
+
+from __future__ import annotations
+
+import abc
+
+import torch
+from torch import Tensor
+
+__all__ = ["LogitNormal", "TimeSampler", "Uniform", "sample_interval"]
+
+
+class TimeSampler(abc.ABC):
+    """Draws ``n`` times in ``(0, 1)``: ``sampler(n, device=..., generator=...) -> Tensor [n]``."""
+
+    @abc.abstractmethod
+    def __call__(self, n: int, *, device=None, generator: torch.Generator | None = None) -> Tensor:
+        """``n`` i.i.d. times, shape ``[n]``."""
+
+
+class Uniform(TimeSampler):
+    """``t ~ U(0, 1)``."""
+
+    def __call__(self, n: int, *, device=None, generator: torch.Generator | None = None) -> Tensor:
+        return torch.rand(n, device=device, generator=generator)
+
+    def __repr__(self) -> str:
+        return "Uniform()"
+
+
+class LogitNormal(TimeSampler):
+    """``t = sigmoid(xi)``, ``xi ~ N(mean, std^2)``; DM1 uses ``mean=-0.4, std=1.0``."""
+
+    def __init__(self, mean: float = -0.4, std: float = 1.0) -> None:
+        if std <= 0:
+            raise ValueError(f"std must be > 0, got {std}")
+        self.mean = mean
+        self.std = std
+
+    def __call__(self, n: int, *, device=None, generator: torch.Generator | None = None) -> Tensor:
+        return torch.sigmoid(self.mean + self.std * torch.randn(n, device=device, generator=generator))
+
+    def __repr__(self) -> str:
+        return f"LogitNormal(mean={self.mean}, std={self.std})"
+
+
+def sample_interval(
+    sampler: TimeSampler, n: int, flow_ratio: float, *, device=None, generator: torch.Generator | None = None
+) -> tuple[Tensor, Tensor]:
+    """MeanFlow's ``(r, t)`` pairs with ``0 < r <= t < 1``, each of shape ``[n]``.
+
+    Two independent draws; ``t`` is the larger, ``r`` the smaller. Then exactly ``round(flow_ratio * n)``
+    samples, chosen at random, get ``r = t`` (instantaneous velocity, plain flow matching).
+    """
+    if not 0.0 <= flow_ratio <= 1.0:
+        raise ValueError(f"flow_ratio must be in [0, 1], got {flow_ratio}")
+    pair = torch.stack([sampler(n, device=device, generator=generator) for _ in range(2)])
+    t, r = pair.max(0).values, pair.min(0).values
+    n_equal = round(flow_ratio * n)
+    if n_equal:
+        idx = torch.randperm(n, device=device, generator=generator)[:n_equal]
+        r = r.index_copy(0, idx, t[idx])
+    return r, t

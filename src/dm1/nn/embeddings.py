@@ -1,0 +1,42 @@
+"""Time embeddings for flow times ``t, r in [0, 1]``."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["SinusoidalEmbedding", "TimeEmbedding"]
+
+
+class SinusoidalEmbedding(nn.Module):
+    """``[B]`` times -> ``[B, dim]`` features ``[sin(s t w_k), cos(s t w_k)]``, ``w_k = 10000^{-k/(dim/2)}``.
+
+    Times are embedded on their raw ``[0, 1]`` scale (``scale=1``): the image-diffusion habit of
+    ``scale=1000`` makes ``du/dt`` in the MeanFlow target very steep and noisy.
+
+    Args:
+        dim: even output dimension.
+        scale: factor applied to ``t`` before embedding. Defaults to ``1.0``.
+    """
+
+    def __init__(self, dim: int, scale: float = 1.0) -> None:
+        super().__init__()
+        if dim < 2 or dim % 2:
+            raise ValueError(f"dim must be an even integer >= 2, got {dim}")
+        half = dim // 2
+        self.register_buffer("frequencies", torch.exp(-math.log(10000.0) * torch.arange(half) / half))
+        self.scale = scale
+
+    def forward(self, t: Tensor) -> Tensor:
+        angles = self.scale * t.reshape(-1, 1).to(self.frequencies.dtype) * self.frequencies
+        return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class TimeEmbedding(nn.Sequential):
+    """Sinusoidal features followed by an MLP: ``[B] -> [B, dim]`` (``dim -> hidden -> dim``, Mish)."""
+
+    def __init__(self, dim: int = 16, hidden: int = 32) -> None:
+        super().__init__(SinusoidalEmbedding(dim), nn.Linear(dim, hidden), nn.Mish(), nn.Linear(hidden, dim))
+        self.dim = dim

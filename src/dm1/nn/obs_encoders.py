@@ -1,0 +1,48 @@
+"""Condition encoders for low-dim observations: ``observation [B, T_obs, obs_dim] -> [B, out_dim]``."""
+
+from __future__ import annotations
+
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+
+__all__ = ["MLPObsEncoder"]
+
+
+class MLPObsEncoder(nn.Module):
+    """Flattened observation history through an MLP (Mish).
+
+    Args:
+        obs_dim: features per observation step.
+        obs_horizon: history length ``T_obs``. Defaults to ``1``.
+        hidden: hidden width. Defaults to ``128``.
+        out_dim: condition size. Defaults to ``64``.
+        key: TensorDict key of the observation. Defaults to ``"observation"``.
+
+    Attributes:
+        in_keys: the keys :class:`~dm1.nn.FlowVelocityNet` passes to :meth:`forward`, in order.
+        out_dim: size of the condition vector.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        obs_horizon: int = 1,
+        hidden: int = 128,
+        out_dim: int = 64,
+        key: NestedKey = "observation",
+    ) -> None:
+        super().__init__()
+        self.in_keys = [key]
+        self.obs_shape = (obs_horizon, obs_dim)
+        self.out_dim = out_dim
+        self.mlp = nn.Sequential(
+            nn.Linear(obs_horizon * obs_dim, hidden), nn.Mish(), nn.Linear(hidden, out_dim)
+        )
+
+    def forward(self, observation: Tensor) -> Tensor:
+        if tuple(observation.shape[-2:]) != self.obs_shape:
+            raise ValueError(
+                f"{self.in_keys[0]!r} must have shape [B, {self.obs_shape[0]}, {self.obs_shape[1]}] "
+                f"(batch, obs_horizon, obs_dim), got {tuple(observation.shape)}"
+            )
+        return self.mlp(observation.flatten(-2))

@@ -1,0 +1,96 @@
+"""``FlowVelocityNet``: the (average-)velocity network ``u(x_t, r, t, obs)`` shared by all objectives."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+from dm1.nn.embeddings import TimeEmbedding
+from dm1.nn.mlp import ResidualMLP
+
+__all__ = ["FlowVelocityNet"]
+
+
+class FlowVelocityNet(TensorDictModuleBase):
+    """Velocity network over action chunks; TensorDict in, TensorDict out.
+
+    ``velocity = trunk([x_t.flatten(), time_embed(t), r_embed(r), cond_embed(obs)])`` reshaped to the
+    chunk shape. Every embedding is a named submodule (``time_embed``, ``r_embed``, ``cond_embed``,
+    ``trunk``), so :class:`~dm1.losses.Dispersion` can hook any of them.
+
+    Args:
+        action_shape: ``(horizon, action_dim)``.
+        cond_encoder: module mapping its ``in_keys`` tensors to ``[B, cond_encoder.out_dim]``
+            (:class:`~dm1.nn.MLPObsEncoder`, :class:`~dm1.nn.ImageObsEncoder` or your own); it becomes
+            ``cond_embed``.
+
+    Keyword Args:
+        time_dim: size of each time embedding. Defaults to ``16``.
+        time_hidden: hidden width of the time-embedding MLPs. Defaults to ``32``.
+        width, depth: residual trunk size. Defaults to ``256`` and ``3``.
+        noisy_action_key, interval_start_key, time_key, velocity_key: TensorDict keys. Defaults to
+            ``"x_t"``, ``"r"``, ``"t"``, ``"velocity"``.
+
+    Keys read: ``x_t`` ``[B, H, A]``, ``r`` and ``t`` ``[B]`` (flow times in ``[0, 1]``), and the
+    encoder's keys; written: ``velocity`` ``[B, H, A]``.
+    """
+
+    def __init__(
+        self,
+        action_shape: Sequence[int],
+        cond_encoder: nn.Module,
+        *,
+        time_dim: int = 16,
+        time_hidden: int = 32,
+        width: int = 256,
+        depth: int = 3,
+        noisy_action_key: NestedKey = "x_t",
+        interval_start_key: NestedKey = "r",
+        time_key: NestedKey = "t",
+        velocity_key: NestedKey = "velocity",
+    ) -> None:
+        super().__init__()
+        self.action_shape = tuple(action_shape)
+        if len(self.action_shape) != 2 or min(self.action_shape) < 1:
+            raise ValueError(f"action_shape must be (horizon, action_dim), got {action_shape}")
+        for attr in ("in_keys", "out_dim"):
+            if not hasattr(cond_encoder, attr):
+                raise TypeError(f"cond_encoder {type(cond_encoder).__name__} needs an attribute {attr!r}")
+        self.noisy_action_key, self.interval_start_key, self.time_key = (
+            noisy_action_key,
+            interval_start_key,
+            time_key,
+        )
+        self.obs_keys = list(cond_encoder.in_keys)
+        self.in_keys = [noisy_action_key, interval_start_key, time_key, *self.obs_keys]
+        self.out_keys = [velocity_key]
+        self.time_embed = TimeEmbedding(time_dim, time_hidden)
+        self.r_embed = TimeEmbedding(time_dim, time_hidden)
+        self.cond_embed = cond_encoder
+        chunk = self.action_shape[0] * self.action_shape[1]
+        self.trunk = ResidualMLP(chunk + 2 * time_dim + cond_encoder.out_dim, chunk, width, depth)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        x_t = tensordict.get(self.noisy_action_key)
+        if tuple(x_t.shape[1:]) != self.action_shape:
+            raise ValueError(
+                f"{self.noisy_action_key!r} must be [B, {self.action_shape[0]}, {self.action_shape[1]}], "
+                f"got {tuple(x_t.shape)}"
+            )
+        cond = self.cond_embed(*(tensordict.get(k) for k in self.obs_keys))
+        features = torch.cat(
+            [
+                x_t.flatten(1),
+                self.time_embed(tensordict.get(self.time_key)),
+                self.r_embed(tensordict.get(self.interval_start_key)),
+                cond,
+            ],
+            dim=-1,
+        )
+        tensordict.set(self.out_keys[0], self.trunk(features).view_as(x_t))
+        return tensordict

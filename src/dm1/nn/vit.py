@@ -1,0 +1,104 @@
+"""Small Vision Transformer encoder and random-shift augmentation for camera observations."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+__all__ = ["RandomShift", "ViTEncoder"]
+
+
+class RandomShift(nn.Module):
+    """Random translation by up to ``pad`` pixels (replicate padding, then a random crop), per image.
+
+    Active only in training mode; the identity in eval mode. Input/output ``[N, C, H, W]`` float.
+    """
+
+    def __init__(self, pad: int = 4) -> None:
+        super().__init__()
+        if pad < 0:
+            raise ValueError(f"pad must be >= 0, got {pad}")
+        self.pad = pad
+
+    def forward(self, images: Tensor) -> Tensor:
+        if not self.training or self.pad == 0:
+            return images
+        n, _, h, w = images.shape
+        padded = F.pad(images, (self.pad,) * 4, mode="replicate")
+        offsets = torch.randint(0, 2 * self.pad + 1, (n, 2), device=images.device)
+        rows = (torch.arange(h, device=images.device) + offsets[:, :1])[:, :, None]  # [N, H, 1]
+        cols = (torch.arange(w, device=images.device) + offsets[:, 1:])[:, None, :]  # [N, 1, W]
+        batch = torch.arange(n, device=images.device)[:, None, None]
+        return padded.permute(0, 2, 3, 1)[batch, rows, cols].permute(0, 3, 1, 2)
+
+
+class _Attention(nn.Module):
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"embed dim {dim} is not divisible by heads {heads}")
+        self.heads = heads
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        b, n, d = x.shape
+        q, k, v = self.qkv(x).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        # Under forward-mode AD callers select the math SDPA backend (see dm1.losses.meanflow).
+        out = F.scaled_dot_product_attention(q, k, v)
+        return self.proj(out.transpose(1, 2).reshape(b, n, d))
+
+
+class _Block(nn.Module):
+    def __init__(self, dim: int, heads: int, mlp_ratio: int) -> None:
+        super().__init__()
+        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.attn = _Attention(dim, heads)
+        self.mlp = nn.Sequential(nn.Linear(dim, mlp_ratio * dim), nn.GELU(), nn.Linear(mlp_ratio * dim, dim))
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x + self.attn(self.norm1(x))
+        return x + self.mlp(self.norm2(x))
+
+
+class ViTEncoder(nn.Module):
+    """Conv patchify (kernel 8 stride 4, then kernel 3 stride 2), learned positions, transformer blocks.
+
+    ``[N, 3, S, S]`` images (uint8 in ``[0, 255]`` or float in ``[0, 1]``) -> tokens ``[N, P, embed_dim]``
+    with ``P = (((S - 8) // 4 + 1 - 3) // 2 + 1)^2`` (81 patches at 84x84, 121 at 96x96). Pixels are
+    mapped to ``[-0.5, 0.5]``.
+
+    Args:
+        image_size: side ``S`` of the square input (>= 16). Defaults to ``84``.
+        embed_dim: token size. Defaults to ``128``.
+        depth: transformer blocks. Defaults to ``1``.
+        heads: attention heads. Defaults to ``4``.
+        mlp_ratio: MLP expansion. Defaults to ``2``.
+    """
+
+    def __init__(
+        self, image_size: int = 84, embed_dim: int = 128, depth: int = 1, heads: int = 4, mlp_ratio: int = 2
+    ) -> None:
+        super().__init__()
+        if image_size < 16:
+            raise ValueError(f"image_size must be >= 16, got {image_size}")
+        self.image_size = image_size
+        self.patchify = nn.Sequential(
+            nn.Conv2d(3, embed_dim, 8, stride=4), nn.GELU(), nn.Conv2d(embed_dim, embed_dim, 3, stride=2)
+        )
+        side = ((image_size - 8) // 4 + 1 - 3) // 2 + 1
+        self.num_patches = side * side
+        self.embed_dim = embed_dim
+        self.position = nn.Parameter(torch.randn(1, self.num_patches, embed_dim) * 0.02)
+        self.blocks = nn.Sequential(*(_Block(embed_dim, heads, mlp_ratio) for _ in range(depth)))
+        self.norm = nn.LayerNorm(embed_dim)
+
+    def forward(self, images: Tensor) -> Tensor:
+        if images.ndim != 4 or images.shape[1] != 3 or images.shape[-2:] != (self.image_size,) * 2:
+            raise ValueError(
+                f"ViTEncoder expects images [N, 3, {self.image_size}, {self.image_size}], got {tuple(images.shape)}"
+            )
+        pixels = images.float() / 255.0 if images.dtype == torch.uint8 else images
+        tokens = self.patchify(pixels - 0.5).flatten(2).transpose(1, 2)
+        return self.norm(self.blocks(tokens + self.position))

@@ -1,0 +1,138 @@
+"""Dispersion hooks: layer names, capture hygiene, and gradient on the hooked parameters."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from dm1.losses import Dispersion, InfoNCECosine, InfoNCEL2, MeanFlowLoss, ReFlowLoss, ShortCutLoss
+from dm1.nn import FlowVelocityNet, MLPObsEncoder
+
+LAYERS = ["time_embed", "r_embed", "cond_embed"]
+
+
+def small_net():
+    return FlowVelocityNet((4, 2), MLPObsEncoder(3, hidden=16, out_dim=8), width=32, depth=1).double()
+
+
+def batch(b=16):
+    return TensorDict(
+        {
+            "observation": torch.randn(b, 1, 3, dtype=torch.float64),
+            "action": torch.rand(b, 4, 2, dtype=torch.float64) * 2 - 1,
+        },
+        [b],
+    )
+
+
+class UserPolicy(nn.Module):
+    """Someone else's network: dispersion must hook it by dotted name."""
+
+    def __init__(self):
+        super().__init__()
+        self.backbone = nn.Sequential(nn.Linear(3, 16), nn.Tanh(), nn.Linear(16, 8))
+        self.head = nn.Linear(8, 1)
+
+    def forward(self, x):
+        return self.head(self.backbone(x))
+
+
+def test_unknown_layer_lists_valid_names():
+    with pytest.raises(KeyError, match=r"backbone\.0"):
+        Dispersion(UserPolicy(), ["backbone.7"])
+
+
+def test_hooks_a_users_own_module_and_trains_it():
+    net = UserPolicy()
+    disp = Dispersion(net, ["backbone.2"], InfoNCECosine(0.5), weight=1.0)
+    with disp.capture() as feats:
+        net(torch.randn(10, 3))
+    disp(feats)["loss_dispersive"].backward()
+    assert net.backbone[0].weight.grad.abs().sum() > 0
+    assert net.head.weight.grad is None  # the regularizer only reaches layers up to the hooked one
+
+
+def test_nothing_captured_outside_capture_or_under_no_grad():
+    net = UserPolicy()
+    disp = Dispersion(net, ["backbone"])
+    net(torch.randn(4, 3))
+    with disp.capture() as feats, torch.no_grad():
+        net(torch.randn(4, 3))
+    assert feats == {}
+    with pytest.raises(RuntimeError, match="no output recorded"):
+        disp(feats)
+
+
+def test_no_activation_kept_after_a_step_and_hooks_removable():
+    net = small_net()
+    disp = Dispersion(net, LAYERS)
+    loss = MeanFlowLoss(net, dispersion=disp)
+    loss(batch())
+    assert disp._store is None and not disp.capturing
+    disp.remove()
+    assert all(not m._forward_hooks for m in net.modules())
+
+
+def test_nested_capture_is_an_error():
+    disp = Dispersion(UserPolicy(), ["head"])
+    with disp.capture(), pytest.raises(RuntimeError, match="nested"), disp.capture():
+        pass
+
+
+def _dispersive_value(loss, td, seed):
+    torch.manual_seed(seed)
+    return loss(td)["loss_dispersive"]
+
+
+@pytest.mark.parametrize(
+    "objective",
+    [
+        lambda net, d: MeanFlowLoss(net, dispersion=d),
+        lambda net, d: MeanFlowLoss(net, dispersion=d, jvp="fused"),
+        lambda net, d: ShortCutLoss(net, dispersion=d),
+        lambda net, d: ReFlowLoss(net, dispersion=d),
+    ],
+    ids=["meanflow_split", "meanflow_fused", "shortcut", "reflow"],
+)
+def test_gradient_on_hooked_parameters_matches_finite_differences(objective):
+    """The regularizer's gradient reaches every hooked layer, through the objective's own pass."""
+    net = small_net()
+    disp = Dispersion(net, LAYERS, InfoNCEL2(0.5), weight=0.5)
+    loss = objective(net, disp)
+    td = batch()
+    _dispersive_value(loss, td, seed=11).backward()
+    for layer in LAYERS:
+        param = dict(net.named_parameters())[f"{layer}.{'mlp.0' if layer == 'cond_embed' else '1'}.weight"]
+        assert param.grad.abs().sum() > 0, layer
+        idx = torch.argmax(param.grad.abs())
+        eps = 1e-6
+        flat = param.data.view(-1)  # nudge in place; evaluate with grad mode on (hooks record only then)
+        flat[idx] += eps
+        plus = _dispersive_value(loss, td, seed=11).item()
+        flat[idx] -= 2 * eps
+        minus = _dispersive_value(loss, td, seed=11).item()
+        flat[idx] += eps
+        numeric = torch.tensor((plus - minus) / (2 * eps), dtype=torch.float64)
+        torch.testing.assert_close(param.grad.view(-1)[idx], numeric, rtol=1e-4, atol=1e-8)
+
+
+class SharedEmbedding(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.embed = nn.Linear(1, 4)
+
+    def forward(self, t, r):
+        return self.embed(t) + self.embed(r)
+
+
+def test_layer_called_twice_contributes_the_mean():
+    net = SharedEmbedding()
+    disp = Dispersion(net, ["embed"], InfoNCEL2(0.5), weight=1.0)
+    t, r = torch.rand(8, 1), torch.rand(8, 1)
+    with disp.capture() as feats:
+        net(t, r)
+    assert len(feats["embed"]) == 2
+    expected = (InfoNCEL2(0.5)(net.embed(t)) + InfoNCEL2(0.5)(net.embed(r))) / 2
+    torch.testing.assert_close(disp(feats)["loss_dispersive"], expected)

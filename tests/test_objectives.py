@@ -1,0 +1,232 @@
+"""Flow objectives: shared contract (keys, reduction, mask, gradient) and analytic identities."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from analytic_flows import gaussian_batch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from tensordict import TensorDict
+
+from dm1.losses import (
+    Dispersion,
+    InfoNCEL2,
+    MeanFlowLoss,
+    ReFlowLoss,
+    ShortCutLoss,
+    meanflow_target,
+    shortcut_target,
+)
+from dm1.nn import FlowVelocityNet, MLPObsEncoder
+
+OBJECTIVES = {
+    "reflow": ReFlowLoss,
+    "shortcut": ShortCutLoss,
+    "meanflow": MeanFlowLoss,
+    "meanflow_fused": lambda net, **kw: MeanFlowLoss(net, jvp="fused", **kw),
+}
+
+
+def small_net(horizon=4, action_dim=2, obs_dim=3):
+    return FlowVelocityNet((horizon, action_dim), MLPObsEncoder(obs_dim, hidden=16, out_dim=8), width=32, depth=1)
+
+
+def batch(b=16, horizon=4, action_dim=2, obs_dim=3):
+    return TensorDict(
+        {"observation": torch.randn(b, 1, obs_dim), "action": torch.rand(b, horizon, action_dim) * 2 - 1}, [b]
+    )
+
+
+@pytest.mark.parametrize("name", OBJECTIVES)
+class TestObjectiveContract:
+    def test_outputs_and_gradient(self, name):
+        net = small_net()
+        loss = OBJECTIVES[name](net)
+        out = loss(batch())
+        main = f"loss_{name.split('_')[0]}"
+        assert set(loss.out_keys) == {main}
+        assert out[main].ndim == 0 and torch.isfinite(out[main])
+        assert all(not v.requires_grad for k, v in out.items() if not k.startswith("loss"))
+        out[main].backward()
+        grads = [p.grad for p in net.parameters()]
+        assert all(g is not None for g in grads) and sum(g.abs().sum() for g in grads) > 0
+
+    def test_reduction(self, name):
+        torch.manual_seed(3)
+        per = OBJECTIVES[name](small_net(), reduction="none")
+        td = batch()
+        torch.manual_seed(1)
+        none = per(td)[f"loss_{name.split('_')[0]}"]
+        per.reduction = "mean"
+        torch.manual_seed(1)
+        mean = per(td)[f"loss_{name.split('_')[0]}"]
+        assert none.shape == (16,)
+        torch.testing.assert_close(none.mean(), mean)
+        with pytest.raises(ValueError, match="reduction"):
+            OBJECTIVES[name](small_net(), reduction="max")
+
+    def test_set_keys(self, name):
+        net = small_net()
+        loss = OBJECTIVES[name](net)
+        td = batch().rename_key_("action", "expert_action")
+        with pytest.raises(KeyError, match="action"):
+            loss(td)
+        loss.set_keys(action="expert_action")
+        assert "expert_action" in loss.in_keys
+        assert torch.isfinite(loss(td)[loss.out_keys[0]])
+        with pytest.raises(ValueError, match="not an accepted"):
+            loss.set_keys(bogus="x")
+        with pytest.raises(KeyError, match="does not read"):
+            loss.set_keys(time="tau")
+
+    def test_padding_mask_excludes_padded_steps(self, name):
+        """An exact network that is wrong only at padded steps has zero loss once they are masked."""
+        net, td = gaussian_batch(4, 32, action_shape=(4, 2), sigma=0.0)
+        offset = torch.zeros(4, 2, dtype=torch.float64)
+        offset[2:] = 0.3
+        net.offset = offset
+        loss = OBJECTIVES[name](net, action_bounds=None)
+        assert loss(td)[loss.out_keys[0]] > 1e-3
+        mask = torch.ones(32, 4, dtype=torch.bool)
+        mask[:, 2:] = False
+        td["action_mask"] = mask
+        assert loss(td)[loss.out_keys[0]] < 1e-10
+        td["action_mask"] = torch.ones(32, 3, dtype=torch.bool)
+        with pytest.raises(ValueError, match="action_mask"):
+            loss(td)
+
+    def test_dispersion_terms(self, name):
+        net = small_net()
+        disp = Dispersion(net, ["time_embed", "cond_embed"], InfoNCEL2(0.5), weight=0.5)
+        out = OBJECTIVES[name](net, dispersion=disp)(batch())
+        assert {"loss_dispersive", "dispersive_time_embed", "dispersive_cond_embed"} <= set(out.keys())
+        torch.testing.assert_close(
+            out["loss_dispersive"], 0.5 * (out["dispersive_time_embed"] + out["dispersive_cond_embed"])
+        )
+
+
+def test_bad_inputs_name_the_key():
+    loss = MeanFlowLoss(small_net())
+    with pytest.raises(ValueError, match="'action'"):
+        loss(TensorDict({"observation": torch.randn(4, 1, 3), "action": torch.randn(4)}, [4]))
+    with pytest.raises(ValueError, match="flow_ratio"):
+        MeanFlowLoss(small_net(), flow_ratio=1.5)
+    with pytest.raises(ValueError, match="jvp"):
+        MeanFlowLoss(small_net(), jvp="reverse")
+    with pytest.raises(ValueError, match="power of two"):
+        ShortCutLoss(small_net(), max_steps=100)
+
+
+# -- analytic identities ------------------------------------------------------------------------
+
+
+def _exact_velocity(net, obs):
+    mu = net.mean(obs)
+    return lambda x, r, t: net.exact(x, r, t, mu)
+
+
+@settings(deadline=None, max_examples=25)
+@given(seed=st.integers(0, 2**31 - 1), sigma=st.sampled_from([0.0, 0.3, 1.0, 2.0]))
+def test_meanflow_identity_holds_for_exact_average_velocity(seed, sigma):
+    """With the exact u and the marginal velocity v(x, t) = u(x, t, t), the JVP target equals u."""
+    net, td = gaussian_batch(seed, 32, sigma=sigma)
+    gen = torch.Generator().manual_seed(seed)
+    t = torch.rand(32, generator=gen, dtype=torch.float64) * 0.98 + 0.01
+    r = t * torch.rand(32, generator=gen, dtype=torch.float64)
+    x = torch.randn(32, 3, 2, generator=gen, dtype=torch.float64) * 2
+    u_fn = _exact_velocity(net, td["observation"])
+    u, target = meanflow_target(u_fn, x, r, t, u_fn(x, t, t))
+    torch.testing.assert_close(target, u, rtol=1e-8, atol=1e-8)
+
+
+def test_meanflow_identity_fails_with_the_swapped_tangent():
+    """The trap from the MeanFlow reference notes: tangent (v, 1, 0) for (x, r, t) is wrong."""
+    net, td = gaussian_batch(0, 32, sigma=1.0)
+    u_fn = _exact_velocity(net, td["observation"])
+    t = torch.full((32,), 0.8, dtype=torch.float64)
+    r = torch.full((32,), 0.2, dtype=torch.float64)
+    x = torch.randn(32, 3, 2, dtype=torch.float64)
+    swapped = lambda x_, t_, r_: u_fn(x_, r_, t_)  # noqa: E731 - differentiates w.r.t. r instead of t
+    u, target = meanflow_target(swapped, x, t, r, u_fn(x, t, t))
+    assert (target - u).abs().max() > 1e-2
+
+
+@pytest.mark.parametrize("jvp", ["split", "fused"])
+@settings(deadline=None, max_examples=10)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_meanflow_loss_is_zero_on_dirac_data_and_positive_when_perturbed(jvp, seed):
+    net, td = gaussian_batch(seed, 64, sigma=0.0)
+    torch.manual_seed(seed)
+    out = MeanFlowLoss(net, jvp=jvp, action_bounds=None)(td)
+    assert out["loss_meanflow"] < 1e-10
+    net.offset = 0.1
+    out = MeanFlowLoss(net, jvp=jvp, action_bounds=None)(td)
+    torch.testing.assert_close(out["loss_meanflow"], torch.tensor(0.01, dtype=torch.float64))
+
+
+def test_reflow_loss_zero_on_dirac_data():
+    net, td = gaussian_batch(1, 64, sigma=0.0)
+    assert ReFlowLoss(net, action_bounds=None)(td)["loss_reflow"] < 1e-10
+    net.offset = 0.2
+    assert ReFlowLoss(net, action_bounds=None)(td)["loss_reflow"] > 0.03
+
+
+@settings(deadline=None, max_examples=15)
+@given(seed=st.integers(0, 2**31 - 1), sigma=st.sampled_from([0.3, 1.0]), level=st.integers(0, 6))
+def test_shortcut_self_consistency_exact_for_exact_velocity(seed, sigma, level):
+    net, td = gaussian_batch(seed, 16, sigma=sigma)
+    u_fn = _exact_velocity(net, td["observation"])
+    d = torch.full((16,), 2.0**-level, dtype=torch.float64)
+    t = torch.ones(16, dtype=torch.float64) * d * torch.randint(1, 2**level + 1, (16,)).double()
+    x = torch.randn(16, 3, 2, dtype=torch.float64)
+    torch.testing.assert_close(shortcut_target(u_fn, x, t, d), u_fn(x, t - d, t))
+
+
+def test_shortcut_loss_zero_on_dirac_data():
+    net, td = gaussian_batch(2, 64, sigma=0.0)
+    out = ShortCutLoss(net, action_bounds=None)(td)
+    assert out["loss_shortcut"] < 1e-10
+    assert out["mse_bootstrap"] < 1e-10 and out["mse_flow"] < 1e-10
+
+
+def test_split_and_fused_meanflow_agree():
+    """Same loss, same gradients, dispersion features included."""
+    net = small_net().double()
+    td = batch().double()
+    grads, losses = [], []
+    for mode in ("split", "fused"):
+        net.zero_grad()
+        disp = Dispersion(net, ["time_embed", "r_embed", "cond_embed"], InfoNCEL2(0.5), 0.5)
+        torch.manual_seed(7)
+        out = MeanFlowLoss(net, jvp=mode, dispersion=disp)(td)
+        (out["loss_meanflow"] + out["loss_dispersive"]).backward()
+        disp.remove()
+        losses.append(torch.stack([out["loss_meanflow"], out["loss_dispersive"]]))
+        grads.append(torch.cat([p.grad.flatten() for p in net.parameters()]))
+    torch.testing.assert_close(losses[0], losses[1])
+    torch.testing.assert_close(grads[0], grads[1])
+
+
+def test_split_mode_rejects_stochastic_networks():
+    net = small_net()
+    net.cond_embed.mlp.insert(1, torch.nn.Dropout(0.5))
+    with pytest.raises(RuntimeError, match="fused"):
+        MeanFlowLoss(net)(batch())
+    assert torch.isfinite(MeanFlowLoss(net, jvp="fused")(batch())["loss_meanflow"])
+
+
+def test_meanflow_time_pairs_and_flow_ratio():
+    loss = MeanFlowLoss(small_net(), flow_ratio=0.25)
+    out = loss(batch(b=64))
+    assert out["frac_r_eq_t"] == 0.25
+
+
+def test_adaptive_weight_changes_the_loss_but_not_the_target():
+    td = batch()
+    torch.manual_seed(0)
+    plain = MeanFlowLoss(small_net())(td)
+    torch.manual_seed(0)
+    adaptive = MeanFlowLoss(small_net(), adaptive_p=1.0)(td)
+    torch.testing.assert_close(plain["mse"], adaptive["mse"])
+    assert not torch.allclose(plain["loss_meanflow"], adaptive["loss_meanflow"])

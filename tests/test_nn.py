@@ -1,0 +1,128 @@
+"""Networks: shapes, named embeddings, ViT under forward-mode AD, augmentation, FlowPolicy batching."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss
+from dm1.nn import (
+    FlowPolicy,
+    FlowVelocityNet,
+    ImageObsEncoder,
+    MLPObsEncoder,
+    RandomShift,
+    SinusoidalEmbedding,
+    ViTEncoder,
+)
+from dm1.samplers import MeanFlowSampler
+
+
+def test_velocity_net_shapes_and_named_embeddings():
+    net = FlowVelocityNet((4, 7), MLPObsEncoder(19, obs_horizon=2), width=64, depth=2)
+    names = dict(net.named_modules())
+    assert {"time_embed", "r_embed", "cond_embed", "trunk"} <= set(names)
+    td = TensorDict(
+        {
+            "x_t": torch.randn(5, 4, 7),
+            "r": torch.rand(5),
+            "t": torch.rand(5),
+            "observation": torch.randn(5, 2, 19),
+        },
+        [5],
+    )
+    assert net(td)["velocity"].shape == (5, 4, 7)
+    td["observation"] = torch.randn(5, 1, 19)
+    with pytest.raises(ValueError, match="observation"):
+        net(td)
+
+
+def test_sinusoidal_embedding_on_raw_times():
+    emb = SinusoidalEmbedding(16)
+    out = emb(torch.tensor([0.0, 0.5, 1.0]))
+    assert out.shape == (3, 16)
+    torch.testing.assert_close(out[0, 8:], torch.ones(8))  # cos(0) = 1
+    with pytest.raises(ValueError, match="even"):
+        SinusoidalEmbedding(7)
+
+
+@pytest.mark.parametrize(("size", "patches"), [(84, 81), (96, 121), (32, 9)])
+def test_vit_patch_count(size, patches):
+    vit = ViTEncoder(size, embed_dim=16, heads=2)
+    assert vit.num_patches == patches
+    assert vit(torch.randint(0, 256, (2, 3, size, size), dtype=torch.uint8)).shape == (2, patches, 16)
+    with pytest.raises(ValueError, match="images"):
+        vit(torch.zeros(2, 3, size + 1, size + 1))
+
+
+def test_random_shift_only_in_training():
+    shift = RandomShift(4)
+    images = torch.rand(6, 3, 32, 32)
+    assert torch.equal(shift.eval()(images), images)
+    shifted = shift.train()(images)
+    assert shifted.shape == images.shape and not torch.equal(shifted, images)
+    # an integer translation: the centre of every image is a shifted copy of the original
+    centre = images[:, :, 4:-4, 4:-4]
+    found = [
+        any(
+            torch.equal(shifted[i, :, 4 + dy : 28 + dy, 4 + dx : 28 + dx], centre[i])
+            for dy in range(-4, 5)
+            for dx in range(-4, 5)
+        )
+        for i in range(6)
+    ]
+    assert all(found)
+
+
+def image_net(cameras=("agentview",), size=32):
+    enc = ImageObsEncoder(
+        cameras, proprio_dim=5, image_size=size, embed_dim=16, heads=2, camera_dim=16, out_dim=16
+    )
+    return FlowVelocityNet((4, 3), enc, width=32, depth=1)
+
+
+def image_batch(b=6, cameras=("agentview",), size=32):
+    data = {"observation": torch.randn(b, 1, 5), "action": torch.rand(b, 4, 3) * 2 - 1}
+    for cam in cameras:
+        data[f"{cam}_image"] = torch.randint(0, 256, (b, 1, 3, size, size), dtype=torch.uint8)
+    return TensorDict(data, [b])
+
+
+def test_meanflow_jvp_through_vit_with_dispersion_on_the_condition():
+    cameras = ("agentview", "robot0_eye_in_hand")
+    net = image_net(cameras)
+    disp = Dispersion(net, ["cond_embed", "cond_embed.vit.agentview"], InfoNCEL2(0.5), 0.5)
+    out = MeanFlowLoss(net, jvp="fused", dispersion=disp)(image_batch(cameras=cameras))
+    (out["loss_meanflow"] + out["loss_dispersive"]).backward()
+    vit_grad = net.cond_embed.vit["agentview"].patchify[0].weight.grad
+    assert vit_grad is not None and vit_grad.abs().sum() > 0
+
+
+def test_image_net_in_split_mode_needs_eval_or_fused():
+    net = image_net()
+    with pytest.raises(RuntimeError, match="fused"):
+        MeanFlowLoss(net)(image_batch())  # random shift makes the training-mode network stochastic
+    net.cond_embed.augment.pad = 0
+    assert torch.isfinite(MeanFlowLoss(net)(image_batch())["loss_meanflow"])
+
+
+@pytest.mark.parametrize("batch_shape", [(), (3,), (2, 3)])
+def test_flow_policy_batch_shapes_and_steps(batch_shape):
+    net = FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=1)
+    policy = FlowPolicy(net, MeanFlowSampler(1))
+    td = TensorDict({"observation": torch.randn(*batch_shape, 1, 3)}, batch_shape)
+    out = policy(td)
+    assert out["action"].shape == (*batch_shape, 4, 2)
+    assert policy.in_keys == ["observation"] and policy.out_keys == ["action"]
+    calls = []
+    net.register_forward_hook(lambda *a: calls.append(1))
+    policy.steps = 5
+    policy(td)
+    assert len(calls) == 5 and policy.sampler.steps == 5
+
+
+def test_flow_policy_missing_key():
+    policy = FlowPolicy(FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=1), MeanFlowSampler(1))
+    with pytest.raises(KeyError, match="observation"):
+        policy(TensorDict({"obs": torch.randn(2, 1, 3)}, [2]))

@@ -42,9 +42,13 @@ def _off_diagonal(matrix: Tensor) -> Tensor:
 
 
 def _pairwise_sq_dist(h: Tensor) -> Tensor:
-    """``[B, B]`` squared Euclidean distances divided by the feature dimension ``d``."""
-    diff = h.unsqueeze(1) - h.unsqueeze(0)
-    return diff.pow(2).mean(-1)
+    """``[B, B]`` squared Euclidean distances divided by the feature dimension ``d``.
+
+    Computed as ``|h_i|^2 + |h_j|^2 - 2 h_i . h_j`` (one matmul, no ``[B, B, d]`` tensor); entries can be
+    a rounding error below zero for (near-)identical pairs.
+    """
+    sq = h.pow(2).sum(-1)
+    return (sq[:, None] + sq[None, :] - 2.0 * (h @ h.T)) / h.shape[1]
 
 
 def _log_mean_exp(x: Tensor) -> Tensor:
@@ -119,7 +123,8 @@ class Hinge(DispersiveLoss):
 
     Range ``[0, margin]``; ``margin`` (minus ``sqrt(eps)``) for a collapsed batch, 0 once every pair is at
     least ``margin`` apart. The ``eps`` inside the square root keeps the gradient finite (zero, by
-    symmetry) for identical pairs instead of NaN.
+    symmetry) for identical pairs instead of NaN; distances a rounding error below zero are floored at 0
+    first (such pairs have zero gradient by symmetry anyway).
 
     Args:
         margin: minimum desired RMS distance ``delta``. Defaults to ``1.0``.
@@ -134,7 +139,7 @@ class Hinge(DispersiveLoss):
         self.eps = eps
 
     def dispersion(self, h: Tensor) -> Tensor:
-        dist = torch.sqrt(_off_diagonal(_pairwise_sq_dist(h)) + self.eps)
+        dist = torch.sqrt(_off_diagonal(_pairwise_sq_dist(h)).clamp_min(0.0) + self.eps)
         return torch.relu(self.margin - dist).mean()
 
 

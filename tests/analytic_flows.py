@@ -19,11 +19,12 @@ from tensordict.nn import TensorDictModuleBase
 class GaussianFlowNet(TensorDictModuleBase):
     """Exact ``u(x_t, r, t, o)`` for Gaussian (or Dirac) data as a dm1 velocity network."""
 
-    in_keys = ["x_t", "r", "t", "observation"]
-    out_keys = ["velocity"]
-
-    def __init__(self, weight: torch.Tensor, action_shape: tuple[int, int], sigma: float, offset: float = 0.0):
+    def __init__(
+        self, weight: torch.Tensor, action_shape: tuple[int, int], sigma: float, offset: float = 0.0
+    ):
         super().__init__()
+        self.in_keys = ["x_t", "r", "t", "observation"]
+        self.out_keys = ["velocity"]
         self.register_buffer("weight", weight)
         self.action_shape = action_shape
         self.obs_keys = ["observation"]

@@ -93,7 +93,9 @@ def test_collapsed_values():
     assert InfoNCEL2(0.5)(collapsed) == 0.0
     torch.testing.assert_close(InfoNCECosine(0.5)(collapsed), torch.tensor(2.0, dtype=torch.float64))
     torch.testing.assert_close(Hinge(margin=2.0, eps=0.0)(collapsed), torch.tensor(2.0, dtype=torch.float64))
-    torch.testing.assert_close(Covariance(lambda_var=0.5, sigma_min=1.0)(collapsed), torch.tensor(0.5, dtype=torch.float64))
+    torch.testing.assert_close(
+        Covariance(lambda_var=0.5, sigma_min=1.0)(collapsed), torch.tensor(0.5, dtype=torch.float64)
+    )
 
 
 def test_covariance_collapse_is_worst_among_decorrelated_batches():
@@ -111,6 +113,11 @@ def test_hinge_is_zero_when_all_pairs_beyond_margin():
 
 
 def test_invalid_hyperparameters():
-    for make in (lambda: InfoNCEL2(0), lambda: InfoNCECosine(-1), lambda: Hinge(0), lambda: Covariance(sigma_min=0)):
+    for make in (
+        lambda: InfoNCEL2(0),
+        lambda: InfoNCECosine(-1),
+        lambda: Hinge(0),
+        lambda: Covariance(sigma_min=0),
+    ):
         with pytest.raises(ValueError):
             make()

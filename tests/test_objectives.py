@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-from analytic_flows import gaussian_batch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
 
+from analytic_flows import gaussian_batch
 from dm1.losses import (
     Dispersion,
     InfoNCEL2,
@@ -29,7 +29,9 @@ OBJECTIVES = {
 
 
 def small_net(horizon=4, action_dim=2, obs_dim=3):
-    return FlowVelocityNet((horizon, action_dim), MLPObsEncoder(obs_dim, hidden=16, out_dim=8), width=32, depth=1)
+    return FlowVelocityNet(
+        (horizon, action_dim), MLPObsEncoder(obs_dim, hidden=16, out_dim=8), width=32, depth=1
+    )
 
 
 def batch(b=16, horizon=4, action_dim=2, obs_dim=3):

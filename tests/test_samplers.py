@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 import torch
-from analytic_flows import gaussian_batch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from analytic_flows import gaussian_batch
 from dm1.samplers import EulerSampler, MeanFlowSampler, ShortCutSampler
 
 
@@ -51,7 +53,7 @@ def test_euler_converges_on_curved_paths():
         for k in (2, 8, 32, 128)
     ]
     assert errors[0] > 1e-2
-    assert all(a > 1.5 * b for a, b in zip(errors, errors[1:], strict=False))
+    assert all(a > 1.5 * b for a, b in itertools.pairwise(errors))
 
 
 def test_generator_reproducibility_and_bounds():

@@ -1,0 +1,92 @@
+"""Training-step cost: MeanFlow vs ReFlow on the same net and batch, and the dispersion overhead.
+
+Targets (issue 2): one MeanFlow step <= 1.5x one ReFlow step; dispersion <= 5% of a MeanFlow step.
+Net: the low-dim policy network (residual MLP width 512, depth 3; horizon 4, action dim 7, obs dim 19,
+batch 256). Command: ``make bench`` or
+``.venv/bin/python -m pytest benchmarks/test_step_cost.py --benchmark-enable -s``; one torch thread.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss, ReFlowLoss
+from dm1.nn import FlowVelocityNet, MLPObsEncoder
+from dm1.train import total_loss
+from timing import interleaved_medians, write_result
+
+LAYERS = ["time_embed", "r_embed", "cond_embed"]
+
+
+def make_net():
+    torch.manual_seed(0)
+    return FlowVelocityNet((4, 7), MLPObsEncoder(19), width=512, depth=3)
+
+
+def make_batch(b=256):
+    return TensorDict({"observation": torch.randn(b, 1, 19), "action": torch.rand(b, 4, 7) * 2 - 1}, [b])
+
+
+def step_fn(objective, td):
+    params = list(objective.parameters())
+
+    def step():
+        for p in params:
+            p.grad = None
+        total_loss(objective(td)).backward()
+
+    return step
+
+
+def objectives():
+    net = make_net()
+    return {
+        "reflow": ReFlowLoss(net),
+        "meanflow": MeanFlowLoss(net),
+        "meanflow_fused": MeanFlowLoss(net, jvp="fused"),
+        "meanflow_disp": MeanFlowLoss(net, dispersion=Dispersion(make_net(), LAYERS, InfoNCEL2(0.5), 0.5)),
+    }
+
+
+@pytest.mark.parametrize("name", ["reflow", "meanflow", "meanflow_fused", "meanflow_disp"])
+def test_step(benchmark, name):
+    if name == "meanflow_disp":
+        net = make_net()
+        objective = MeanFlowLoss(net, dispersion=Dispersion(net, LAYERS, InfoNCEL2(0.5), 0.5))
+    else:
+        objective = objectives()[name]
+    benchmark(step_fn(objective, make_batch()))
+
+
+def test_step_cost_ratios(threads):
+    td = make_batch()
+    net = make_net()
+    disp_net = make_net()
+    fns = {
+        "reflow": step_fn(ReFlowLoss(net), td),
+        "meanflow": step_fn(MeanFlowLoss(net), td),
+        "meanflow_fused": step_fn(MeanFlowLoss(net, jvp="fused"), td),
+        "meanflow_disp": step_fn(
+            MeanFlowLoss(disp_net, dispersion=Dispersion(disp_net, LAYERS, InfoNCEL2(0.5), 0.5)), td
+        ),
+    }
+    med = interleaved_medians(fns, rounds=40)
+    ratios = {
+        "meanflow_over_reflow": med["meanflow"] / med["reflow"],
+        "meanflow_fused_over_reflow": med["meanflow_fused"] / med["reflow"],
+        "dispersion_overhead": med["meanflow_disp"] / med["meanflow"] - 1,
+    }
+    write_result(
+        "step_cost",
+        {
+            "threads": threads,
+            "batch": 256,
+            "net": "FlowVelocityNet width 512 depth 3",
+            "median_ms": {k: v * 1e3 for k, v in med.items()},
+            **ratios,
+        },
+    )
+    assert ratios["meanflow_over_reflow"] <= 1.5
+    assert ratios["dispersion_overhead"] <= 0.05

@@ -1,0 +1,39 @@
+"""Interleaved timing: ratios of medians measured side by side (robust to a noisy, shared machine)."""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+OUT_DIR = Path(__file__).parent / "out"
+
+
+def interleaved_medians(
+    fns: dict[str, Callable[[], object]], rounds: int = 30, warmup: int = 3
+) -> dict[str, float]:
+    """Median seconds per call of each function, calling them in turn ``rounds`` times."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            tic = time.perf_counter()
+            fn()
+            samples[name].append(time.perf_counter() - tic)
+    return {name: statistics.median(values) for name, values in samples.items()}
+
+
+def write_result(name: str, payload: dict) -> Path:
+    """Atomically write ``benchmarks/out/<name>.json`` and echo it."""
+    OUT_DIR.mkdir(exist_ok=True)
+    path = OUT_DIR / f"{name}.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(payload, indent=2))
+    os.replace(tmp, path)
+    print(json.dumps(payload, indent=2))
+    return path

@@ -1,0 +1,24 @@
+"""dm1's robosuite tasks as torchrl environments (see ``docs/envs.md``).
+
+- :func:`make_env`: the env pipeline, keys and shapes (module :mod:`dm1.envs.factory`).
+- :func:`execute_chunks`: a chunk policy executing ``act_steps`` actions per plan
+  (module :mod:`dm1.envs.chunking`).
+"""
+
+from dm1.envs.chunking import ChunkExecution, chunk_horizon, execute_chunks
+from dm1.envs.factory import OBS_TYPES, env_seeds, make_env
+from dm1.envs.normalization import MinMaxTransform
+from dm1.envs.robosuite_gym import CONTROL_FREQ, RobosuiteGymEnv, image_key
+
+__all__ = [
+    "CONTROL_FREQ",
+    "OBS_TYPES",
+    "ChunkExecution",
+    "MinMaxTransform",
+    "RobosuiteGymEnv",
+    "chunk_horizon",
+    "env_seeds",
+    "execute_chunks",
+    "image_key",
+    "make_env",
+]

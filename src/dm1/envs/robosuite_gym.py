@@ -1,0 +1,122 @@
+"""A robosuite task as a gymnasium environment that speaks dm1's observation conventions.
+
+robosuite's own ``GymWrapper`` cannot seed resets (its ``reset(seed=...)`` only calls
+``np.random.seed``, which robosuite's generator ignores), returns float64 observations and images upside
+down, and reports neither success nor truncation. :class:`RobosuiteGymEnv` fixes all of that:
+
+- observation ``"observation"``: float32 ``[obs_dim]``, the task's ``low_dim_keys`` concatenated in order;
+- observation ``"<camera>_image"``: uint8 ``[3, H, W]`` (channels first), flipped upright;
+- ``terminated`` is ``True`` at success (robomimic's evaluation stops there), ``truncated`` at the
+  horizon; ``info["success"]`` is a numpy bool from ``env._check_success()``;
+- ``reset(seed=s)`` reseeds robosuite's generator in place, so the episode sequence after it is a
+  function of ``s`` only; the construction seed applies to the first reset.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from dm1.tasks import TaskSpec
+
+__all__ = ["CONTROL_FREQ", "RobosuiteGymEnv", "image_key"]
+
+CONTROL_FREQ = 20
+"""Control steps per second (robomimic's setting)."""
+
+
+def image_key(camera: str) -> str:
+    """The observation key of ``camera``'s image: ``"<camera>_image"``."""
+    return f"{camera}_image"
+
+
+class RobosuiteGymEnv(gym.Env):
+    """One robosuite task with Panda arms and the ``BASIC`` composite controller (OSC pose, deltas).
+
+    Args:
+        task: the task to build.
+        cameras: cameras rendered into ``"<camera>_image"``; empty for low-dim observations only.
+        image_size: image height and width in pixels.
+        horizon: episode length limit in control steps.
+        seed: seed of the first reset: the episodes after construction are those after
+            ``reset(seed=seed)``.
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium's class attribute)
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        cameras: Sequence[str] = (),
+        image_size: int = 84,
+        horizon: int = 400,
+        seed: int = 0,
+    ) -> None:
+        import robosuite
+
+        self.task = task
+        self.cameras = tuple(cameras)
+        controller = robosuite.load_composite_controller_config(controller="BASIC", robot=task.robots[0])
+        self._env = robosuite.make(
+            task.env_name,
+            robots=list(task.robots),
+            controller_configs=controller,
+            has_renderer=False,
+            has_offscreen_renderer=bool(self.cameras),
+            use_camera_obs=bool(self.cameras),
+            camera_names=list(self.cameras) or "agentview",
+            camera_heights=image_size,
+            camera_widths=image_size,
+            control_freq=CONTROL_FREQ,
+            horizon=horizon,
+            reward_shaping=False,
+            ignore_done=False,
+            hard_reset=False,
+            seed=seed,
+            **dict(task.env_kwargs),
+        )
+        self._pending_seed: int | None = seed
+        obs = self._observation(self._env.reset())
+        spaces = {"observation": gym.spaces.Box(-np.inf, np.inf, obs["observation"].shape, np.float32)}
+        for camera in self.cameras:
+            spaces[image_key(camera)] = gym.spaces.Box(0, 255, (3, image_size, image_size), np.uint8)
+        self.observation_space = gym.spaces.Dict(spaces)
+        low, high = self._env.action_spec
+        self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32))
+
+    @property
+    def robosuite_env(self):
+        """The wrapped robosuite environment."""
+        return self._env
+
+    def _observation(self, raw: dict) -> dict[str, np.ndarray]:
+        state = np.concatenate(
+            [np.asarray(raw[key], dtype=np.float32).ravel() for key in self.task.low_dim_keys]
+        )
+        obs = {"observation": state}
+        for camera in self.cameras:
+            obs[image_key(camera)] = np.ascontiguousarray(raw[image_key(camera)][::-1].transpose(2, 0, 1))
+        return obs
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None:
+            seed, self._pending_seed = self._pending_seed, None
+        if seed is not None:
+            # The placement samplers hold a reference to this generator: reseed it in place.
+            self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+        self._env.reset()
+        # robosuite's reset observation has its relative entries (e.g. gripper_to_cube_pos) zeroed:
+        # recompute every observable from the reset state.
+        return self._observation(self._env._get_observations(force_update=True)), {}
+
+    def step(self, action: np.ndarray):
+        raw, reward, done, _ = self._env.step(np.asarray(action, dtype=np.float64))
+        success = bool(self._env._check_success())
+        info = {"success": np.array([success])}
+        return self._observation(raw), float(reward), success, bool(done) and not success, info
+
+    def close(self) -> None:
+        self._env.close()

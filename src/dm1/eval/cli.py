@@ -1,0 +1,57 @@
+"""Command line of ``python -m dm1.eval`` (run ``python -m dm1.eval --help``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+
+from dm1.eval.evaluate import evaluate
+from dm1.eval.policy_loading import load_factory, load_policy
+from dm1.tasks import TASKS
+
+__all__ = ["main", "parser"]
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m dm1.eval", description="Evaluate a dm1 policy on a task.")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", help="checkpoint path (read by dm1.eval.load_policy)")
+    source.add_argument("--policy", help="'package.module:factory' returning a dm1.eval.LoadedPolicy")
+    p.add_argument("--task", required=True, choices=sorted(TASKS))
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--steps", type=int, default=None, help="NFE to set on the policy (default: leave it)")
+    p.add_argument("--num-envs", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (env seeds follow dm1.eval.seeds)")
+    p.add_argument("--act-steps", type=int, default=None, help="override the policy's act_steps")
+    p.add_argument("--horizon", type=int, default=None, help="episode limit (default: the task's)")
+    p.add_argument("--method", default=None, help="label in the results (default: the policy's)")
+    p.add_argument("--out", required=True, help="results JSON path")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """Run the evaluation described by ``argv``, write ``--out`` and print a one-line summary."""
+    args = parser().parse_args(argv)
+    loaded = load_policy(args.checkpoint) if args.checkpoint else load_factory(args.policy)
+    result = evaluate(
+        loaded.policy,
+        args.task,
+        episodes=args.episodes,
+        num_envs=args.num_envs,
+        steps=args.steps,
+        seed=args.seed,
+        normalizer=loaded.normalizer,
+        obs=loaded.obs,
+        cameras=loaded.cameras,
+        image_size=loaded.image_size,
+        obs_horizon=loaded.obs_horizon,
+        act_steps=args.act_steps if args.act_steps is not None else loaded.act_steps,
+        horizon=args.horizon,
+        method=args.method or loaded.method,
+        out=args.out,
+    )
+    data = result.to_dict()
+    summary = {k: data[k] for k in ("task", "method", "steps", "episodes", "success_rate", "success_ci95")}
+    print(json.dumps(summary))
+    return data

@@ -1,0 +1,64 @@
+"""Where ``python -m dm1.eval`` gets its policy from.
+
+:func:`load_policy` is **the single place to adapt** once dm1's training code fixes its checkpoint
+format: it must turn a checkpoint path into a :class:`LoadedPolicy`. Until then it raises
+``NotImplementedError``, and the CLI can take ``--policy module:factory`` instead: ``factory()`` is
+called without arguments and returns a :class:`LoadedPolicy`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from tensordict.nn import TensorDictModuleBase
+
+from dm1.normalize import MinMaxNormalizer
+
+__all__ = ["LoadedPolicy", "load_factory", "load_policy"]
+
+
+@dataclass
+class LoadedPolicy:
+    """A policy plus the environment settings it was trained with.
+
+    Attributes:
+        policy: TensorDict module reading ``"observation"`` ``[*B, T_obs, obs_dim]`` (and
+            ``"<camera>_image"`` ``[*B, T_obs, 3, H, W]`` uint8 for image policies), writing ``"action"``
+            ``[*B, H, action_dim]`` in ``[-1, 1]``; optionally with a settable ``steps`` attribute (NFE).
+        normalizer: dataset statistics for ``"observation"`` and ``"action"`` (``None``: raw units).
+        method: label for the results (e.g. ``"meanflow_disp"``).
+        obs, cameras, image_size, obs_horizon: the observation setup (see :func:`dm1.envs.make_env`).
+        act_steps: actions executed per chunk (``None``: the whole chunk).
+    """
+
+    policy: TensorDictModuleBase
+    normalizer: MinMaxNormalizer | None = None
+    method: str = "unknown"
+    obs: str = "low_dim"
+    cameras: Sequence[str] | None = None
+    image_size: int = 84
+    obs_horizon: int = 1
+    act_steps: int | None = None
+
+
+def load_policy(path: str) -> LoadedPolicy:
+    """The policy stored in the checkpoint at ``path`` (to be written with the training code)."""
+    raise NotImplementedError(
+        f"cannot load {path!r}: the checkpoint format is defined by dm1's training code and "
+        "dm1.eval.policy_loading.load_policy has not been adapted to it yet; "
+        "use --policy module:factory meanwhile"
+    )
+
+
+def load_factory(spec: str) -> LoadedPolicy:
+    """``factory()`` for ``spec = "package.module:factory"``."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"policy factory must look like 'package.module:factory', got {spec!r}")
+    factory = getattr(importlib.import_module(module_name), attr)
+    loaded = factory()
+    if not isinstance(loaded, LoadedPolicy):
+        raise TypeError(f"{spec}() returned {type(loaded).__name__}, expected dm1.eval.LoadedPolicy")
+    return loaded

@@ -1,0 +1,76 @@
+"""Evaluation results and their JSON file."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+__all__ = ["EvalResult", "write_json"]
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Outcome of :func:`dm1.eval.evaluate`; :meth:`to_dict` is the JSON document.
+
+    Attributes:
+        task, method: what was evaluated.
+        steps: the policy's number of function evaluations (its ``steps`` attribute), ``None`` if it has none.
+        episodes: episodes counted.
+        success_rate: fraction of counted episodes that reached success.
+        success_ci95: Wilson 95% interval ``[lo, hi]`` of the success rate.
+        mean_return, mean_length: mean episode return and length (control steps).
+        latency_ms: mean wall time of one policy forward call (a batch of envs that re-plan together).
+        policy_calls: number of policy forward calls.
+        policy_time_fraction: policy time / rollout wall time.
+        env_steps_per_s: control steps of all envs (counted or not) per second of rollout wall time.
+        num_envs, seed, env_seeds, chunk_horizon, act_steps, horizon, obs: the setup (``env_seeds``: seed
+            of each env; ``chunk_horizon``: the policy's chunk length; ``horizon``: episode limit).
+        episode_success, episode_return, episode_length: per counted episode, ordered by (env, episode).
+    """
+
+    task: str
+    method: str
+    steps: int | None
+    episodes: int
+    success_rate: float
+    success_ci95: tuple[float, float]
+    mean_return: float
+    mean_length: float
+    latency_ms: float
+    policy_calls: int
+    policy_time_fraction: float
+    env_steps_per_s: float
+    num_envs: int
+    seed: int
+    env_seeds: list[int]
+    chunk_horizon: int
+    act_steps: int
+    horizon: int
+    obs: str
+    episode_success: list[bool]
+    episode_return: list[float]
+    episode_length: list[int]
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["success_ci95"] = list(self.success_ci95)
+        return data
+
+
+def write_json(data: dict, path: str | os.PathLike) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (temporary file in the same folder, then
+    ``os.replace``), so a reader never sees a partial file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

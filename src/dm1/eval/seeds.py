@@ -1,0 +1,26 @@
+"""The evaluation seed convention shared with ``dm1.experts``.
+
+Demonstrations use env seeds in ``[0, EVAL_SEED_OFFSET)``; evaluation uses seeds ``>= EVAL_SEED_OFFSET``,
+so no evaluation scene sequence starts from a demonstration seed. An evaluation with seed ``s`` and
+``n`` envs seeds env ``i`` with ``EVAL_SEED_OFFSET + s * EVAL_SEED_STRIDE + i``: evaluations with
+different ``s`` never share an env seed.
+"""
+
+from __future__ import annotations
+
+__all__ = ["EVAL_SEED_OFFSET", "EVAL_SEED_STRIDE", "eval_base_seed"]
+
+EVAL_SEED_OFFSET = 1_000_000
+"""Smallest evaluation env seed; demonstration seeds lie below it."""
+
+EVAL_SEED_STRIDE = 1_000
+"""Env seeds reserved per evaluation seed (the most envs one evaluation may run)."""
+
+
+def eval_base_seed(seed: int, num_envs: int) -> int:
+    """The seed of env 0 of an evaluation with ``seed`` (env ``i`` gets this plus ``i``)."""
+    if seed < 0:
+        raise ValueError(f"evaluation seed must be >= 0, got {seed}")
+    if not 1 <= num_envs <= EVAL_SEED_STRIDE:
+        raise ValueError(f"num_envs must be in [1, {EVAL_SEED_STRIDE}], got {num_envs}")
+    return EVAL_SEED_OFFSET + seed * EVAL_SEED_STRIDE

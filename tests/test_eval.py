@@ -1,0 +1,208 @@
+"""dm1.eval: Wilson interval, seed convention, evaluate() with a toy policy, JSON, CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from dm1.eval import (
+    EVAL_SEED_OFFSET,
+    LoadedPolicy,
+    eval_base_seed,
+    evaluate,
+    load_factory,
+    wilson_interval,
+    write_json,
+)
+from dm1.eval.cli import main
+
+REQUIRED_FIELDS = {
+    "task",
+    "method",
+    "steps",
+    "episodes",
+    "success_rate",
+    "success_ci95",
+    "mean_return",
+    "mean_length",
+    "latency_ms",
+}
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "expected"),
+    [
+        # closed forms at the boundaries: k = 0 gives [0, z^2/(n+z^2)], k = n gives [n/(n+z^2), 1]
+        (0, 10, (0.0, 1.96**2 / (10 + 1.96**2))),
+        (10, 10, (10 / (10 + 1.96**2), 1.0)),
+        (1, 1, (1 / (1 + 1.96**2), 1.0)),
+        # published values (e.g. Wikipedia / statsmodels proportion_confint(method="wilson"))
+        (5, 10, (0.2366, 0.7634)),
+        (45, 50, (0.7864, 0.9565)),
+    ],
+)
+def test_wilson_interval_known_values(k, n, expected):
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(expected[0], abs=1e-4)
+    assert hi == pytest.approx(expected[1], abs=1e-4)
+
+
+@given(st.integers(1, 10_000).flatmap(lambda n: st.tuples(st.integers(0, n), st.just(n))))
+def test_wilson_interval_contains_estimate(kn):
+    k, n = kn
+    lo, hi = wilson_interval(k, n)
+    assert 0.0 <= lo <= k / n <= hi <= 1.0
+
+
+def test_wilson_interval_rejects_bad_counts():
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="k must be in"):
+        wilson_interval(3, 2)
+
+
+@given(st.integers(0, 10**6), st.integers(1, 1000))
+def test_eval_seeds_never_below_offset(seed, num_envs):
+    base = eval_base_seed(seed, num_envs)
+    assert base >= EVAL_SEED_OFFSET == 1_000_000
+    # evaluations with different seeds never share an env seed
+    assert eval_base_seed(seed + 1, num_envs) >= base + num_envs
+
+
+def test_eval_seed_rejects_negative():
+    with pytest.raises(ValueError, match="must be >= 0"):
+        eval_base_seed(-1, 2)
+
+
+class ToyChunkPolicy(nn.Module):
+    """Deterministic chunks [*B, H, 7] (a slow downward push) with a settable NFE attribute."""
+
+    def __init__(self, horizon: int = 4) -> None:
+        super().__init__()
+        self.horizon, self.steps = horizon, 1
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        chunk = torch.zeros(*observation.shape[:-2], self.horizon, 7)
+        chunk[..., 2] = -0.2
+        return chunk
+
+
+class ToyModule(TensorDictModule):
+    """TensorDictModule exposing ``steps`` like dm1's policies."""
+
+    def __init__(self) -> None:
+        super().__init__(ToyChunkPolicy(), in_keys=["observation"], out_keys=["action"])
+
+    @property
+    def steps(self) -> int:
+        return self.module.steps
+
+    @steps.setter
+    def steps(self, value: int) -> None:
+        self.module.steps = value
+
+
+def toy_factory() -> LoadedPolicy:
+    return LoadedPolicy(ToyModule(), method="toy", act_steps=2)
+
+
+def test_evaluate_counts_episodes_and_writes_json(tmp_path):
+    policy = ToyModule()
+    seen = []
+    out = tmp_path / "res.json"
+    result = evaluate(
+        policy,
+        "lift",
+        episodes=3,
+        num_envs=2,
+        steps=3,
+        seed=1,
+        horizon=8,
+        method="toy",
+        out=out,
+        episode_callback=seen.append,
+    )
+    assert policy.steps == 3 and result.steps == 3
+    assert result.episodes == 3 and len(seen) == 3
+    # env 0 owns 2 episodes, env 1 one; each runs to the horizon (no success with this policy)
+    assert sorted((e.env_index, e.index) for e in seen) == [(0, 0), (0, 1), (1, 0)]
+    assert all(e.trajectory.shape == (8,) for e in seen)
+    assert result.episode_length == [8, 8, 8] and result.mean_length == 8
+    assert result.success_rate == 0.0 and result.success_ci95 == pytest.approx(wilson_interval(0, 3))
+    assert result.env_seeds == [EVAL_SEED_OFFSET + 1000, EVAL_SEED_OFFSET + 1001]
+    assert result.act_steps == result.chunk_horizon == 4
+    assert result.policy_calls >= 4 and result.latency_ms > 0 and result.env_steps_per_s > 0
+    data = json.loads(out.read_text())
+    assert REQUIRED_FIELDS <= set(data)
+    assert data["success_ci95"] == list(result.success_ci95) and data["task"] == "lift"
+    assert not list(tmp_path.glob(".*tmp"))  # the temporary file was renamed
+
+
+def test_evaluate_reports_success(monkeypatch):
+    """With success forced at the 3rd step, episodes end there with return 1."""
+    from dm1.envs import robosuite_gym
+
+    step = robosuite_gym.RobosuiteGymEnv.step
+
+    def step_with_success(self, action):
+        obs, _, _, truncated, _ = step(self, action)
+        success = self.robosuite_env.timestep >= 3
+        return (
+            obs,
+            float(success),
+            success,
+            truncated and not success,
+            {"success": torch.tensor([success]).numpy()},
+        )
+
+    monkeypatch.setattr(robosuite_gym.RobosuiteGymEnv, "step", step_with_success)
+    result = evaluate(ToyModule(), "lift", episodes=2, num_envs=1, horizon=8, act_steps=1)
+    assert result.success_rate == 1.0 and result.mean_return == 1.0 and result.episode_length == [3, 3]
+    # act_steps=1: one call per step; the collector runs whole batches of min(horizon, 50) = 8 steps
+    assert result.policy_calls == 8
+
+
+def test_evaluate_rejects_steps_without_attribute():
+    plain = TensorDictModule(ToyChunkPolicy(), in_keys=["observation"], out_keys=["action"])
+    del plain.module.steps
+    with pytest.raises(ValueError, match="has no 'steps' attribute"):
+        evaluate(plain, "lift", episodes=1, steps=2, horizon=4)
+
+
+def test_write_json_is_atomic_replace(tmp_path):
+    path = tmp_path / "sub" / "r.json"
+    write_json({"a": 1}, path)
+    write_json({"a": 2}, path)
+    assert json.loads(path.read_text()) == {"a": 2}
+    assert [p.name for p in path.parent.iterdir()] == ["r.json"]
+
+
+def test_cli_with_policy_factory(tmp_path, capsys):
+    out = tmp_path / "cli.json"
+    args = ["--policy", f"{__name__}:toy_factory", "--task", "lift", "--episodes", "1", "--steps", "2"]
+    data = main([*args, "--horizon", "4", "--out", str(out)])
+    assert json.loads(out.read_text()) == json.loads(json.dumps(data))
+    assert data["method"] == "toy" and data["steps"] == 2 and data["act_steps"] == 2
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 1
+
+
+def test_cli_checkpoint_hook_and_factory_errors(tmp_path):
+    with pytest.raises(NotImplementedError, match="load_policy has not been adapted"):
+        main(["--checkpoint", "x.pt", "--task", "lift", "--out", str(tmp_path / "o.json")])
+    with pytest.raises(ValueError, match=r"package\.module:factory"):
+        load_factory("no_colon")
+
+
+def test_module_entry_point_help():
+    proc = subprocess.run(
+        [sys.executable, "-m", "dm1.eval", "--help"], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0 and "--checkpoint" in proc.stdout and "--policy" in proc.stdout

@@ -85,8 +85,9 @@ class MinMaxNormalizer(nn.Module):
         return torch.where(constant, torch.zeros_like(out), out)
 
     def denormalize_tensor(self, key: str, x: Tensor) -> Tensor:
-        low, span, _ = self._bounds(key)
-        return (x + 1.0) * 0.5 * span + low
+        low, span, constant = self._bounds(key)
+        out = (x + 1.0) * 0.5 * span + low
+        return torch.where(constant, low.expand_as(out), out)
 
     def normalize(self, td: TensorDictBase, keys: Iterable[str] | None = None) -> TensorDictBase:
         """Normalise ``keys`` (default: every key with statistics) of ``td`` in place and return it."""

@@ -1,0 +1,92 @@
+"""Training loop pieces: schedule, EMA, NaN guard, and a real decrease of the loss."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from dm1.losses import ReFlowLoss
+from dm1.nn import FlowVelocityNet, MLPObsEncoder
+from dm1.normalize import MinMaxNormalizer
+from dm1.train import EMA, NonFiniteLossError, TrainConfig, train, warmup_cosine
+
+
+def test_warmup_cosine_shape():
+    opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    sched = warmup_cosine(opt, total_steps=100, warmup_steps=10, min_lr_ratio=0.1)
+    lrs = []
+    for _ in range(100):
+        lrs.append(sched.get_last_lr()[0])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(0.1) and lrs[9] == pytest.approx(1.0)
+    assert lrs[-1] == pytest.approx(0.1, abs=1e-3) and all(a >= b for a, b in itertools.pairwise(lrs[9:]))
+
+
+def test_ema_tracks_and_stays_in_eval():
+    net = torch.nn.Linear(2, 2)
+    ema = EMA(net, decay=0.5)
+    with torch.no_grad():
+        net.weight.add_(1.0)
+    before = ema.module.weight.clone()
+    ema.update(net)
+    torch.testing.assert_close(ema.module.weight, 0.5 * before + 0.5 * net.weight)
+    ema.train()
+    assert not ema.module.training and not ema.module.weight.requires_grad
+
+
+def _objective():
+    net = FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1)
+    return ReFlowLoss(net)
+
+
+def _batch(gen):
+    obs = torch.rand(64, 1, 2, generator=gen) * 2 - 1
+    return TensorDict({"observation": obs, "action": obs.expand(64, 2, 2).clone() * 0.8}, [64])
+
+
+def test_training_lowers_the_loss():
+    gen = torch.Generator().manual_seed(0)
+    result = train(
+        _objective(), lambda: _batch(gen), TrainConfig(steps=300, lr=3e-3, warmup_steps=10, log_every=50)
+    )
+    losses = [row["loss_reflow"] for row in result.history]
+    assert losses[-1] < 0.5 * losses[0]
+    assert result.ema is not None and len(result.history) == 6
+
+
+def test_non_finite_loss_names_step_and_term():
+    gen = torch.Generator().manual_seed(0)
+    calls = {"n": 0}
+
+    def batches():
+        calls["n"] += 1
+        td = _batch(gen)
+        if calls["n"] == 4:
+            td["observation"][0, 0, 0] = float("nan")
+        return td
+
+    with pytest.raises(NonFiniteLossError, match=r"step 3: loss term 'loss_reflow'"):
+        train(_objective(), batches, TrainConfig(steps=10, warmup_steps=1))
+
+
+def test_normalizer_round_trip_and_state():
+    data = torch.randn(50, 3, 4) * torch.tensor([1.0, 5.0, 0.0, 2.0])
+    norm = MinMaxNormalizer.from_data({"observation": data})
+    td = norm.normalize(TensorDict({"observation": data.clone()}, [50]))
+    assert td["observation"].min().item() == pytest.approx(-1) and td[
+        "observation"
+    ].max().item() == pytest.approx(1)
+    assert (td["observation"][..., 2] == 0).all()  # constant feature
+    torch.testing.assert_close(norm.denormalize(td)["observation"], data, atol=1e-5, rtol=1e-5)
+    clone = MinMaxNormalizer.from_state(norm.state())
+    torch.testing.assert_close(
+        clone.normalize_tensor("observation", data), norm.normalize_tensor("observation", data)
+    )
+    with pytest.raises(ValueError, match="invalid normaliser state"):
+        MinMaxNormalizer.from_state({"keys": ["a"]})
+    with pytest.raises(ValueError, match="high < low"):
+        MinMaxNormalizer({"a": (torch.ones(2), torch.zeros(2))})

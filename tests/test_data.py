@@ -396,7 +396,8 @@ def test_mutated_file_loads_or_raises_dataset_error(kind, pick, fraction):
         batch = ds[torch.arange(len(ds))]
         assert batch["observation"].shape == (len(ds), 2, ds.meta["obs_dim"])
         assert batch["action"].shape == (len(ds), 3, ds.meta["action_dim"])
-        assert batch["agentview_image"].shape == (len(ds), 2, 3, 4, 4)
+        assert batch["agentview_image"].shape == (len(ds), 2, *ds.meta["image_shapes"]["agentview_image"])
+        assert ds.meta["image_shapes"]["agentview_image"][0] == 3
         assert torch.isfinite(batch["observation"]).all() and torch.isfinite(batch["action"]).all()
         assert batch["action_mask"][:, 0].all()
         assert json.loads(json.dumps(ds.meta)) == ds.meta

@@ -162,20 +162,22 @@ def evaluate(
         horizon=horizon,
     )
     timed = TimedPolicy(policy)
-    actor, env, chunk_horizon, act_steps = execute_chunks(timed, env, act_steps)
     book = _EpisodeBook(_quotas(episodes, num_envs), keep_trajectories=episode_callback is not None)
-    collector = Collector(env, actor, frames_per_batch=num_envs * min(horizon, 50), total_frames=-1)
-    timed.durations.clear()  # drop the collector's and execute_chunks' probing calls
-    frames, start = 0, time.perf_counter()
     try:
+        actor, env, chunk_horizon, act_steps = execute_chunks(timed, env, act_steps)
+        collector = Collector(env, actor, frames_per_batch=num_envs * min(horizon, 50), total_frames=-1)
+        timed.durations.clear()  # drop the probing calls of execute_chunks and the collector
+        frames, start = 0, time.perf_counter()
         for batch in collector:
             frames += batch.numel()
             book.add(batch if num_envs > 1 else batch.unsqueeze(0), episode_callback)
             if book.complete:
                 break
-    finally:
         wall = time.perf_counter() - start
         collector.shutdown()
+    finally:
+        if not env.is_closed:
+            env.close()
     counted = sorted(book.episodes, key=lambda e: (e.env_index, e.index))
     successes = [e.success for e in counted]
     result = EvalResult(

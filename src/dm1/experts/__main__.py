@@ -1,0 +1,76 @@
+"""Command line: ``python -m dm1.experts --task square --episodes 200 --out data/square.hdf5``.
+
+Options: ``--obs {low_dim,image}``, ``--cameras CAM [CAM ...]`` (default: the task's first camera),
+``--image-size PX``, ``--seed BASE`` (see :mod:`dm1.experts.seeds`), ``--workers N``,
+``--max-attempts N``, ``--valid-fraction F``, ``--unimodal`` (all knobs off).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from dm1.experts.collect import CollectSpec, collect
+from dm1.experts.config import ExpertConfig
+from dm1.tasks import TASKS, get_task
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI's argument parser."""
+    parser = argparse.ArgumentParser(prog="python -m dm1.experts", description=__doc__.splitlines()[0])
+    parser.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
+    parser.add_argument("--episodes", type=_positive, required=True, help="successful demos to write")
+    parser.add_argument("--out", required=True, help="destination .hdf5 file")
+    parser.add_argument("--obs", choices=("low_dim", "image"), default="low_dim")
+    parser.add_argument("--cameras", nargs="+", default=None, help="cameras for --obs image")
+    parser.add_argument("--image-size", type=_positive, default=84)
+    parser.add_argument("--seed", type=int, default=0, help="base seed in [0, 100)")
+    parser.add_argument("--workers", type=_positive, default=1)
+    parser.add_argument("--max-attempts", type=_positive, default=None)
+    parser.add_argument("--valid-fraction", type=float, default=0.1)
+    parser.add_argument("--unimodal", action="store_true", help="turn every diversity knob off")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv``, collect, print a one-line summary; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    # SIGTERM becomes SystemExit, so the writer removes its temporary file as on Ctrl-C.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        task = get_task(args.task)
+        cameras = tuple(args.cameras or (task.cameras[0],)) if args.obs == "image" else ()
+        spec = CollectSpec(
+            args.task, args.obs, cameras, args.image_size, ExpertConfig(multimodal=not args.unimodal)
+        )
+        spec.env_args()
+    except (KeyError, ValueError) as error:
+        parser.error(str(error.args[0]) if error.args else str(error))
+    result = collect(
+        spec,
+        args.episodes,
+        args.out,
+        seed=args.seed,
+        workers=args.workers,
+        max_attempts=args.max_attempts,
+        valid_fraction=args.valid_fraction,
+    )
+    mean = sum(result.lengths) / len(result.lengths)
+    print(
+        f"{args.task}: {result.written}/{result.attempts} successful "
+        f"({100 * result.success_rate:.1f}%), mean length {mean:.1f} steps -> {args.out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""Run one expert episode and keep what a robomimic demonstration needs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dm1.experts.base import Expert
+from dm1.experts.envs import dataset_key, reset_with_seed
+from dm1.experts.seeds import expert_rng
+
+__all__ = ["Episode", "run_episode"]
+
+
+@dataclass
+class Episode:
+    """One rollout of ``N`` control steps.
+
+    Attributes:
+        seed: scene seed it was reset with.
+        success: whether ``env._check_success()`` held at the end (and at some earlier step ``steps_after_success``
+            steps before it).
+        obs: dataset key -> array ``(N + 1, ...)``: the observation before each step plus the last one
+            (``obs[:-1]`` are robomimic's ``obs``, ``obs[1:]`` its ``next_obs``). Images are upright uint8.
+        actions: ``(N, A)`` float64 in ``[-1, 1]``.
+        rewards: ``(N,)`` robosuite's sparse reward (1.0 at success).
+        dones: ``(N,)`` int64, 1 at the last step of a successful episode.
+        states: ``(N, D)`` MuJoCo states (``env.sim.get_state().flatten()``) before each step.
+        model_file: the episode's MJCF (``env.sim.model.get_xml()``).
+    """
+
+    seed: int
+    success: bool
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    states: np.ndarray
+    model_file: str
+
+    @property
+    def num_samples(self) -> int:
+        """Number of control steps ``N``."""
+        return len(self.actions)
+
+
+def _select(raw: dict[str, np.ndarray], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    out = {}
+    for key in keys:
+        value = np.asarray(raw[key])
+        if key.endswith("_image"):
+            value = value[::-1].copy()  # robosuite renders upside down (OpenGL)
+        out[dataset_key(key)] = value
+    return out
+
+
+def run_episode(
+    env, expert: Expert, seed: int, obs_keys: tuple[str, ...], steps_after_success: int
+) -> Episode:
+    """Roll ``expert`` out in ``env`` from the scene of ``seed``.
+
+    The episode ends ``steps_after_success`` steps after success first holds, or at the env's horizon.
+
+    Args:
+        env: robosuite environment.
+        expert: the task's expert (reset here with :func:`~dm1.experts.seeds.expert_rng` of ``seed``).
+        seed: scene seed.
+        obs_keys: robosuite observation keys to keep (``<camera>_image`` for images).
+        steps_after_success: extra steps recorded once successful.
+    """
+    raw = reset_with_seed(env, seed)
+    expert.reset(expert_rng(seed))
+    model_file = env.sim.model.get_xml()
+    frames, actions, rewards, states = [_select(raw, obs_keys)], [], [], []
+    first_success = None
+    done = False
+    while not done:
+        states.append(env.sim.get_state().flatten())
+        action = expert.act(raw)
+        raw, reward, done, _ = env.step(action)
+        frames.append(_select(raw, obs_keys))
+        actions.append(action)
+        rewards.append(reward)
+        if first_success is None and env._check_success():
+            first_success = len(actions)
+        if first_success is not None and len(actions) - first_success >= steps_after_success:
+            done = True
+    success = first_success is not None and bool(env._check_success())
+    dones = np.zeros(len(actions), dtype=np.int64)
+    dones[-1] = int(success)
+    return Episode(
+        seed=seed,
+        success=success,
+        obs={key: np.stack([f[key] for f in frames]) for key in frames[0]},
+        actions=np.asarray(actions, dtype=np.float64),
+        rewards=np.asarray(rewards, dtype=np.float64),
+        dones=dones,
+        states=np.asarray(states),
+        model_file=model_file,
+    )

@@ -1,0 +1,221 @@
+"""Scripted experts: success on seeded scenes, knobs, seeds, and the robomimic file the CLI writes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+h5py = pytest.importorskip("h5py")
+
+from dm1.experts import (  # noqa: E402
+    EVAL_SEED_START,
+    CollectSpec,
+    ExpertConfig,
+    collect,
+    demo_seed,
+    eval_seed,
+    make_env,
+    make_expert,
+    reset_with_seed,
+    run_episode,
+)
+from dm1.experts.__main__ import main  # noqa: E402
+from dm1.experts.geometry import finger_angle, quat_to_mat, yaw_of_quat  # noqa: E402
+from dm1.experts.rollout import _select  # noqa: E402
+from dm1.tasks import get_task  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def envs():
+    """One low-dim env + expert per single-arm task, shared by the tests of this module."""
+    built = {}
+
+    def get(task: str, config: ExpertConfig | None = None):
+        if task not in built:
+            env = make_env(task)
+            built[task] = (env, make_expert(task, env))
+        env, expert = built[task]
+        if config is not None:
+            expert = make_expert(task, env, config)
+        return env, expert
+
+    return get
+
+
+def _roll(envs, task: str, seed: int, config: ExpertConfig | None = None):
+    env, expert = envs(task, config)
+    return run_episode(env, expert, seed, get_task(task).low_dim_keys, steps_after_success=2)
+
+
+@pytest.mark.parametrize("task", ["lift", "can", "square"])
+@pytest.mark.parametrize("episode", [0, 1])
+def test_expert_succeeds(envs, task, episode):
+    result = _roll(envs, task, demo_seed(7, episode))
+    assert result.success
+    assert result.num_samples < get_task(task).horizon
+    assert np.all(np.abs(result.actions) <= 1.0)
+
+
+def test_lift_grasp_yaw_is_multimodal(envs):
+    """Seeds whose knobs pick different cube grasps close the fingers across different face pairs."""
+    env, expert = envs("lift")
+    halves = {}
+    for seed in range(10):
+        assert _roll(envs, "lift", seed).success
+        obs = env._get_observations(force_update=True)
+        phi = finger_angle(quat_to_mat(obs["robot0_eef_quat_site"])) % np.pi
+        wanted = yaw_of_quat(obs["cube_quat"]) % (np.pi / 2) + expert.yaw_mode * np.pi / 2
+        error = (phi - wanted + np.pi / 2) % np.pi - np.pi / 2
+        assert abs(error) < 0.1  # the grasp the knob asked for, up to the gripper's 180-deg symmetry
+        halves[expert.yaw_mode] = phi
+        if len(halves) == 2:
+            break
+    assert set(halves) == {0, 1}
+
+
+def test_unimodal_config_fixes_knobs(envs):
+    env, expert = envs("can", ExpertConfig(multimodal=False))
+    draws = set()
+    for seed in range(3):
+        reset_with_seed(env, seed)
+        expert.reset(np.random.default_rng(seed))
+        draws.add((expert.phi, expert.carry_z, tuple(expert.goal), expert.servos[0].gain))
+    assert len(draws) == 1
+    _, multimodal = envs("can")
+    phis = set()
+    for seed in range(3):
+        multimodal.reset(np.random.default_rng(seed))
+        phis.add(multimodal.phi)
+    assert len(phis) == 3
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="speed_range"):
+        ExpertConfig(speed_range=(0.8, 0.5))
+    with pytest.raises(ValueError, match="goal_jitter"):
+        ExpertConfig(goal_jitter=0.5)
+
+
+def test_seed_ranges_are_disjoint():
+    assert demo_seed(0, 0) == 0
+    assert demo_seed(99, 9999) == EVAL_SEED_START - 1
+    assert eval_seed(0, 0) == EVAL_SEED_START
+    with pytest.raises(ValueError):
+        demo_seed(100, 0)
+    with pytest.raises(ValueError):
+        demo_seed(0, -1)
+
+
+def test_reset_with_seed_is_reproducible(envs):
+    env, _ = envs("square")
+    reset_with_seed(env, 3)
+    first = env.sim.get_state().flatten()
+    reset_with_seed(env, 4)
+    other = env.sim.get_state().flatten()
+    reset_with_seed(env, 3)
+    np.testing.assert_array_equal(env.sim.get_state().flatten(), first)
+    assert not np.array_equal(first, other)
+
+
+def test_images_are_flipped_upright():
+    image = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    out = _select(
+        {"agentview_image": image, "object-state": np.zeros(3)}, ("agentview_image", "object-state")
+    )
+    np.testing.assert_array_equal(out["agentview_image"], image[::-1])
+    assert set(out) == {"agentview_image", "object"}
+
+
+def test_cli_writes_robomimic_file(tmp_path):
+    out = tmp_path / "lift.hdf5"
+    assert main(["--task", "lift", "--episodes", "3", "--out", str(out), "--seed", "1"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lift.hdf5"]
+    with h5py.File(out, "r") as f:
+        data = f["data"]
+        names = sorted(data)
+        assert names == ["demo_0", "demo_1", "demo_2"]
+        env_args = json.loads(data.attrs["env_args"])
+        assert env_args["env_name"] == "Lift" and env_args["type"] == 1
+        assert env_args["env_kwargs"]["control_freq"] == 20 and env_args["env_kwargs"]["horizon"] == 400
+        total = 0
+        for name in names:
+            demo = data[name]
+            n = int(demo.attrs["num_samples"])
+            total += n
+            assert demo["actions"].shape == (n, 7) and demo["actions"].dtype == np.float64
+            assert demo["rewards"].shape == (n,) and demo["dones"].shape == (n,)
+            assert demo["dones"][-1] == 1 and demo["dones"][:-1].sum() == 0
+            assert demo["states"].shape[0] == n
+            assert "<mujoco" in demo.attrs["model_file"]
+            keys = {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"}
+            assert set(demo["obs"]) == keys and set(demo["next_obs"]) == keys
+            assert demo["obs/object"].shape == (n, 10)
+            np.testing.assert_array_equal(
+                demo["obs/robot0_eef_pos"][1:], demo["next_obs/robot0_eef_pos"][:-1]
+            )
+        assert data.attrs["total"] == total
+        train = [n.decode() for n in f["mask/train"][()]]
+        valid = [n.decode() for n in f["mask/valid"][()]]
+        assert sorted(train + valid) == names and len(valid) == 1
+
+
+def test_cli_image_obs(tmp_path):
+    out = tmp_path / "lift_img.hdf5"
+    argv = ["--task", "lift", "--episodes", "1", "--out", str(out), "--obs", "image"]
+    assert main([*argv, "--cameras", "agentview", "--image-size", "32"]) == 0
+    with h5py.File(out, "r") as f:
+        demo = f["data/demo_0"]
+        n = int(demo.attrs["num_samples"])
+        image = demo["obs/agentview_image"]
+        assert image.shape == (n, 32, 32, 3) and image.dtype == np.uint8
+        assert json.loads(f["data"].attrs["env_args"])["env_kwargs"]["camera_names"] == ["agentview"]
+
+
+def test_parallel_collection_matches_serial(tmp_path):
+    spec = CollectSpec("lift")
+    collect(spec, 2, tmp_path / "serial.hdf5", seed=2, workers=1, progress=False)
+    collect(spec, 2, tmp_path / "parallel.hdf5", seed=2, workers=2, progress=False)
+    with h5py.File(tmp_path / "serial.hdf5", "r") as a, h5py.File(tmp_path / "parallel.hdf5", "r") as b:
+        for name in ("demo_0", "demo_1"):
+            np.testing.assert_array_equal(a[f"data/{name}/actions"][()], b[f"data/{name}/actions"][()])
+
+
+@pytest.mark.parametrize("error", [RuntimeError, KeyboardInterrupt])
+def test_interrupted_run_leaves_no_file(tmp_path, monkeypatch, error):
+    import dm1.experts.collect as collect_module
+
+    calls = []
+
+    def failing(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise error("stop")
+        return run_episode(*args, **kwargs)
+
+    monkeypatch.setattr(collect_module, "run_episode", failing)
+    with pytest.raises(error):
+        collect(CollectSpec("lift"), 3, tmp_path / "lift.hdf5", progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--task", "stack"], "valid tasks"),
+        (["--task", "lift", "--obs", "image", "--cameras", "nope"], "valid:"),
+        (["--task", "lift", "--episodes", "0"], "positive integer"),
+    ],
+)
+def test_cli_errors(tmp_path, capsys, argv, message):
+    defaults = {"--episodes": "1", "--out": str(tmp_path / "x.hdf5")}
+    for flag, value in defaults.items():
+        if flag not in argv:
+            argv = [*argv, flag, value]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -150,6 +150,11 @@ def make_env(
     )
     if num_envs == 1:
         return build(seed=seed)
+    # use_buffers=False: with shared buffers the parent spin-polls the workers' done flags, which takes a
+    # whole core from the workers on a 2-core machine; without them it blocks on the pipes.
     return ParallelEnv(
-        num_envs, [functools.partial(build, seed=s) for s in env_seeds(seed, num_envs)], device=device
+        num_envs,
+        [functools.partial(build, seed=s) for s in env_seeds(seed, num_envs)],
+        device=device,
+        use_buffers=False,
     )

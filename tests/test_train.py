@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
+import csv
 import itertools
 
 import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.losses import ReFlowLoss
+from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss, ReFlowLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 from dm1.normalize import MinMaxNormalizer
-from dm1.train import EMA, NonFiniteLossError, TrainConfig, train, warmup_cosine
+from dm1.train import (
+    EMA,
+    CheckpointError,
+    NonFiniteLossError,
+    TrainConfig,
+    Trainer,
+    load_checkpoint,
+    train,
+    warmup_cosine,
+)
 
 
 def test_warmup_cosine_shape():
@@ -90,3 +100,95 @@ def test_normalizer_round_trip_and_state():
         MinMaxNormalizer.from_state({"keys": ["a"]})
     with pytest.raises(ValueError, match="high < low"):
         MinMaxNormalizer({"a": (torch.ones(2), torch.zeros(2))})
+
+
+class _Killed(Exception):
+    pass
+
+
+def _run(out_dir, steps=40, kill_at=None, resume=False, dispersion=False):
+    torch.manual_seed(0)
+    net = FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1)
+    disp = Dispersion(net, ["time_embed", "cond_embed"], InfoNCEL2(0.5), 0.5) if dispersion else None
+    objective = MeanFlowLoss(net, dispersion=disp)
+    gen = torch.Generator().manual_seed(1)
+    config = TrainConfig(steps=steps, lr=3e-3, warmup_steps=5, log_every=1, checkpoint_every=10)
+    trainer = Trainer(
+        objective,
+        lambda: _batch(gen),
+        config,
+        out_dir=out_dir,
+        batch_generator=gen,
+        extra_state={"note": "hello"},
+        resume=resume,
+    )
+
+    def on_log(row):
+        if kill_at is not None and row["step"] == kill_at:
+            raise _Killed
+
+    try:
+        trainer.run(on_log)
+    except _Killed:
+        pass
+    return trainer
+
+
+def _losses(out_dir):
+    with (out_dir / "train_log.csv").open() as handle:
+        return [(int(r["step"]), float(r["loss_meanflow"])) for r in csv.DictReader(handle)]
+
+
+def test_resume_reproduces_the_uninterrupted_loss_sequence(tmp_path):
+    _run(tmp_path / "straight", dispersion=True)
+    _run(tmp_path / "killed", kill_at=25, dispersion=True)  # last checkpoint at step 20
+    assert Trainer.load_extra_state(tmp_path / "killed" / "checkpoint.pt") == {"note": "hello"}
+    resumed = _run(tmp_path / "killed", resume=True, dispersion=True)
+    assert resumed.step == 40
+    straight, killed = _losses(tmp_path / "straight"), _losses(tmp_path / "killed")
+    assert [s for s, _ in killed] == list(range(1, 41))
+    assert killed == straight
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_corrupt_and_mismatched_checkpoints(tmp_path):
+    trainer = _run(tmp_path / "a", steps=10)
+    path = tmp_path / "a" / "checkpoint.pt"
+    data = path.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match=r"trunc\.pt: not a readable checkpoint"):
+        trainer.load(tmp_path / "trunc.pt")
+    torch.save({"weights": torch.zeros(1)}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a dm1 checkpoint"):
+        trainer.load(tmp_path / "foreign.pt")
+    other = Trainer(
+        ReFlowLoss(FlowVelocityNet((2, 2), MLPObsEncoder(2), width=64, depth=1)),
+        lambda: None,
+        TrainConfig(steps=1),
+    )
+    with pytest.raises(CheckpointError, match="does not match"):
+        other.load(path)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        other.load(tmp_path / "missing.pt")
+
+
+def test_nan_keeps_the_last_good_checkpoint(tmp_path):
+    gen = torch.Generator().manual_seed(0)
+    calls = {"n": 0}
+
+    def batches():
+        calls["n"] += 1
+        td = _batch(gen)
+        if calls["n"] == 15:
+            td["action"][0, 0, 0] = float("nan")
+        return td
+
+    objective = ReFlowLoss(
+        FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1), action_bounds=None
+    )
+    trainer = Trainer(
+        objective, batches, TrainConfig(steps=30, warmup_steps=1, checkpoint_every=10), out_dir=tmp_path
+    )
+    with pytest.raises(NonFiniteLossError, match=r"step 14: loss term 'loss_reflow'"):
+        trainer.run()
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 10

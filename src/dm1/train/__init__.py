@@ -1,7 +1,21 @@
-"""Training: AdamW with warmup + cosine, gradient clipping, EMA, NaN guard."""
+"""Training: AdamW with warmup + cosine, gradient clipping, EMA, checkpoints with exact resume, NaN guard."""
 
+from dm1.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 from dm1.train.ema import EMA
-from dm1.train.loop import NonFiniteLossError, TrainConfig, TrainResult, total_loss, train
 from dm1.train.schedule import warmup_cosine
+from dm1.train.trainer import NonFiniteLossError, TrainConfig, Trainer, TrainResult, total_loss, train
 
-__all__ = ["EMA", "NonFiniteLossError", "TrainConfig", "TrainResult", "total_loss", "train", "warmup_cosine"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "EMA",
+    "CheckpointError",
+    "NonFiniteLossError",
+    "TrainConfig",
+    "TrainResult",
+    "Trainer",
+    "load_checkpoint",
+    "save_checkpoint",
+    "total_loss",
+    "train",
+    "warmup_cosine",
+]

@@ -1,0 +1,268 @@
+"""``Trainer``: optimise any dm1 objective, with checkpoints, exact resume, CSV logs and a NaN guard."""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.objectives import LossModule
+from tqdm.auto import tqdm
+
+from dm1.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dm1.train.ema import EMA
+from dm1.train.schedule import warmup_cosine
+
+__all__ = ["NonFiniteLossError", "TrainConfig", "TrainResult", "Trainer", "total_loss", "train"]
+
+CHECKPOINT_NAME = "checkpoint.pt"
+LOG_NAME = "train_log.csv"
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss term became NaN or inf; the message names the step and the term."""
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings (DM1's defaults where the paper gives them).
+
+    Attributes:
+        steps: gradient steps.
+        lr: AdamW learning rate. Defaults to ``1e-4``.
+        weight_decay: Defaults to ``1e-6``.
+        warmup_steps: linear warmup. Defaults to ``100``.
+        min_lr_ratio: cosine floor relative to ``lr``. Defaults to ``0.1``.
+        grad_clip: max global gradient norm (``None``: off). Defaults to ``1.0``.
+        ema_decay: EMA decay (``None``: no EMA). Defaults to ``0.995``.
+        ema_every: EMA update interval in steps. Defaults to ``1``.
+        log_every: steps between log rows. Defaults to ``50``.
+        checkpoint_every: steps between checkpoints (with ``out_dir``). Defaults to ``1000``.
+        progress: show a progress bar. Defaults to ``False``.
+    """
+
+    steps: int
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    warmup_steps: int = 100
+    min_lr_ratio: float = 0.1
+    grad_clip: float | None = 1.0
+    ema_decay: float | None = 0.995
+    ema_every: int = 1
+    log_every: int = 50
+    checkpoint_every: int = 1000
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        bad = {
+            k: v
+            for k, v in asdict(self).items()
+            if k in ("steps", "log_every", "ema_every", "checkpoint_every") and v < 1
+        }
+        if bad or self.lr <= 0:
+            raise ValueError(f"invalid TrainConfig values: {bad or {'lr': self.lr}}")
+
+
+@dataclass
+class TrainResult:
+    """What a run returns: the EMA (``None`` without EMA) and the logged rows."""
+
+    ema: EMA | None
+    history: list[dict] = field(default_factory=list)
+
+
+def total_loss(losses: TensorDictBase) -> torch.Tensor:
+    """Sum of the ``loss_*`` entries (torchrl's convention)."""
+    terms = [v for k, v in losses.items() if isinstance(k, str) and k.startswith("loss")]
+    if not terms:
+        raise KeyError(f"objective returned no loss_* entries: {list(losses.keys())}")
+    return sum(terms)
+
+
+def _check_finite(losses: TensorDictBase, step: int) -> None:
+    for key, value in losses.items():
+        if isinstance(key, str) and key.startswith("loss") and not torch.isfinite(value).all():
+            raise NonFiniteLossError(f"step {step}: loss term {key!r} is {value.detach().tolist()}")
+
+
+class Trainer:
+    """AdamW + warmup/cosine + gradient clipping + EMA of ``objective.velocity_net``.
+
+    Args:
+        objective: a dm1 loss (``MeanFlowLoss``, ``ShortCutLoss``, ``ReFlowLoss``, with or without
+            ``Dispersion``); its ``velocity_net`` is what the EMA tracks.
+        next_batch: returns the next training TensorDict (e.g. ``replay_buffer.sample``).
+        config: :class:`TrainConfig`.
+
+    Keyword Args:
+        out_dir: where ``checkpoint.pt`` (every ``checkpoint_every`` steps and at the end) and
+            ``train_log.csv`` go; ``None`` writes nothing.
+        batch_generator: the ``torch.Generator`` that ``next_batch`` draws from; its state is
+            checkpointed so that a resumed run sees the same batches (replay buffers:
+            ``rb.set_rng(generator)``).
+        extra_state: plain data saved in every checkpoint (normalisation statistics, dataset meta, the
+            policy spec), returned by :meth:`load_extra_state`.
+        resume: continue from ``out_dir/checkpoint.pt`` if it exists. The loss sequence of a resumed run
+            equals an uninterrupted run's (model, EMA, optimizer, schedule and RNG states are restored).
+
+    A NaN or inf loss term raises :class:`NonFiniteLossError` naming the step and the term before the
+    optimizer step, so the last checkpoint on disk is the last good one.
+    """
+
+    def __init__(
+        self,
+        objective: LossModule,
+        next_batch: Callable[[], TensorDictBase],
+        config: TrainConfig,
+        *,
+        out_dir: str | os.PathLike | None = None,
+        batch_generator: torch.Generator | None = None,
+        extra_state: dict | None = None,
+        resume: bool = False,
+    ) -> None:
+        self.objective = objective
+        self.next_batch = next_batch
+        self.config = config
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.batch_generator = batch_generator
+        self.extra_state = extra_state or {}
+        self.net = objective.velocity_net
+        self.params = [p for p in objective.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.AdamW(self.params, lr=config.lr, weight_decay=config.weight_decay)
+        self.scheduler = warmup_cosine(self.optimizer, config.steps, config.warmup_steps, config.min_lr_ratio)
+        self.ema = EMA(self.net, config.ema_decay) if config.ema_decay is not None else None
+        self.step = 0
+        if resume and self.checkpoint_path is not None and self.checkpoint_path.exists():
+            self.load(self.checkpoint_path)
+
+    @property
+    def checkpoint_path(self) -> Path | None:
+        return self.out_dir / CHECKPOINT_NAME if self.out_dir is not None else None
+
+    # -- state ---------------------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        return {
+            "step": self.step,
+            "model": self.net.state_dict(),
+            "ema": self.ema.module.state_dict() if self.ema is not None else None,
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "batch": self.batch_generator.get_state() if self.batch_generator is not None else None,
+            },
+            "extra": self.extra_state,
+        }
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Restore everything from a checkpoint written by :meth:`save`."""
+        state = load_checkpoint(path, required=("step", "model", "optimizer", "scheduler", "rng", "ema"))
+        try:
+            self.net.load_state_dict(state["model"])
+            if self.ema is not None:
+                if state["ema"] is None:
+                    raise CheckpointError(f"{path}: checkpoint has no EMA weights but ema_decay is set")
+                self.ema.module.load_state_dict(state["ema"])
+            self.optimizer.load_state_dict(state["optimizer"])
+        except (RuntimeError, ValueError, KeyError) as err:
+            raise CheckpointError(f"{path}: checkpoint does not match this model/optimizer: {err}") from err
+        self.scheduler.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["rng"]["torch"])
+        if self.batch_generator is not None and state["rng"]["batch"] is not None:
+            self.batch_generator.set_state(state["rng"]["batch"])
+        self.step = int(state["step"])
+        self.extra_state = state.get("extra", {})
+        self._truncate_log(self.step)
+
+    def save(self) -> Path | None:
+        if self.checkpoint_path is None:
+            return None
+        return save_checkpoint(self.state_dict(), self.checkpoint_path)
+
+    # -- logs ----------------------------------------------------------------------------------------
+
+    def _append_log(self, row: dict) -> None:
+        if self.out_dir is None:
+            return
+        path = self.out_dir / LOG_NAME
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        new = not path.exists()
+        with path.open("a", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(row))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def _truncate_log(self, step: int) -> None:
+        """Drop log rows past the checkpoint being resumed from (they will be produced again)."""
+        path = self.out_dir / LOG_NAME if self.out_dir is not None else None
+        if path is None or not path.exists():
+            return
+        with path.open(newline="") as handle:
+            rows = [row for row in csv.DictReader(handle) if int(row["step"]) <= step]
+        tmp = path.with_suffix(".csv.tmp")
+        with tmp.open("w", newline="") as handle:
+            if rows:
+                writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+                writer.writeheader()
+                writer.writerows(rows)
+        os.replace(tmp, path)
+
+    # -- loop ----------------------------------------------------------------------------------------
+
+    def run(self, on_log: Callable[[dict], None] | None = None) -> TrainResult:
+        """Train from the current step to ``config.steps``; returns the EMA and the rows logged now."""
+        config = self.config
+        result = TrainResult(self.ema)
+        self.objective.train()
+        start = self.step
+        bar = tqdm(total=config.steps, initial=start, disable=not config.progress, desc="train")
+        tic = time.perf_counter()
+        while self.step < config.steps:
+            losses = self.objective(self.next_batch())
+            _check_finite(losses, self.step)
+            self.optimizer.zero_grad(set_to_none=True)
+            total_loss(losses).backward()
+            if config.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(self.params, config.grad_clip)
+            self.optimizer.step()
+            self.scheduler.step()
+            self.step += 1
+            if self.ema is not None and self.step % config.ema_every == 0:
+                self.ema.update(self.net)
+            bar.update(1)
+            if self.step % config.log_every == 0 or self.step == config.steps:
+                rate = (self.step - start) / max(time.perf_counter() - tic, 1e-9)
+                row = {"step": self.step, "lr": self.scheduler.get_last_lr()[0], "steps_per_s": rate}
+                row.update({k: float(v.detach()) for k, v in losses.items() if v.numel() == 1})
+                result.history.append(row)
+                self._append_log(row)
+                bar.set_postfix(loss=f"{float(total_loss(losses).detach()):.4f}", it_s=f"{rate:.1f}")
+                if on_log is not None:
+                    on_log(row)
+            if self.step % config.checkpoint_every == 0 or self.step == config.steps:
+                self.save()
+        bar.close()
+        return result
+
+    @staticmethod
+    def load_extra_state(path: str | os.PathLike) -> dict:
+        """The ``extra_state`` stored in a checkpoint (normaliser, meta, policy spec...)."""
+        return load_checkpoint(path, required=("extra",))["extra"]
+
+
+def train(
+    objective: LossModule,
+    next_batch: Callable[[], TensorDictBase],
+    config: TrainConfig,
+    *,
+    on_log: Callable[[dict], None] | None = None,
+) -> TrainResult:
+    """One in-memory run of :class:`Trainer` (no checkpoints)."""
+    return Trainer(objective, next_batch, config).run(on_log)

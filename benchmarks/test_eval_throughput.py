@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import time
 
-import pytest
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -49,14 +48,12 @@ class MLPChunkPolicy(nn.Module):
         return torch.tanh(self.net(observation[..., -1, :])).unflatten(-1, (CHUNK, ACTION_DIM))
 
 
-@pytest.fixture(scope="module", params=[1, 2], ids=["1env", "2workers"])
-def chunked(request):
-    """(actor, env, timed policy) for num_envs = request.param."""
+def _chunked(num_envs: int):
+    """(actor, env, timed policy) for ``num_envs`` envs, with the workers started."""
     timed = TimedPolicy(TensorDictModule(MLPChunkPolicy(), in_keys=["observation"], out_keys=["action"]))
-    run = execute_chunks(timed, make_env("lift", num_envs=request.param, seed=0), act_steps=CHUNK)
-    run.env.rollout(5, run.actor)  # start the workers
-    yield request.param, run, timed
-    run.env.close()
+    run = execute_chunks(timed, make_env("lift", num_envs=num_envs, seed=0), act_steps=CHUNK)
+    run.env.rollout(5, run.actor)
+    return run, timed
 
 
 @torch.no_grad()
@@ -69,12 +66,30 @@ def _rollout(run, timed) -> tuple[float, float]:
     return td.numel() / wall, sum(timed.durations) / wall
 
 
-def test_rollout_throughput(benchmark, chunked):
-    num_envs, run, timed = chunked
-    measured = []
-    benchmark.pedantic(lambda: measured.append(_rollout(run, timed)), rounds=3, iterations=1)
-    steps_per_s = sorted(m[0] for m in measured)[len(measured) // 2]
-    fraction = sorted(m[1] for m in measured)[len(measured) // 2]
-    benchmark.extra_info.update(num_envs=num_envs, env_steps_per_s=steps_per_s, policy_time_fraction=fraction)
-    print(f"\nnum_envs={num_envs}: {steps_per_s:.1f} env steps/s, policy time fraction {fraction:.3%}")
-    assert steps_per_s > 0
+def _median(values: list[float]) -> float:
+    return sorted(values)[len(values) // 2]
+
+
+def test_rollout_throughput(benchmark):
+    """1 env and 2 workers, interleaved round by round so that both see the same machine load."""
+    single, parallel = _chunked(1), _chunked(2)
+    rounds: list[tuple[tuple[float, float], tuple[float, float]]] = []
+    try:
+        benchmark.pedantic(
+            lambda: rounds.append((_rollout(*single), _rollout(*parallel))), rounds=3, iterations=1
+        )
+    finally:
+        single[0].env.close()
+        parallel[0].env.close()
+    one = _median([r[0][0] for r in rounds])
+    two = _median([r[1][0] for r in rounds])
+    speedup = _median([r[1][0] / r[0][0] for r in rounds])
+    fraction = _median([r[0][1] for r in rounds])
+    benchmark.extra_info.update(
+        steps_per_s_1env=one, steps_per_s_2workers=two, speedup=speedup, policy_time_fraction=fraction
+    )
+    print(
+        f"\n1 env: {one:.1f} steps/s, 2 workers: {two:.1f} steps/s, speedup {speedup:.2f}x; "
+        f"policy time fraction (1 env) {fraction:.2%}"
+    )
+    assert one > 0 and two > 0

@@ -68,7 +68,8 @@ def chunk_horizon(policy: TensorDictModuleBase, env: EnvBase) -> int:
     Raises ``ValueError`` when ``"action"`` is not ``[*env.batch_size, H, action_dim]``.
     """
     batch, action_dim = env.batch_size, env.action_spec.shape[-1]
-    action = policy(env.fake_tensordict().exclude("next")).get("action")
+    with torch.no_grad():
+        action = policy(env.fake_tensordict().exclude("next")).get("action")
     if action.ndim != len(batch) + 2 or action.shape[: len(batch)] != batch or action.shape[-1] != action_dim:
         raise ValueError(
             f"the policy's 'action' must be [*B, H, action_dim] with B = {list(batch)} and "

@@ -66,7 +66,7 @@ class RobosuiteGymEnv(gym.Env):
             has_renderer=False,
             has_offscreen_renderer=bool(self.cameras),
             use_camera_obs=bool(self.cameras),
-            camera_names=list(self.cameras) or "agentview",
+            camera_names=list(self.cameras) or "agentview",  # robosuite wants one even when unused
             camera_heights=image_size,
             camera_widths=image_size,
             control_freq=CONTROL_FREQ,

@@ -23,6 +23,7 @@ from dm1.eval import (
     write_json,
 )
 from dm1.eval.cli import main
+from dm1.train import CheckpointError
 
 REQUIRED_FIELDS = {
     "task",
@@ -195,8 +196,8 @@ def test_cli_with_policy_factory(tmp_path, capsys):
 
 
 def test_cli_checkpoint_hook_and_factory_errors(tmp_path):
-    with pytest.raises(NotImplementedError, match="load_policy has not been adapted"):
-        main(["--checkpoint", "x.pt", "--task", "lift", "--out", str(tmp_path / "o.json")])
+    with pytest.raises(CheckpointError, match=r"x\.pt: no such checkpoint"):
+        main(["--checkpoint", str(tmp_path / "x.pt"), "--task", "lift", "--out", str(tmp_path / "o.json")])
     with pytest.raises(ValueError, match=r"package\.module:factory"):
         load_factory("no_colon")
 

@@ -1,9 +1,9 @@
 """Where ``python -m dm1.eval`` gets its policy from.
 
-:func:`load_policy` is **the single place to adapt** once dm1's training code fixes its checkpoint
-format: it must turn a checkpoint path into a :class:`LoadedPolicy`. Until then it raises
-``NotImplementedError``, and the CLI can take ``--policy module:factory`` instead: ``factory()`` is
-called without arguments and returns a :class:`LoadedPolicy`.
+:func:`load_policy` reads a training checkpoint (``checkpoint.pt`` written by :class:`dm1.train.Trainer`
+with a policy spec and normaliser, as the recipes do) and returns the EMA policy with the observation
+setup it was trained with. ``--policy module:factory`` is the alternative for policies built in code:
+``factory()`` is called without arguments and returns a :class:`LoadedPolicy`.
 """
 
 from __future__ import annotations
@@ -44,11 +44,20 @@ class LoadedPolicy:
 
 
 def load_policy(path: str) -> LoadedPolicy:
-    """The policy stored in the checkpoint at ``path`` (to be written with the training code)."""
-    raise NotImplementedError(
-        f"cannot load {path!r}: the checkpoint format is defined by dm1's training code and "
-        "dm1.eval.policy_loading.load_policy has not been adapted to it yet; "
-        "use --policy module:factory meanwhile"
+    """The EMA policy stored in the training checkpoint at ``path`` (errors: :class:`dm1.train.CheckpointError`)."""
+    from dm1.train import load_trained_policy
+
+    trained = load_trained_policy(path)
+    recipe = trained.extra.get("recipe", {})
+    return LoadedPolicy(
+        trained.policy,
+        trained.normalizer,
+        method=recipe.get("name", trained.spec.sampler),
+        obs="image" if trained.spec.cameras else "low_dim",
+        cameras=trained.spec.cameras or None,
+        image_size=trained.spec.image_size,
+        obs_horizon=trained.spec.obs_horizon,
+        act_steps=recipe.get("act_steps"),
     )
 
 

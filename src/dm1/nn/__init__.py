@@ -4,6 +4,7 @@ Every embedding is a named submodule (``time_embed``, ``r_embed``, ``cond_embed`
 :class:`~dm1.losses.Dispersion` can hook it.
 """
 
+from dm1.nn.builder import SAMPLERS, PolicySpec, build_policy, build_velocity_net
 from dm1.nn.embeddings import SinusoidalEmbedding, TimeEmbedding
 from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.mlp import ResidualMLP
@@ -13,13 +14,17 @@ from dm1.nn.velocity import FlowVelocityNet
 from dm1.nn.vit import RandomShift, ViTEncoder
 
 __all__ = [
+    "SAMPLERS",
     "FlowPolicy",
     "FlowVelocityNet",
     "ImageObsEncoder",
     "MLPObsEncoder",
+    "PolicySpec",
     "RandomShift",
     "ResidualMLP",
     "SinusoidalEmbedding",
     "TimeEmbedding",
     "ViTEncoder",
+    "build_policy",
+    "build_velocity_net",
 ]

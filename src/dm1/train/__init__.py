@@ -2,6 +2,7 @@
 
 from dm1.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 from dm1.train.ema import EMA
+from dm1.train.export import TrainedPolicy, load_trained_policy
 from dm1.train.schedule import warmup_cosine
 from dm1.train.trainer import NonFiniteLossError, TrainConfig, Trainer, TrainResult, total_loss, train
 
@@ -12,8 +13,10 @@ __all__ = [
     "NonFiniteLossError",
     "TrainConfig",
     "TrainResult",
+    "TrainedPolicy",
     "Trainer",
     "load_checkpoint",
+    "load_trained_policy",
     "save_checkpoint",
     "total_loss",
     "train",

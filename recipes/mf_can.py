@@ -1,0 +1,8 @@
+"""MeanFlow without dispersion on low-dim Can."""
+
+from dm1.recipe import QUICK_LOW_DIM, Recipe, main
+
+RECIPE = Recipe(name="mf", task="can", method="mf", quick=QUICK_LOW_DIM)
+
+if __name__ == "__main__":
+    main(RECIPE)

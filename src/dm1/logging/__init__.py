@@ -12,6 +12,7 @@ Needs the ``log`` extra (``foxglove-sdk``, ``mcap``, ``mcap-protobuf-support``) 
 ``docs/foxglove.md`` for the file layout and how to view it.
 """
 
+from dm1.logging.episodes import EpisodeRecorder
 from dm1.logging.mcap_reader import JsonDecoderFactory, read_mcap, read_mcap_metadata
 from dm1.logging.mcap_writer import EpisodeLogger, Pose
 from dm1.logging.robosuite_poses import poses_from_mujoco_bodies, poses_from_robosuite_obs
@@ -34,6 +35,7 @@ __all__ = [
     "SUCCESS_TOPIC",
     "WORLD_FRAME",
     "EpisodeLogger",
+    "EpisodeRecorder",
     "JsonDecoderFactory",
     "Pose",
     "camera_topic",

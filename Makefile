@@ -21,8 +21,8 @@ demo: $(STAMP)
 	$(BIN)/python -m dm1.demo
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks recipes
+	$(BIN)/ruff format --check src tests benchmarks recipes
 
 test: $(STAMP) lint
 	$(BIN)/python -m pytest -q

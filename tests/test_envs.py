@@ -7,6 +7,7 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
+from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
 from dm1.envs import env_seeds, execute_chunks, make_env
@@ -137,6 +138,22 @@ def test_chunks_execute_act_steps_per_plan(lift_env, act_steps):
     # within a plan, executed actions are the chunk's first act_steps entries
     chunk = td["action_orig"][0]
     torch.testing.assert_close(td["action"][:act_steps], chunk[:act_steps])
+
+
+def test_collector_executes_chunks_that_contain_zeros(lift_env):
+    """Regression: torchrl's Collector dropped a cached chunk with any 0 in it (num_envs=1)."""
+
+    def plan(observation):
+        chunk = torch.zeros(*observation.shape[:-2], 4, ACTION_DIM)
+        chunk[..., 2] = -0.2
+        return chunk
+
+    run = execute_chunks(TensorDictModule(plan, in_keys=["observation"], out_keys=["action"]), lift_env, 2)
+    collector = Collector(run.env, run.actor, frames_per_batch=8, total_frames=8)
+    batch = next(iter(collector))
+    collector.shutdown()
+    torch.testing.assert_close(batch["action"][:, 2], torch.full((8,), -0.2))
+    assert (batch["action"][:, [0, 1, 3, 4, 5, 6]] == 0).all()
 
 
 def test_chunk_errors(lift_env):

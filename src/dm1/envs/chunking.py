@@ -9,7 +9,7 @@ then every ``act_steps`` control steps; in between, the wrapper emits the cached
 The wrapper keeps its state in the tensordict (``"action_orig"`` ``[*B, H, action_dim]``, the cached
 chunk, and ``"counter"`` int32 ``[*B, 1]``). A ``ParallelEnv`` only carries keys in its specs from one
 step to the next, so :func:`execute_chunks` also returns the env with a ``TensorDictPrimer`` for these
-two keys (zeros at reset, carried over at each step). The wrapper needs a batched tensordict, so for an
+two keys (NaN chunk and zero counter at reset, carried over at each step). The wrapper needs a batched tensordict, so for an
 unbatched env (``num_envs=1``) it runs on a batch of one (:class:`_BatchOfOne`).
 
 Why the policy side and not an env transform (``MultiAction``): the env keeps stepping at the control
@@ -106,6 +106,10 @@ def execute_chunks(
             CHUNK_CACHE_KEY: Unbounded((horizon, action_spec.shape[-1]), dtype=action_spec.dtype),
             actor.counter_key: Unbounded((1,), dtype=torch.int32),
         },
+        # NaN, not 0, for the cache: at start-up torchrl's Collector keeps a policy output only if it
+        # differs from the reset value in *every* element, so a zero-filled cache made it drop any chunk
+        # containing a 0 (then executed as zeros with num_envs=1). The policy overwrites it at every reset.
+        default_value={CHUNK_CACHE_KEY: float("nan"), actor.counter_key: 0},
         expand_specs=True,
     )
     return ChunkExecution(

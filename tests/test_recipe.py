@@ -1,0 +1,57 @@
+"""A recipe end to end at toy scale: demonstrations, training, checkpoint, evaluation JSON, MCAP."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from dm1.recipe import Recipe, run
+from dm1.train import CheckpointError, load_trained_policy
+
+TINY = Recipe(
+    name="mf_disp",
+    task="lift",
+    method="mf",
+    dispersion="infonce_l2",
+    demos=3,
+    train_steps=20,
+    batch_size=32,
+    width=32,
+    depth=1,
+    warmup_steps=2,
+    nfe=(1, 2),
+    eval_episodes=2,
+    eval_horizon=12,
+    num_envs=1,
+    mcap_episodes=1,
+)
+
+
+def test_recipe_runs_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    results = run(TINY, out, tmp_path / "data")
+    assert [r["steps"] for r in results] == [1, 2]
+    assert (tmp_path / "data" / "lift_low_dim_3.hdf5").exists()
+    for nfe in (1, 2):
+        data = json.loads((out / f"eval_nfe{nfe}.json").read_text())
+        assert data["episodes"] == 2 and data["method"] == "mf_disp" and data["steps"] == nfe
+        assert 0.0 <= data["success_ci95"][0] <= data["success_rate"] <= data["success_ci95"][1] <= 1.0
+    assert len(list((out / "mcap").glob("*.mcap"))) == 1
+    assert (out / "train_log.csv").read_text().count("\n") > 1
+    trained = load_trained_policy(out / "checkpoint.pt")
+    assert trained.spec.sampler == "meanflow" and trained.normalizer is not None
+    assert trained.extra["recipe"]["dispersion"] == "infonce_l2"
+
+
+def test_recipe_validation_and_foreign_checkpoint(tmp_path):
+    with pytest.raises(ValueError, match="unknown method"):
+        replace(TINY, method="ddpm")
+    with pytest.raises(ValueError, match="unknown dispersion"):
+        replace(TINY, dispersion="l1")
+    with pytest.raises(KeyError, match="unknown task"):
+        replace(TINY, task="stack")
+    (tmp_path / "x.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match=r"x\.pt"):
+        load_trained_policy(tmp_path / "x.pt")

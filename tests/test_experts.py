@@ -92,6 +92,21 @@ def test_unimodal_config_fixes_knobs(envs):
     assert len(phis) == 3
 
 
+def test_transport_first_phases_follow_the_observation():
+    """At reset robot0 heads for the lid handle and robot1 for the trash cube; 14-dim action."""
+    env = make_env("transport")
+    expert = make_expert("transport", env)
+    obs = reset_with_seed(env, demo_seed(0, 0))
+    expert.reset(np.random.default_rng(0))
+    lid_cmd, trash_cmd = expert.commands(obs)
+    np.testing.assert_allclose(lid_cmd.pos[:2], obs["lid_handle_pos"][:2], atol=0.035)
+    np.testing.assert_allclose(trash_cmd.pos[:2], obs["trash_pos"][:2], atol=0.035)
+    assert lid_cmd.grip == trash_cmd.grip == -1.0
+    action = expert.act(obs)
+    assert action.shape == (14,) and np.all(np.abs(action) <= 1.0)
+    env.close()
+
+
 def test_config_rejects_bad_values():
     with pytest.raises(ValueError, match="speed_range"):
         ExpertConfig(speed_range=(0.8, 0.5))

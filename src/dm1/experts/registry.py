@@ -7,11 +7,17 @@ from dm1.experts.can import CanExpert
 from dm1.experts.config import ExpertConfig
 from dm1.experts.lift import LiftExpert
 from dm1.experts.square import SquareExpert
+from dm1.experts.transport import TransportExpert
 from dm1.tasks import get_task
 
 __all__ = ["EXPERTS", "make_expert"]
 
-EXPERTS: dict[str, type[Expert]] = {"lift": LiftExpert, "can": CanExpert, "square": SquareExpert}
+EXPERTS: dict[str, type[Expert]] = {
+    "lift": LiftExpert,
+    "can": CanExpert,
+    "square": SquareExpert,
+    "transport": TransportExpert,
+}
 
 
 def make_expert(task_name: str, env, config: ExpertConfig | None = None) -> Expert:

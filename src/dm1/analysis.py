@@ -3,7 +3,7 @@
 Embeddings are the outputs of named layers of a velocity network (the same hooks as
 :class:`~dm1.losses.Dispersion`) on a batch of held-out observations. The network is queried at a
 fixed flow time (default ``t = 1``, ``r = 0``: the one-step sampling query) so that only the observation
-varies across the batch.
+varies across the batch; pass ``[B]`` times to measure the time embeddings.
 """
 
 from __future__ import annotations
@@ -41,14 +41,20 @@ def mean_pairwise_distance(features: Tensor) -> float:
 
 
 def layer_embeddings(
-    net, observations: TensorDictBase, layers: Sequence[str], t: float = 1.0, r: float = 0.0, seed: int = 0
+    net,
+    observations: TensorDictBase,
+    layers: Sequence[str],
+    t: float | Tensor = 1.0,
+    r: float | Tensor = 0.0,
+    seed: int = 0,
 ) -> dict[str, Tensor]:
-    """Detached outputs ``[B, ...]`` of ``layers`` for a batch of observations at flow times ``(r, t)``."""
+    """Detached outputs ``[B, ...]`` of ``layers`` for a batch of observations at flow times ``(r, t)``
+    (scalars, or ``[B]`` tensors to spread the time embeddings as in training); ``x_t`` is noise."""
     batch = observations.batch_size[0]
     td = observations.select(*net.obs_keys).copy()
     td.set("x_t", torch.randn((batch, *net.action_shape), generator=torch.Generator().manual_seed(seed)))
-    td.set("t", torch.full((batch,), t))
-    td.set("r", torch.full((batch,), r))
+    td.set("t", torch.as_tensor(t, dtype=torch.float32).expand(batch))
+    td.set("r", torch.as_tensor(r, dtype=torch.float32).expand(batch))
     hooks = Dispersion(net, list(layers), InfoNCEL2(), weight=0.0)  # reuse its hooks; the loss is unused
     was_training = net.training
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 
 import numpy as np
@@ -93,15 +94,22 @@ def test_unimodal_config_fixes_knobs(envs):
 
 
 def test_transport_first_phases_follow_the_observation():
-    """At reset robot0 heads for the lid handle and robot1 for the trash cube; 14-dim action."""
+    """At reset robot0's phase is "grasp the lid" and robot1's "grasp the trash cube"; 14-dim action."""
+    from dm1.experts.geometry import yaw_of_quat
+    from dm1.experts.primitives import grasp_command
+    from dm1.experts.servo import ArmState
+
     env = make_env("transport")
     expert = make_expert("transport", env)
     obs = reset_with_seed(env, demo_seed(0, 0))
     expert.reset(np.random.default_rng(0))
     lid_cmd, trash_cmd = expert.commands(obs)
-    np.testing.assert_allclose(lid_cmd.pos[:2], obs["lid_handle_pos"][:2], atol=0.035)
-    np.testing.assert_allclose(trash_cmd.pos[:2], obs["trash_pos"][:2], atol=0.035)
+    arm0 = ArmState.from_obs(obs, 0)
+    lid_rot = expert._rot(0, expert._finger_angle(0, yaw_of_quat(obs["lid_handle_quat"])))
+    expected0 = grasp_command(arm0, obs["lid_handle_pos"], lid_rot, 0.02, expert.plans[0])
+    np.testing.assert_allclose(lid_cmd.pos, expected0.pos)
     assert lid_cmd.grip == trash_cmd.grip == -1.0
+    assert np.linalg.norm(trash_cmd.pos[:2] - obs["trash_pos"][:2]) < 0.035  # hover over the cube
     action = expert.act(obs)
     assert action.shape == (14,) and np.all(np.abs(action) <= 1.0)
     env.close()
@@ -200,7 +208,7 @@ def test_parallel_collection_matches_serial(tmp_path):
 
 @pytest.mark.parametrize("error", [RuntimeError, KeyboardInterrupt])
 def test_interrupted_run_leaves_no_file(tmp_path, monkeypatch, error):
-    import dm1.experts.collect as collect_module
+    collect_module = importlib.import_module("dm1.experts.collect")
 
     calls = []
 

@@ -126,3 +126,17 @@ def test_flow_policy_missing_key():
     policy = FlowPolicy(FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=1), MeanFlowSampler(1))
     with pytest.raises(KeyError, match="observation"):
         policy(TensorDict({"obs": torch.randn(2, 1, 3)}, [2]))
+
+
+def test_policy_encodes_the_observation_once_per_chunk():
+    net = FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=1)
+    calls = []
+    net.cond_embed.register_forward_hook(lambda *a: calls.append(1))
+    td = TensorDict({"observation": torch.randn(5, 1, 3)}, [5])
+    policy = FlowPolicy(net, MeanFlowSampler(8), generator=torch.Generator().manual_seed(5))
+    cached = policy(td.clone())["action"]
+    assert len(calls) == 1
+    noise = torch.randn(5, 4, 2, generator=torch.Generator().manual_seed(5))
+    uncached = MeanFlowSampler(8)(td.clone(), net, noise)["action"]  # encoder at every evaluation
+    assert len(calls) == 9
+    torch.testing.assert_close(cached, uncached)

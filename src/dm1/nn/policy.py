@@ -17,7 +17,8 @@ class FlowPolicy(TensorDictModuleBase):
 
     Works on any batch shape a torchrl env or collector hands it (``[]`` for one env, ``[N]`` for
     ``ParallelEnv``, ...). The number of network evaluations is ``policy.steps`` (the sampler's), settable
-    at inference time. Runs without gradient; call ``policy.eval()`` to switch off training-time
+    at inference time; a network with an ``encode`` method (:class:`~dm1.nn.FlowVelocityNet`) encodes the
+    observation once per chunk. Runs without gradient; call ``policy.eval()`` to switch off training-time
     augmentation.
 
     Args:
@@ -71,6 +72,8 @@ class FlowPolicy(TensorDictModuleBase):
             )
         batch_shape = tensordict.batch_size
         flat = tensordict.select(*self.in_keys).reshape(-1)
+        if hasattr(self.velocity_net, "encode"):  # encode the observation once for all K evaluations
+            flat = self.velocity_net.encode(flat)
         self.sampler(flat, self.velocity_net, action_shape=self.action_shape, generator=self.generator)
         action = flat.get(self.out_keys[0])
         tensordict.set(self.out_keys[0], action.reshape(*batch_shape, *self.action_shape))

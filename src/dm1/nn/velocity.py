@@ -38,6 +38,11 @@ class FlowVelocityNet(TensorDictModuleBase):
 
     Keys read: ``x_t`` ``[B, H, A]``, ``r`` and ``t`` ``[B]`` (flow times in ``[0, 1]``), and the
     encoder's keys; written: ``velocity`` ``[B, H, A]``.
+
+    :meth:`encode` writes ``cond_embed``'s output under ``condition_key`` (default ``"condition"``); a
+    forward pass that finds that key uses it instead of running the encoder again. Samplers use this to
+    encode the observation once per action chunk rather than once per network evaluation (training
+    passes never carry the key, so dispersion hooks on ``cond_embed`` see every training pass).
     """
 
     def __init__(
@@ -53,6 +58,7 @@ class FlowVelocityNet(TensorDictModuleBase):
         interval_start_key: NestedKey = "r",
         time_key: NestedKey = "t",
         velocity_key: NestedKey = "velocity",
+        condition_key: NestedKey = "condition",
     ) -> None:
         super().__init__()
         self.action_shape = tuple(action_shape)
@@ -66,6 +72,7 @@ class FlowVelocityNet(TensorDictModuleBase):
             interval_start_key,
             time_key,
         )
+        self.condition_key = condition_key
         self.obs_keys = list(cond_encoder.in_keys)
         self.in_keys = [noisy_action_key, interval_start_key, time_key, *self.obs_keys]
         self.out_keys = [velocity_key]
@@ -75,6 +82,11 @@ class FlowVelocityNet(TensorDictModuleBase):
         chunk = self.action_shape[0] * self.action_shape[1]
         self.trunk = ResidualMLP(chunk + 2 * time_dim + cond_encoder.out_dim, chunk, width, depth)
 
+    def encode(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the condition ``[B, cond_dim]`` of the observation keys under ``condition_key``."""
+        tensordict.set(self.condition_key, self.cond_embed(*(tensordict.get(k) for k in self.obs_keys)))
+        return tensordict
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         x_t = tensordict.get(self.noisy_action_key)
         if tuple(x_t.shape[1:]) != self.action_shape:
@@ -82,7 +94,9 @@ class FlowVelocityNet(TensorDictModuleBase):
                 f"{self.noisy_action_key!r} must be [B, {self.action_shape[0]}, {self.action_shape[1]}], "
                 f"got {tuple(x_t.shape)}"
             )
-        cond = self.cond_embed(*(tensordict.get(k) for k in self.obs_keys))
+        cond = tensordict.get(self.condition_key, None)
+        if cond is None:
+            cond = self.cond_embed(*(tensordict.get(k) for k in self.obs_keys))
         features = torch.cat(
             [
                 x_t.flatten(1),

@@ -1,0 +1,81 @@
+"""Per-stage policy latency, as the paper's Table 4: preprocessing, encoder, sampler by NFE, total.
+
+Configurations MF(1), MF(5), SC(32), RF(128); low-dim (obs 19, the recipes' net: width 256, depth 3) and
+image (one 84x84 camera + 9-d proprioception, ViT embed 128). One observation per call, one torch
+thread, interleaved medians. Command:
+``.venv/bin/python -m pytest benchmarks/test_latency_stages.py -s`` -> ``benchmarks/out/latency_stages.json``.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from dm1.nn import SAMPLERS, PolicySpec, build_policy
+from dm1.normalize import MinMaxNormalizer
+from timing import interleaved_medians, write_result
+
+CONFIGS = {
+    "MF(1)": ("meanflow", 1),
+    "MF(5)": ("meanflow", 5),
+    "SC(32)": ("shortcut", 32),
+    "RF(128)": ("euler", 128),
+}
+SETUPS = {
+    "low_dim": {"obs_dim": 19, "cameras": []},
+    "image": {"obs_dim": 9, "cameras": ["robot0_eye_in_hand"], "image_size": 84},
+}
+
+
+def _raw_observation(setup: dict) -> TensorDict:
+    data = {"observation": torch.randn(1, setup["obs_dim"]) * 3}
+    for camera in setup["cameras"]:
+        data[f"{camera}_image"] = torch.randint(0, 256, (1, 3, 84, 84), dtype=torch.uint8)
+    return TensorDict(data, [])
+
+
+def _stages(setup_name: str) -> dict[str, float]:
+    setup = SETUPS[setup_name]
+    torch.manual_seed(0)
+    spec = PolicySpec(horizon=4, action_dim=7, **setup)
+    policy = build_policy(spec).eval()
+    net = policy.velocity_net
+    normalizer = MinMaxNormalizer(
+        {"observation": (-torch.ones(setup["obs_dim"]) * 5, torch.ones(setup["obs_dim"]) * 5)}
+    )
+    raw = _raw_observation(setup)
+    prepared = normalizer.normalize(raw.clone()).reshape(-1)
+    encoded = net.encode(prepared.clone())
+
+    def sampler_fn(kind, k):
+        sampler_obj = SAMPLERS[kind](k)
+        return lambda: sampler_obj(encoded.clone(), net, action_shape=(4, 7))
+
+    fns = {
+        "prep": lambda: normalizer.normalize(raw.clone()),
+        "encoder": lambda: net.encode(prepared.clone()),
+    }
+    for name, (kind, k) in CONFIGS.items():
+        fns[f"sampler {name}"] = sampler_fn(kind, k)
+        total_policy = build_policy(
+            PolicySpec(horizon=4, action_dim=7, sampler=kind, steps=k, **setup), net
+        ).eval()
+        fns[f"total {name}"] = lambda p=total_policy: p(normalizer.normalize(raw.clone()))
+    with torch.no_grad():
+        med = interleaved_medians(fns, rounds=7 if setup_name == "image" else 15)
+    return {k: v * 1e3 for k, v in med.items()}
+
+
+@pytest.mark.parametrize("setup", list(SETUPS))
+def test_latency_per_stage(setup, threads):
+    ms = _stages(setup)
+    ratios = {
+        "RF(128)/MF(1)": ms["total RF(128)"] / ms["total MF(1)"],
+        "SC(32)/MF(1)": ms["total SC(32)"] / ms["total MF(1)"],
+        "MF(5)/MF(1)": ms["total MF(5)"] / ms["total MF(1)"],
+    }
+    write_result(
+        f"latency_stages_{setup}", {"threads": threads, "setup": setup, "median_ms": ms, "ratios": ratios}
+    )
+    assert ratios["RF(128)/MF(1)"] > ratios["SC(32)/MF(1)"] > ratios["MF(5)/MF(1)"] > 1

@@ -242,3 +242,14 @@ def test_cli_errors(tmp_path, capsys, argv, message):
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_reset_observation_has_no_zeroed_relative_entries():
+    """robosuite's reset() zeroes relative observables; demonstrations must start from the real ones."""
+    from dm1.experts import make_env as make_robosuite_env
+    from dm1.experts import reset_with_seed
+
+    env = make_robosuite_env("lift")
+    obs = reset_with_seed(env, 3)
+    assert np.abs(obs["gripper_to_cube_pos"]).sum() > 0
+    np.testing.assert_allclose(obs["object-state"], env._get_observations(force_update=True)["object-state"])

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 import gymnasium as gym
 import numpy as np
 
+from dm1.robosuite_import import import_robosuite
 from dm1.tasks import TaskSpec
 
 __all__ = ["CONTROL_FREQ", "RobosuiteGymEnv", "image_key"]
@@ -54,8 +55,7 @@ class RobosuiteGymEnv(gym.Env):
         horizon: int = 400,
         seed: int = 0,
     ) -> None:
-        import robosuite
-
+        robosuite = import_robosuite()
         self.task = task
         self.cameras = tuple(cameras)
         controller = robosuite.load_composite_controller_config(controller="BASIC", robot=task.robots[0])

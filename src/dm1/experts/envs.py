@@ -6,11 +6,11 @@ Observation modes: ``"low_dim"`` (the task's ``low_dim_keys``) and ``"image"`` (
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import numpy as np
 
+from dm1.robosuite_import import import_robosuite
 from dm1.tasks import TaskSpec, get_task
 
 __all__ = [
@@ -40,9 +40,7 @@ def validate_cameras(task: TaskSpec, cameras: tuple[str, ...]) -> None:
 
 
 def _controller_config(robot: str) -> dict[str, Any]:
-    import robosuite
-
-    return robosuite.load_composite_controller_config(controller="BASIC", robot=robot)
+    return import_robosuite().load_composite_controller_config(controller="BASIC", robot=robot)
 
 
 def env_args(
@@ -85,10 +83,7 @@ def env_args(
 def make_env(task_name: str, obs: str = "low_dim", cameras: tuple[str, ...] = (), image_size: int = 84):
     """A robosuite environment for ``task_name`` built from :func:`env_args`."""
     args = env_args(task_name, obs, cameras, image_size)
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    import robosuite
-
-    return robosuite.make(args["env_name"], **args["env_kwargs"])
+    return import_robosuite().make(args["env_name"], **args["env_kwargs"])
 
 
 def _reseed_sampler(sampler, rng: np.random.Generator) -> None:
@@ -103,8 +98,13 @@ def reset_with_seed(env, seed: int) -> dict[str, np.ndarray]:
     robosuite draws the scene from ``env.rng`` during ``reset()``, except that some tasks (PickPlace,
     NutAssembly) keep the placement sampler, and its generator, from their first model load: both are
     replaced by one generator seeded with ``seed``, so the scene is a function of ``seed`` alone.
+
+    The observation is recomputed after the reset: robosuite's ``reset()`` returns some entries zeroed
+    (relative positions such as ``gripper_to_cube_pos``, and for Can even ``Can_pos``), which would make
+    every demonstration's first frame differ from what the evaluation env (``dm1.envs``) observes.
     """
     env.rng = np.random.default_rng(seed)
     if getattr(env, "placement_initializer", None) is not None:
         _reseed_sampler(env.placement_initializer, env.rng)
-    return env.reset()
+    env.reset()
+    return env._get_observations(force_update=True)

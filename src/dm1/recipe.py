@@ -72,7 +72,8 @@ class Recipe:
             ``None``), alpha (its weight), dispersion_kwargs, layers (hooked layer names).
         obs (``"low_dim"``/``"image"``), cameras, image_size.
         demos: number of demonstrations. horizon, act_steps (``None``: the whole chunk), obs_horizon.
-        train_steps, batch_size, lr, warmup_steps, width, depth, ema_decay, jvp (MeanFlow only).
+        train_steps, batch_size, lr, warmup_steps, width, depth, ema_decay.
+        jvp, flow_ratio, adaptive_p: :class:`~dm1.losses.MeanFlowLoss` options (MeanFlow only).
         nfe: step counts to evaluate. eval_episodes, eval_horizon (episode limit; ``None``: the task's
             robomimic horizon), num_envs, seed, mcap_episodes.
         quick: field overrides applied by ``--quick``.
@@ -100,6 +101,8 @@ class Recipe:
     depth: int = 3
     ema_decay: float = 0.995
     jvp: str = "split"
+    flow_ratio: float = 0.5
+    adaptive_p: float = 0.0
     nfe: tuple[int, ...] = (1, 2, 5)
     eval_episodes: int = 50
     eval_horizon: int | None = None
@@ -177,7 +180,11 @@ def _objective(recipe: Recipe, net):
     if recipe.dispersion is not None:
         regularizer = DISPERSIVE_LOSSES[recipe.dispersion](**recipe.dispersion_kwargs)
         dispersion = Dispersion(net, list(recipe.layers), regularizer, recipe.alpha)
-    kwargs = {"jvp": recipe.jvp} if recipe.method == "mf" else {}
+    kwargs = (
+        {"jvp": recipe.jvp, "flow_ratio": recipe.flow_ratio, "adaptive_p": recipe.adaptive_p}
+        if recipe.method == "mf"
+        else {}
+    )
     return loss_cls(net, dispersion=dispersion, **kwargs)
 
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import asdict, dataclass
-from pathlib import Path
+
+from dm1.atomic import atomic_path
 
 __all__ = ["EvalResult", "write_json"]
 
@@ -63,14 +63,5 @@ class EvalResult:
 def write_json(data: dict, path: str | os.PathLike) -> None:
     """Write ``data`` as JSON to ``path`` atomically (temporary file in the same folder, then
     ``os.replace``), so a reader never sees a partial file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")

@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+from dm1.atomic import atomic_path
 from dm1.experts.rollout import Episode
 
 __all__ = ["RobomimicWriter", "split_masks"]
@@ -66,14 +66,11 @@ class RobomimicWriter:
         self.names: list[str] = []
         self.total = 0
         self._file: h5py.File | None = None
-        self._tmp: Path | None = None
+        self._atomic = None
 
     def __enter__(self) -> RobomimicWriter:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        os.close(fd)
-        self._tmp = Path(tmp)
-        self._file = h5py.File(self._tmp, "w")
+        self._atomic = atomic_path(self.path)
+        self._file = h5py.File(self._atomic.__enter__(), "w")
         self._file.create_group("data")
         return self
 
@@ -96,7 +93,7 @@ class RobomimicWriter:
         self.total += episode.num_samples
         return name
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(self, exc_type, exc, tb) -> bool:
         try:
             if exc_type is None:
                 data = self._file["data"]
@@ -106,9 +103,8 @@ class RobomimicWriter:
                 self._file.create_dataset("mask/train", data=np.array(train, dtype="S"))
                 self._file.create_dataset("mask/valid", data=np.array(valid, dtype="S"))
             self._file.close()
-            if exc_type is None:
-                os.replace(self._tmp, self.path)
         finally:
-            if self._tmp.exists():
-                self._tmp.unlink()
             self._file = None
+            # renames the finished file into place, or (exception) removes it
+            self._atomic.__exit__(exc_type, exc, tb)
+        return False

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import os
 import pickle
-import tempfile
 import zipfile
 from pathlib import Path
 
 import torch
+
+from dm1.atomic import atomic_path
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "load_checkpoint", "save_checkpoint"]
 
@@ -24,17 +25,10 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
     """Write ``state`` (plus ``format``) to ``path`` atomically: a temporary file in the same folder, then
     ``os.replace``. An interrupted write leaves the previous checkpoint intact and no partial file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save({"format": CHECKPOINT_FORMAT, **state}, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, tmp.open("wb") as handle:
+        torch.save({"format": CHECKPOINT_FORMAT, **state}, handle)
+        handle.flush()
+        os.fsync(handle.fileno())
     return path
 
 

@@ -14,6 +14,7 @@ from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
+from dm1.atomic import atomic_path
 from dm1.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from dm1.train.ema import EMA
 from dm1.train.schedule import warmup_cosine
@@ -206,13 +207,11 @@ class Trainer:
             return
         with path.open(newline="") as handle:
             rows = [row for row in csv.DictReader(handle) if int(row["step"]) <= step]
-        tmp = path.with_suffix(".csv.tmp")
-        with tmp.open("w", newline="") as handle:
+        with atomic_path(path) as tmp, tmp.open("w", newline="") as handle:
             if rows:
                 writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
                 writer.writeheader()
                 writer.writerows(rows)
-        os.replace(tmp, path)
 
     # -- loop ----------------------------------------------------------------------------------------
 

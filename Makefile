@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed-stamp
 export OMP_NUM_THREADS ?= 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo toy test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,7 +17,12 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The main job at a small default: demonstrations, training, evaluation at 1 NFE, MCAP logs (runs/).
 demo: $(STAMP)
+	$(BIN)/python recipes/mf_disp_lift.py --quick --out runs/demo
+
+# Issue-2 sanity check: MF+Disp, MF and ReFlow on a 2-D multimodal toy.
+toy: $(STAMP)
 	$(BIN)/python -m dm1.demo
 
 lint: $(STAMP)

@@ -43,6 +43,9 @@ def test_recipe_runs_end_to_end(tmp_path):
     trained = load_trained_policy(out / "checkpoint.pt")
     assert trained.spec.sampler == "meanflow" and trained.normalizer is not None
     assert trained.extra["recipe"]["dispersion"] == "infonce_l2"
+    rows_before = (out / "train_log.csv").read_text()
+    run(replace(TINY, nfe=(1,)), out, tmp_path / "data")  # a second run into the same folder replaces it
+    assert (out / "train_log.csv").read_text().count("\n") == rows_before.count("\n")
 
 
 def test_recipe_validation_and_foreign_checkpoint(tmp_path):

@@ -50,7 +50,7 @@ DISPERSIVE_LOSSES = {
 #: method -> (objective class, sampler name)
 METHODS = {"mf": (MeanFlowLoss, "meanflow"), "sc": (ShortCutLoss, "shortcut"), "rf": (ReFlowLoss, "euler")}
 #: ``--quick`` for low-dim recipes: a 2-core CPU budget of a few minutes
-QUICK_LOW_DIM = {"demos": 100, "train_steps": 4000, "eval_episodes": 30, "nfe": (1,)}
+QUICK_LOW_DIM = {"demos": 100, "train_steps": 3000, "eval_episodes": 50, "nfe": (1,)}
 #: ``--quick`` for image recipes: tiny, to show the pipeline end to end on CPU
 QUICK_IMAGE = {
     "demos": 20,
@@ -73,7 +73,9 @@ class Recipe:
         obs (``"low_dim"``/``"image"``), cameras, image_size.
         demos: number of demonstrations. horizon, act_steps (``None``: the whole chunk), obs_horizon.
         train_steps, batch_size, lr, warmup_steps, width, depth, ema_decay.
-        jvp, flow_ratio, adaptive_p: :class:`~dm1.losses.MeanFlowLoss` options (MeanFlow only).
+        jvp, flow_ratio, adaptive_p: :class:`~dm1.losses.MeanFlowLoss` options (MeanFlow only). The
+            adaptive weight is on (``p = 1``, MeanFlow's best) although DM1's configs leave it off: on
+            quick low-dim Lift it raised 1-NFE success from 0.80 to 0.93 (``docs/results.md``).
         nfe: step counts to evaluate. eval_episodes, eval_horizon (episode limit; ``None``: the task's
             robomimic horizon), num_envs, seed, mcap_episodes.
         quick: field overrides applied by ``--quick``.
@@ -102,7 +104,7 @@ class Recipe:
     ema_decay: float = 0.995
     jvp: str = "split"
     flow_ratio: float = 0.5
-    adaptive_p: float = 0.0
+    adaptive_p: float = 1.0
     nfe: tuple[int, ...] = (1, 2, 5)
     eval_episodes: int = 50
     eval_horizon: int | None = None
@@ -284,6 +286,7 @@ def _mcap_recorder(recipe: Recipe, out: Path, nfe: int, normalizer):
         nfe=nfe,
         normalizer=normalizer,
         max_episodes=recipe.mcap_episodes,
+        overwrite=True,  # a new run replaces the previous run's logs in the same --out
     )
 
 

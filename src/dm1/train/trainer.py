@@ -140,6 +140,8 @@ class Trainer:
         self.step = 0
         if resume and self.checkpoint_path is not None and self.checkpoint_path.exists():
             self.load(self.checkpoint_path)
+        else:
+            self._truncate_log(0)  # a fresh run starts a fresh log
 
     @property
     def checkpoint_path(self) -> Path | None:
@@ -207,11 +209,13 @@ class Trainer:
             return
         with path.open(newline="") as handle:
             rows = [row for row in csv.DictReader(handle) if int(row["step"]) <= step]
+        if not rows:
+            path.unlink()
+            return
         with atomic_path(path) as tmp, tmp.open("w", newline="") as handle:
-            if rows:
-                writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-                writer.writeheader()
-                writer.writerows(rows)
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
 
     # -- loop ----------------------------------------------------------------------------------------
 

@@ -52,7 +52,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--demos", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quick", action="store_true", help=f"apply {QUICK_LOW_DIM}")
+    p.add_argument(
+        "--quick", action="store_true", help=f"apply {QUICK_LOW_DIM} (each recipe keeps its NFE list)"
+    )
     p.add_argument("--out", default="runs/sweep")
     p.add_argument("--data-dir", default="data")
     args = p.parse_args(argv)
@@ -64,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
             for alpha in alphas:
                 recipe = replace(BASE[name], task=task, alpha=alpha, seed=args.seed)
                 if args.quick:
-                    recipe = replace(recipe, **QUICK_LOW_DIM)
+                    recipe = replace(recipe, **{k: v for k, v in QUICK_LOW_DIM.items() if k != "nfe"})
                 overrides = {
                     "train_steps": args.train_steps,
                     "demos": args.demos,

@@ -6,28 +6,26 @@ Run (benchmarks are disabled by default in pyproject's addopts)::
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python -m pytest benchmarks/test_eval_throughput.py \\
         --benchmark-enable --benchmark-columns=mean,stddev,rounds -p no:logging -s
 
-Setup: lift, low-dim observations, horizon 400, ``torch.set_num_threads(1)`` (and ``OMP_NUM_THREADS=1``
-for the workers), a 2-layer MLP (width 256) writing 4-step chunks executed open loop (``act_steps=4``)
-through :func:`dm1.envs.execute_chunks`. ``num_envs=1`` is the plain in-process env, ``num_envs=2`` a
-``ParallelEnv`` of 2 worker processes; env construction is not timed. Targets: 2 workers >= 1.7x the
-steps/s of 1 env; policy time <= 10% of the rollout wall time. The measured numbers are printed and
-stored in each benchmark's ``extra_info``.
+Setup: lift, low-dim observations, ``torch.set_num_threads(1)`` (workers: ``OMP_NUM_THREADS=1`` and one
+thread), a 2-layer MLP (width 256) writing 4-step chunks executed open loop (``act_steps=4``). Each round
+runs :func:`dm1.eval.evaluate` with ``num_envs=1`` (in-process) and ``num_envs=2`` (one worker process
+per env, each with its own copy of the policy), one episode of ``HORIZON`` steps per env, and reads its
+``env_steps_per_s`` and ``policy_time_fraction``; env construction and worker start-up are not timed.
+Targets: 2 workers >= 1.7x the steps/s of 1 env; policy time <= 10% of the rollout wall time. The measured
+numbers are printed and stored in the benchmark's ``extra_info``.
 """
 
 from __future__ import annotations
-
-import time
 
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from dm1.envs import execute_chunks, make_env
-from dm1.eval.timing import TimedPolicy
+from dm1.eval import EvalResult, evaluate
 
 torch.set_num_threads(1)
 
-STEPS_PER_ENV = 200
+HORIZON = 400
 CHUNK, ACTION_DIM, OBS_DIM = 4, 7, 19
 
 
@@ -48,22 +46,14 @@ class MLPChunkPolicy(nn.Module):
         return torch.tanh(self.net(observation[..., -1, :])).unflatten(-1, (CHUNK, ACTION_DIM))
 
 
-def _chunked(num_envs: int):
-    """(actor, env, timed policy) for ``num_envs`` envs, with the workers started."""
-    timed = TimedPolicy(TensorDictModule(MLPChunkPolicy(), in_keys=["observation"], out_keys=["action"]))
-    run = execute_chunks(timed, make_env("lift", num_envs=num_envs, seed=0), act_steps=CHUNK)
-    run.env.rollout(5, run.actor)
-    return run, timed
+def _policy() -> TensorDictModule:
+    torch.manual_seed(0)
+    return TensorDictModule(MLPChunkPolicy(), in_keys=["observation"], out_keys=["action"])
 
 
-@torch.no_grad()
-def _rollout(run, timed) -> tuple[float, float]:
-    """(env steps/s, policy time fraction) of one rollout of STEPS_PER_ENV steps per env."""
-    timed.durations.clear()
-    start = time.perf_counter()
-    td = run.env.rollout(STEPS_PER_ENV, run.actor, break_when_any_done=False)
-    wall = time.perf_counter() - start
-    return td.numel() / wall, sum(timed.durations) / wall
+def _evaluate(policy: TensorDictModule, num_envs: int) -> EvalResult:
+    """One episode of HORIZON steps per env (the random MLP does not succeed, so none ends early)."""
+    return evaluate(policy, "lift", episodes=num_envs, num_envs=num_envs, horizon=HORIZON, act_steps=CHUNK)
 
 
 def _median(values: list[float]) -> float:
@@ -72,24 +62,26 @@ def _median(values: list[float]) -> float:
 
 def test_rollout_throughput(benchmark):
     """1 env and 2 workers, interleaved round by round so that both see the same machine load."""
-    single, parallel = _chunked(1), _chunked(2)
-    rounds: list[tuple[tuple[float, float], tuple[float, float]]] = []
-    try:
-        benchmark.pedantic(
-            lambda: rounds.append((_rollout(*single), _rollout(*parallel))), rounds=3, iterations=1
-        )
-    finally:
-        single[0].env.close()
-        parallel[0].env.close()
-    one = _median([r[0][0] for r in rounds])
-    two = _median([r[1][0] for r in rounds])
-    speedup = _median([r[1][0] / r[0][0] for r in rounds])
-    fraction = _median([r[0][1] for r in rounds])
+    policy = _policy()
+    rounds: list[tuple[EvalResult, EvalResult]] = []
+    benchmark.pedantic(
+        lambda: rounds.append((_evaluate(policy, 1), _evaluate(policy, 2))), rounds=3, iterations=1
+    )
+    one = _median([r[0].env_steps_per_s for r in rounds])
+    two = _median([r[1].env_steps_per_s for r in rounds])
+    speedup = _median([r[1].env_steps_per_s / r[0].env_steps_per_s for r in rounds])
+    fraction = _median([r[0].policy_time_fraction for r in rounds])
+    fraction_2 = _median([r[1].policy_time_fraction for r in rounds])
     benchmark.extra_info.update(
-        steps_per_s_1env=one, steps_per_s_2workers=two, speedup=speedup, policy_time_fraction=fraction
+        steps_per_s_1env=one,
+        steps_per_s_2workers=two,
+        speedup=speedup,
+        policy_time_fraction=fraction,
+        policy_time_fraction_2workers=fraction_2,
     )
     print(
         f"\n1 env: {one:.1f} steps/s, 2 workers: {two:.1f} steps/s, speedup {speedup:.2f}x; "
-        f"policy time fraction (1 env) {fraction:.2%}"
+        f"policy time fraction {fraction:.2%} (1 env), {fraction_2:.2%} (2 workers)"
     )
+    assert all(r.episode_length == [HORIZON] * len(r.episode_length) for pair in rounds for r in pair)
     assert one > 0 and two > 0

@@ -23,6 +23,7 @@ from dm1.eval import (
     write_json,
 )
 from dm1.eval.cli import main
+from dm1.eval.rollout import EnvConfig, roll_out_env
 from dm1.train import CheckpointError
 
 REQUIRED_FIELDS = {
@@ -145,6 +146,47 @@ def test_evaluate_counts_episodes_and_writes_json(tmp_path):
     assert REQUIRED_FIELDS <= set(data)
     assert data["success_ci95"] == list(result.success_ci95) and data["task"] == "lift"
     assert not list(tmp_path.glob(".*tmp"))  # the temporary file was renamed
+
+
+def test_workers_match_single_env_rollouts():
+    """num_envs=2 (one worker process per env) gives, env by env, the episodes of that env's seed rolled
+    out alone in-process, and the callback sees every counted episode in env then episode order."""
+    seen = []
+    result = evaluate(
+        ToyModule(),
+        "lift",
+        episodes=3,
+        num_envs=2,
+        seed=2,
+        horizon=6,
+        act_steps=2,
+        episode_callback=seen.append,
+    )
+    assert [(e.env_index, e.index) for e in seen] == [(0, 0), (0, 1), (1, 0)]
+    config = EnvConfig("lift", horizon=6, act_steps=2)
+    alone = [
+        e
+        for i, (env_seed, quota) in enumerate(zip(result.env_seeds, [2, 1], strict=True))
+        for e in roll_out_env(ToyModule(), config, i, env_seed, quota, keep_trajectories=True).episodes
+    ]
+    assert result.episode_success == [e.success for e in alone]
+    assert result.episode_length == [e.length for e in alone]
+    assert result.episode_return == [e.return_ for e in alone]
+    for worker, single in zip(seen, alone, strict=True):
+        for key in ["action", ("next", "observation")]:
+            torch.testing.assert_close(worker.trajectory[key], single.trajectory[key], rtol=0, atol=0)
+    # the seeds matter: the two envs start from different scenes
+    assert not torch.equal(seen[0].trajectory["observation"][0], seen[2].trajectory["observation"][0])
+    # env 0 of a 2-env evaluation is env 0 of a 1-env evaluation with the same seed
+    one = evaluate(ToyModule(), "lift", episodes=2, num_envs=1, seed=2, horizon=6, act_steps=2)
+    assert one.episode_return == result.episode_return[:2] and one.env_seeds == result.env_seeds[:1]
+
+
+def test_workers_reject_unpicklable_policy():
+    policy = ToyModule()
+    policy.module.hook = lambda x: x
+    with pytest.raises(TypeError, match="must be picklable"):
+        evaluate(policy, "lift", episodes=2, num_envs=2, horizon=4)
 
 
 def test_evaluate_reports_success(monkeypatch):

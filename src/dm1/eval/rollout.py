@@ -1,0 +1,166 @@
+"""Rolling a chunk policy out in one env until that env's episode quota is counted.
+
+:func:`roll_out_env` is the unit of work of :func:`dm1.eval.evaluate`: it runs in-process for one env
+and once per worker process for several (:mod:`dm1.eval.workers`). It builds a single
+:func:`dm1.envs.make_env` env with the given seed, wraps the policy with
+:func:`dm1.envs.execute_chunks`, and steps a torchrl :class:`~torchrl.collectors.Collector` until the
+env has finished ``quota`` episodes. Only the first ``quota`` finished episodes are counted; the rest of
+the last batch is discarded. An episode ends at success (``terminated``) or at the horizon
+(``truncated``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+
+from dm1.envs import execute_chunks, make_env
+from dm1.eval.timing import TimedPolicy
+from dm1.normalize import MinMaxNormalizer
+
+__all__ = ["EnvConfig", "EnvRollout", "Episode", "roll_out_env"]
+
+MAX_BATCH_STEPS = 50
+"""Collector batches hold ``min(horizon, MAX_BATCH_STEPS)`` control steps."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One counted episode: ``env_index``, its ``index`` among that env's episodes, the outcome, and
+    ``trajectory`` (TensorDict ``[length]`` of collected steps) when an episode callback asked for it."""
+
+    env_index: int
+    index: int
+    success: bool
+    return_: float
+    length: int
+    trajectory: TensorDictBase | None = None
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything but the seed that :func:`roll_out_env` needs to build its env and actor."""
+
+    task: str
+    horizon: int
+    obs: str = "low_dim"
+    cameras: Sequence[str] | None = None
+    image_size: int = 84
+    normalizer: MinMaxNormalizer | None = None
+    obs_horizon: int = 1
+    act_steps: int | None = None
+
+
+@dataclass
+class EnvRollout:
+    """What :func:`roll_out_env` returns for one env."""
+
+    episodes: list[Episode]
+    """The counted episodes, in order."""
+    durations: list[float] = field(default_factory=list)
+    """Seconds of each policy forward call during collection."""
+    frames: int = 0
+    """Control steps collected (counted or not)."""
+    start: float = 0.0
+    """``time.monotonic()`` when collection started (comparable across processes on one machine)."""
+    end: float = 0.0
+    """``time.monotonic()`` when the quota was complete."""
+    chunk_horizon: int = 0
+    act_steps: int = 0
+
+
+class _EpisodeBook:
+    """Turns one env's collector batches ``[T]`` into counted :class:`Episode` records."""
+
+    def __init__(self, env_index: int, quota: int, keep_trajectories: bool) -> None:
+        self.env_index, self.quota, self.keep = env_index, quota, keep_trajectories
+        self.episodes: list[Episode] = []
+        self._finished = 0
+        self._return = 0.0
+        self._pieces: list[TensorDictBase] = []
+
+    @property
+    def complete(self) -> bool:
+        return self._finished >= self.quota
+
+    def add(self, batch: TensorDictBase) -> None:
+        rewards = batch["next", "reward"].reshape(-1).tolist()
+        dones = batch["next", "done"].reshape(-1).tolist()
+        start = 0
+        for t, (reward, done) in enumerate(zip(rewards, dones, strict=True)):
+            self._return += reward
+            if done:
+                self._finish(batch[start : t + 1])
+                start = t + 1
+        if self.keep and start < len(rewards) and not self.complete:
+            self._pieces.append(batch[start:])
+
+    def _finish(self, tail: TensorDictBase) -> None:
+        if not self.complete:
+            self.episodes.append(
+                Episode(
+                    env_index=self.env_index,
+                    index=self._finished,
+                    success=bool(tail["next", "success"][-1].item()),
+                    return_=self._return,
+                    length=int(tail["next", "step_count"][-1].item()),
+                    trajectory=torch.cat([*self._pieces, tail]) if self.keep else None,
+                )
+            )
+        self._finished += 1
+        self._return = 0.0
+        self._pieces = []
+
+
+def roll_out_env(
+    policy: TensorDictModuleBase,
+    config: EnvConfig,
+    env_index: int,
+    seed: int,
+    quota: int,
+    keep_trajectories: bool,
+    before_collection: Callable[[], None] | None = None,
+) -> EnvRollout:
+    """Counts the first ``quota`` episodes of env ``env_index`` (seeded with ``seed``) under ``policy``.
+
+    ``policy`` must already be in eval mode with its NFE set. ``before_collection``, if given, is
+    called once the env and actor are built, just before collection starts (workers use it to start
+    together).
+    """
+    env = make_env(
+        config.task,
+        obs=config.obs,
+        cameras=config.cameras,
+        image_size=config.image_size,
+        seed=seed,
+        normalizer=config.normalizer,
+        obs_horizon=config.obs_horizon,
+        horizon=config.horizon,
+    )
+    timed = TimedPolicy(policy)
+    book = _EpisodeBook(env_index, quota, keep_trajectories)
+    try:
+        actor, env, chunk_horizon, act_steps = execute_chunks(timed, env, config.act_steps)
+        frames_per_batch = min(config.horizon, MAX_BATCH_STEPS)
+        collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=-1)
+        if before_collection is not None:
+            before_collection()
+        timed.durations.clear()  # drop the probing calls of execute_chunks and the collector
+        frames, start = 0, time.monotonic()
+        for batch in collector:
+            frames += batch.numel()
+            book.add(batch)
+            if book.complete:
+                break
+        end = time.monotonic()
+        collector.shutdown()
+    finally:
+        if not env.is_closed:
+            env.close()
+    return EnvRollout(book.episodes, list(timed.durations), frames, start, end, chunk_horizon, act_steps)

@@ -68,19 +68,24 @@ def test_training_lowers_the_loss():
     assert result.ema is not None and len(result.history) == 6
 
 
-def test_non_finite_loss_names_step_and_term():
+def _batches_with_nan(key: str, at_call: int):
+    """Batches from :func:`_batch`; the ``at_call``-th (1-based) has a NaN in ``key``."""
     gen = torch.Generator().manual_seed(0)
     calls = {"n": 0}
 
     def batches():
         calls["n"] += 1
         td = _batch(gen)
-        if calls["n"] == 4:
-            td["observation"][0, 0, 0] = float("nan")
+        if calls["n"] == at_call:
+            td[key].view(-1)[0] = float("nan")
         return td
 
+    return batches
+
+
+def test_non_finite_loss_names_step_and_term():
     with pytest.raises(NonFiniteLossError, match=r"step 3: loss term 'loss_reflow'"):
-        train(_objective(), batches, TrainConfig(steps=10, warmup_steps=1))
+        train(_objective(), _batches_with_nan("observation", 4), TrainConfig(steps=10, warmup_steps=1))
 
 
 def test_normalizer_round_trip_and_state():
@@ -173,16 +178,7 @@ def test_corrupt_and_mismatched_checkpoints(tmp_path):
 
 
 def test_nan_keeps_the_last_good_checkpoint(tmp_path):
-    gen = torch.Generator().manual_seed(0)
-    calls = {"n": 0}
-
-    def batches():
-        calls["n"] += 1
-        td = _batch(gen)
-        if calls["n"] == 15:
-            td["action"][0, 0, 0] = float("nan")
-        return td
-
+    batches = _batches_with_nan("action", 15)
     objective = ReFlowLoss(
         FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1), action_bounds=None
     )

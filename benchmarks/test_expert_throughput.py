@@ -18,8 +18,6 @@ import time
 
 import pytest
 
-pytest.importorskip("robosuite")
-
 TASK = "can"
 EPISODES_PER_WORKER = 3
 

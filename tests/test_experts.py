@@ -5,28 +5,25 @@ from __future__ import annotations
 import importlib
 import json
 
+import h5py
 import numpy as np
 import pytest
 
-pytest.importorskip("robosuite")
-h5py = pytest.importorskip("h5py")
-
-from dm1.experts import (  # noqa: E402
-    EVAL_SEED_START,
+from dm1.experts import (
     CollectSpec,
     ExpertConfig,
     collect,
     demo_seed,
-    eval_seed,
     make_env,
     make_expert,
     reset_with_seed,
     run_episode,
 )
-from dm1.experts.__main__ import main  # noqa: E402
-from dm1.experts.geometry import finger_angle, quat_to_mat, yaw_of_quat  # noqa: E402
-from dm1.experts.rollout import _select  # noqa: E402
-from dm1.tasks import get_task  # noqa: E402
+from dm1.experts.__main__ import main
+from dm1.experts.geometry import finger_angle, quat_to_mat, yaw_of_quat
+from dm1.experts.rollout import _select
+from dm1.seeds import EVAL_SEED_OFFSET
+from dm1.tasks import get_task
 
 
 @pytest.fixture(scope="module")
@@ -124,8 +121,7 @@ def test_config_rejects_bad_values():
 
 def test_seed_ranges_are_disjoint():
     assert demo_seed(0, 0) == 0
-    assert demo_seed(99, 9999) == EVAL_SEED_START - 1
-    assert eval_seed(0, 0) == EVAL_SEED_START
+    assert demo_seed(99, 9999) == EVAL_SEED_OFFSET - 1
     with pytest.raises(ValueError):
         demo_seed(100, 0)
     with pytest.raises(ValueError):

@@ -23,6 +23,7 @@ from dm1.logging import (
     read_mcap_metadata,
     transform_topic,
 )
+from dm1.robosuite_import import import_robosuite
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 NUM_STEPS = 6
@@ -237,7 +238,7 @@ def test_existing_file_and_bad_constructor_arguments(tmp_path):
 
 
 def test_robosuite_lift_poses(tmp_path):
-    suite = pytest.importorskip("robosuite")
+    suite = import_robosuite()
     env = suite.make(
         "Lift",
         robots="Panda",

@@ -8,10 +8,9 @@ different ``s`` never share an env seed.
 
 from __future__ import annotations
 
-__all__ = ["EVAL_SEED_OFFSET", "EVAL_SEED_STRIDE", "eval_base_seed"]
+from dm1.seeds import EVAL_SEED_OFFSET
 
-EVAL_SEED_OFFSET = 1_000_000
-"""Smallest evaluation env seed; demonstration seeds lie below it."""
+__all__ = ["EVAL_SEED_OFFSET", "EVAL_SEED_STRIDE", "eval_base_seed"]
 
 EVAL_SEED_STRIDE = 1_000
 """Env seeds reserved per evaluation seed (the most envs one evaluation may run)."""

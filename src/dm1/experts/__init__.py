@@ -3,7 +3,7 @@
 * :class:`ExpertConfig` — the diversity knobs (multimodal by default).
 * :func:`make_expert` — the expert of a task; :class:`Expert` its interface (``reset(rng)``, ``act(obs)``).
 * :func:`collect` / ``python -m dm1.experts`` — parallel collection into a robomimic HDF5 file.
-* :func:`demo_seed` / :func:`eval_seed` / :data:`EVAL_SEED_START` — disjoint demo and evaluation seeds.
+* :func:`demo_seed` — demonstration seeds, all below :data:`dm1.seeds.EVAL_SEED_OFFSET` (evaluation's).
 """
 
 from dm1.experts.base import Expert
@@ -12,10 +12,9 @@ from dm1.experts.config import ExpertConfig
 from dm1.experts.envs import env_args, make_env, reset_with_seed
 from dm1.experts.registry import EXPERTS, make_expert
 from dm1.experts.rollout import Episode, run_episode
-from dm1.experts.seeds import EVAL_SEED_START, demo_seed, eval_seed
+from dm1.experts.seeds import demo_seed
 
 __all__ = [
-    "EVAL_SEED_START",
     "EXPERTS",
     "CollectResult",
     "CollectSpec",
@@ -25,7 +24,6 @@ __all__ = [
     "collect",
     "demo_seed",
     "env_args",
-    "eval_seed",
     "make_env",
     "make_expert",
     "reset_with_seed",

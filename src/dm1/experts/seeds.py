@@ -1,10 +1,10 @@
 """Seed scheme: demonstration seeds and evaluation seeds never overlap.
 
-* Demonstrations use scene seeds in ``[0, EVAL_SEED_START)`` = ``[0, 10**6)``:
+* Demonstrations use scene seeds in ``[0, EVAL_SEED_OFFSET)`` = ``[0, 10**6)``:
   ``demo_seed(base_seed, episode) = base_seed * EPISODES_PER_BASE + episode`` with ``base_seed`` in
   ``[0, 100)`` and ``episode`` in ``[0, 10**4)``.
-* Evaluation uses scene seeds ``>= EVAL_SEED_START``: ``eval_seed(base_seed, episode)`` is the same
-  formula shifted by ``EVAL_SEED_START``.
+* Evaluation uses env seeds ``>= EVAL_SEED_OFFSET`` (:mod:`dm1.seeds`; the scheme is
+  :func:`dm1.eval.eval_base_seed`).
 
 The scene seed reseeds robosuite's generator before ``reset()`` (object placement, initial joint noise);
 the expert draws its own knobs from an independent stream of the same seed (see :func:`expert_rng`).
@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["EPISODES_PER_BASE", "EVAL_SEED_START", "demo_seed", "eval_seed", "expert_rng"]
+from dm1.seeds import EVAL_SEED_OFFSET
 
-EVAL_SEED_START = 10**6
+__all__ = ["EPISODES_PER_BASE", "demo_seed", "expert_rng"]
+
 EPISODES_PER_BASE = 10**4
-_NUM_BASES = EVAL_SEED_START // EPISODES_PER_BASE
+_NUM_BASES = EVAL_SEED_OFFSET // EPISODES_PER_BASE
 
 
 def _seed(base_seed: int, episode: int) -> int:
@@ -30,13 +31,8 @@ def _seed(base_seed: int, episode: int) -> int:
 
 
 def demo_seed(base_seed: int, episode: int) -> int:
-    """Scene seed of demonstration ``episode`` of a run seeded ``base_seed``; always ``< EVAL_SEED_START``."""
+    """Scene seed of demonstration ``episode`` of a run seeded ``base_seed``; always ``< EVAL_SEED_OFFSET``."""
     return _seed(base_seed, episode)
-
-
-def eval_seed(base_seed: int, episode: int) -> int:
-    """Scene seed of evaluation ``episode`` of a run seeded ``base_seed``; always ``>= EVAL_SEED_START``."""
-    return EVAL_SEED_START + _seed(base_seed, episode)
 
 
 def expert_rng(scene_seed: int) -> np.random.Generator:

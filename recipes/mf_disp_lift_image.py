@@ -1,7 +1,10 @@
 """MF + dispersion on Lift from one 84x84 eye-in-hand camera (ViT encoder) plus proprioception.
 
 The ViT's random-shift augmentation makes the network stochastic in training mode, so the MeanFlow
-target uses the fused JVP (one pass)."""
+target uses the fused JVP (one pass). Dispersion is InfoNCE-cosine here, not the paper's InfoNCE-L2: L2
+without positive pairs is unbounded below, and on the ViT condition the encoder minimises it by inflating
+its output (norm 211 vs 13 without dispersion after 400 steps) while the flow loss stalls; cosine is
+scale-invariant (docs/results.md, image pipeline)."""
 
 from dm1.recipe import QUICK_IMAGE, Recipe, main
 
@@ -9,7 +12,7 @@ RECIPE = Recipe(
     name="mf_disp_image",
     task="lift",
     method="mf",
-    dispersion="infonce_l2",
+    dispersion="infonce_cos",
     alpha=0.5,
     obs="image",
     cameras=("robot0_eye_in_hand",),

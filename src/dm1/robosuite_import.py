@@ -1,4 +1,6 @@
-"""``import_robosuite()``: robosuite imported the way dm1 needs it (offscreen GL, quiet logs).
+"""robosuite the way dm1 uses it: ``import_robosuite()`` (offscreen GL, quiet logs) and
+``robosuite_kwargs()``, the one set of ``robosuite.make`` arguments shared by the experts (and the
+``env_args`` they write into datasets) and the evaluation environments.
 
 robosuite logs several warnings per environment it builds (controller parts a Panda does not have) and
 an INFO line per controller config; with parallel workers and many episodes they bury the output. dm1
@@ -10,8 +12,15 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Sequence
+from typing import Any
 
-__all__ = ["import_robosuite"]
+from dm1.tasks import TaskSpec
+
+__all__ = ["CONTROL_FREQ", "import_robosuite", "robosuite_kwargs"]
+
+CONTROL_FREQ = 20
+"""Control steps per second (robomimic's setting)."""
 
 
 def _at_or_above_threshold(record: logging.LogRecord) -> bool:
@@ -31,3 +40,27 @@ def import_robosuite():
     import robosuite
 
     return robosuite
+
+
+def robosuite_kwargs(task: TaskSpec, cameras: Sequence[str], image_size: int, horizon: int) -> dict[str, Any]:
+    """Keyword arguments of ``robosuite.make(task.env_name, ...)``: Panda arms with the ``BASIC`` composite
+    controller (OSC pose deltas) at :data:`CONTROL_FREQ`, sparse reward, offscreen rendering of
+    ``cameras`` only (none: low-dim observations only). JSON-serialisable (robomimic ``env_kwargs``)."""
+    images = bool(cameras)
+    controller = import_robosuite().load_composite_controller_config(controller="BASIC", robot=task.robots[0])
+    return {
+        "robots": list(task.robots),
+        "controller_configs": controller,
+        "control_freq": CONTROL_FREQ,
+        "horizon": horizon,
+        "has_renderer": False,
+        "has_offscreen_renderer": images,
+        "use_camera_obs": images,
+        "use_object_obs": True,
+        "reward_shaping": False,
+        "ignore_done": False,
+        "camera_names": list(cameras),
+        "camera_heights": image_size,
+        "camera_widths": image_size,
+        **dict(task.env_kwargs),
+    }

@@ -19,13 +19,10 @@ from collections.abc import Sequence
 import gymnasium as gym
 import numpy as np
 
-from dm1.robosuite_import import import_robosuite
+from dm1.robosuite_import import CONTROL_FREQ, import_robosuite, robosuite_kwargs
 from dm1.tasks import TaskSpec
 
 __all__ = ["CONTROL_FREQ", "RobosuiteGymEnv", "image_key"]
-
-CONTROL_FREQ = 20
-"""Control steps per second (robomimic's setting)."""
 
 
 def image_key(camera: str) -> str:
@@ -58,24 +55,11 @@ class RobosuiteGymEnv(gym.Env):
         robosuite = import_robosuite()
         self.task = task
         self.cameras = tuple(cameras)
-        controller = robosuite.load_composite_controller_config(controller="BASIC", robot=task.robots[0])
         self._env = robosuite.make(
             task.env_name,
-            robots=list(task.robots),
-            controller_configs=controller,
-            has_renderer=False,
-            has_offscreen_renderer=bool(self.cameras),
-            use_camera_obs=bool(self.cameras),
-            camera_names=list(self.cameras) or "agentview",  # robosuite wants one even when unused
-            camera_heights=image_size,
-            camera_widths=image_size,
-            control_freq=CONTROL_FREQ,
-            horizon=horizon,
-            reward_shaping=False,
-            ignore_done=False,
+            **robosuite_kwargs(task, self.cameras, image_size, horizon),
             hard_reset=False,
             seed=seed,
-            **dict(task.env_kwargs),
         )
         self._pending_seed: int | None = seed
         obs = self._observation(self._env.reset())

@@ -6,11 +6,9 @@ Observation modes: ``"low_dim"`` (the task's ``low_dim_keys``) and ``"image"`` (
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from dm1.robosuite_import import import_robosuite
+from dm1.robosuite_import import CONTROL_FREQ, import_robosuite, robosuite_kwargs
 from dm1.tasks import TaskSpec, get_task
 
 __all__ = [
@@ -23,7 +21,6 @@ __all__ = [
     "validate_cameras",
 ]
 
-CONTROL_FREQ = 20  # Hz
 OBS_MODES = ("low_dim", "image")
 
 
@@ -37,10 +34,6 @@ def validate_cameras(task: TaskSpec, cameras: tuple[str, ...]) -> None:
     unknown = [camera for camera in cameras if camera not in task.cameras]
     if unknown:
         raise ValueError(f"unknown camera(s) {unknown} for task {task.name!r}; valid: {list(task.cameras)}")
-
-
-def _controller_config(robot: str) -> dict[str, Any]:
-    return import_robosuite().load_composite_controller_config(controller="BASIC", robot=robot)
 
 
 def env_args(
@@ -61,22 +54,7 @@ def env_args(
             f"obs='image' needs at least one camera; valid for {task.name!r}: {list(task.cameras)}"
         )
     validate_cameras(task, cameras)
-    kwargs = {
-        "robots": list(task.robots),
-        "controller_configs": _controller_config(task.robots[0]),
-        "control_freq": CONTROL_FREQ,
-        "horizon": task.horizon,
-        "has_renderer": False,
-        "has_offscreen_renderer": images,
-        "use_camera_obs": images,
-        "use_object_obs": True,
-        "reward_shaping": False,
-        "ignore_done": False,
-        "camera_names": list(cameras) if images else [],
-        "camera_heights": image_size,
-        "camera_widths": image_size,
-        **dict(task.env_kwargs),
-    }
+    kwargs = robosuite_kwargs(task, tuple(cameras) if images else (), image_size, task.horizon)
     return {"env_name": task.env_name, "type": 1, "env_kwargs": kwargs}
 
 

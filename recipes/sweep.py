@@ -1,12 +1,15 @@
-"""Run several recipes (in turn) and write one results table: ``runs/sweep/summary.md`` and ``.json``.
+"""Run several recipes (in turn) and write one results table: ``<out>/summary.md`` and ``.json``.
 
 Examples:
     python recipes/sweep.py --tasks lift can square --recipes rf sc mf mf_disp
     python recipes/sweep.py --tasks square --recipes sc_l2 sc_cos sc_hinge sc_cov --quick
     python recipes/sweep.py --tasks square --recipes mf_disp --alphas 0.1 0.5 0.9
 
-Each run goes to ``<out>/<recipe>_<task>[_alpha<a>]`` with everything the recipe writes; finished runs
-(an ``eval_nfe<K>.json`` for every K) are skipped, so the sweep can be restarted.
+A recipe name ``<name>`` is a file ``recipes/<name>_<task>.py`` (its ``RECIPE``); for a task without its own
+file, the recipe of another task's file is run with the task replaced. Each run goes to
+``<out>/<name>_<task>[_alpha<a>]`` (the suffix only for an alpha other than the recipe's) with everything the
+recipe writes. Finished runs (an ``eval_nfe<K>.json`` for every K) are skipped and ``--resume`` continues
+an interrupted one from its checkpoint, so a sweep can be stopped and restarted.
 """
 
 from __future__ import annotations
@@ -14,80 +17,101 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import runpy
 from dataclasses import replace
 from pathlib import Path
 
-from dm1.recipe import QUICK_LOW_DIM, Recipe, run
+import torch
 
-BASE = {
-    "rf": Recipe(name="rf", method="rf", nfe=(1, 2, 5, 128)),
-    "sc": Recipe(name="sc", method="sc", nfe=(1, 2, 5, 32)),
-    "mf": Recipe(name="mf", method="mf", nfe=(1, 2, 5)),
-    "mf_disp": Recipe(name="mf_disp", method="mf", dispersion="infonce_l2", nfe=(1, 2, 5)),
-    "sc_l2": Recipe(name="sc_l2", method="sc", dispersion="infonce_l2", nfe=(1, 2, 5, 32)),
-    "sc_cos": Recipe(name="sc_cos", method="sc", dispersion="infonce_cos", nfe=(1, 2, 5, 32)),
-    "sc_hinge": Recipe(
-        name="sc_hinge", method="sc", dispersion="hinge", dispersion_kwargs={"margin": 2.0}, nfe=(1, 2, 5, 32)
-    ),
-    "sc_cov": Recipe(name="sc_cov", method="sc", dispersion="covariance", alpha=0.1, nfe=(1, 2, 5, 32)),
-}
+from dm1.recipe import Recipe, run
+from dm1.tasks import TASKS
+
+RECIPE_DIR = Path(__file__).resolve().parent
+
+
+def recipe_names() -> list[str]:
+    """The ``<name>`` of every ``recipes/<name>_<task>.py``."""
+    return sorted({f.stem[: -len(t) - 1] for t in TASKS for f in RECIPE_DIR.glob(f"*_{t}.py")})
+
+
+def load_recipe(name: str, task: str) -> Recipe:
+    """``RECIPE`` of ``recipes/<name>_<task>.py``, or of ``<name>_<other task>.py`` moved to ``task``."""
+    candidates = [RECIPE_DIR / f"{name}_{t}.py" for t in (task, *TASKS)]
+    path = next((f for f in candidates if f.exists()), None)
+    if path is None:
+        raise FileNotFoundError(f"no recipe file {name}_<task>.py in {RECIPE_DIR}")
+    return replace(runpy.run_path(str(path))["RECIPE"], task=task)
 
 
 def _row(result: dict) -> str:
     lo, hi = result["success_ci95"]
     return (
-        f"| {result['task']} | {result['method']} | {result['steps']} | {result['success_rate']:.3f} "
-        f"| [{lo:.3f}, {hi:.3f}] | {result['episodes']} | {result['mean_return']:.2f} | {result['latency_ms']:.2f} |"
+        f"| {result['task']} | {result['method']} | {result['alpha']:g} | {result['steps']} "
+        f"| {result['success_rate']:.3f} | [{lo:.3f}, {hi:.3f}] | {result['episodes']} "
+        f"| {result['mean_return']:.2f} | {result['latency_ms']:.2f} |"
     )
+
+
+def _write_summary(out: Path, results: list[dict]) -> str:
+    header = (
+        "| task | method | alpha | NFE | success | 95% CI | episodes | mean return | latency ms |\n"
+        "|---|---|---|---|---|---|---|---|---|"
+    )
+    table = "\n".join([header, *(_row(r) for r in results)])
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in (("summary.md", table + "\n"), ("summary.json", json.dumps(results, indent=1))):
+        tmp = out / f".{name}.tmp"
+        tmp.write_text(text)
+        os.replace(tmp, out / name)
+    return table
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", nargs="+", default=["lift", "can", "square"])
-    p.add_argument("--recipes", nargs="+", default=["rf", "sc", "mf", "mf_disp"], choices=sorted(BASE))
+    p.add_argument("--tasks", nargs="+", default=["lift", "can", "square"], choices=sorted(TASKS))
+    p.add_argument("--recipes", nargs="+", default=["rf", "sc", "mf", "mf_disp"], choices=recipe_names())
     p.add_argument(
         "--alphas", nargs="+", type=float, default=None, help="dispersion weights (dispersive recipes)"
     )
     p.add_argument("--train-steps", type=int, default=None)
     p.add_argument("--demos", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None)
+    p.add_argument("--num-envs", type=int, default=None, help="parallel eval envs per run")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
-        "--quick", action="store_true", help=f"apply {QUICK_LOW_DIM} (each recipe keeps its NFE list)"
+        "--quick", action="store_true", help="apply each recipe's --quick budget, but keep its NFE list"
     )
+    p.add_argument("--resume", action="store_true", help="continue unfinished runs from their checkpoints")
     p.add_argument("--out", default="runs/sweep")
     p.add_argument("--data-dir", default="data")
     args = p.parse_args(argv)
+    torch.set_num_threads(1)
     out = Path(args.out)
+    overrides = {
+        "train_steps": args.train_steps,
+        "demos": args.demos,
+        "eval_episodes": args.eval_episodes,
+        "num_envs": args.num_envs,
+        "seed": args.seed,
+    }
     results = []
     for task in args.tasks:
         for name in args.recipes:
-            alphas = args.alphas if args.alphas and BASE[name].dispersion else [BASE[name].alpha]
+            base = load_recipe(name, task)
+            if args.quick:
+                base = replace(base, **{k: v for k, v in base.quick.items() if k != "nfe"})
+            base = replace(base, **{k: v for k, v in overrides.items() if v is not None})
+            alphas = args.alphas if args.alphas and base.dispersion else [base.alpha]
             for alpha in alphas:
-                recipe = replace(BASE[name], task=task, alpha=alpha, seed=args.seed)
-                if args.quick:
-                    recipe = replace(recipe, **{k: v for k, v in QUICK_LOW_DIM.items() if k != "nfe"})
-                overrides = {
-                    "train_steps": args.train_steps,
-                    "demos": args.demos,
-                    "eval_episodes": args.eval_episodes,
-                }
-                recipe = replace(recipe, **{k: v for k, v in overrides.items() if v is not None})
-                tag = f"{name}_{task}" + (f"_alpha{alpha:g}" if args.alphas and recipe.dispersion else "")
-                run_dir = out / tag
+                recipe = replace(base, alpha=alpha)
+                run_dir = out / (f"{name}_{task}" + ("" if alpha == base.alpha else f"_alpha{alpha:g}"))
                 done = [run_dir / f"eval_nfe{k}.json" for k in recipe.nfe]
                 if all(f.exists() for f in done):
-                    results += [json.loads(f.read_text()) | {"alpha": alpha} for f in done]
-                    continue
-                results += [r | {"alpha": alpha} for r in run(recipe, run_dir, Path(args.data_dir))]
-    out.mkdir(parents=True, exist_ok=True)
-    header = "| task | method | NFE | success | 95% CI | episodes | mean return | latency ms |\n|---|---|---|---|---|---|---|---|"
-    table = "\n".join([header, *(_row(r) for r in results)])
-    for name, text in (("summary.md", table + "\n"), ("summary.json", json.dumps(results, indent=1))):
-        tmp = out / f".{name}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, out / name)
-    print(table)
+                    found = [json.loads(f.read_text()) for f in done]
+                else:
+                    found = run(recipe, run_dir, Path(args.data_dir), resume=args.resume)
+                results += [r | {"alpha": alpha} for r in found]
+    print(_write_summary(out, results))
 
 
 if __name__ == "__main__":

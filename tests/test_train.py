@@ -111,13 +111,15 @@ class _Killed(Exception):
     pass
 
 
-def _run(out_dir, steps=40, kill_at=None, resume=False, dispersion=False):
+def _run(out_dir, steps=40, kill_at=None, resume=False, dispersion=False, **config_kwargs):
     torch.manual_seed(0)
     net = FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1)
     disp = Dispersion(net, ["time_embed", "cond_embed"], InfoNCEL2(0.5), 0.5) if dispersion else None
     objective = MeanFlowLoss(net, dispersion=disp)
     gen = torch.Generator().manual_seed(1)
-    config = TrainConfig(steps=steps, lr=3e-3, warmup_steps=5, log_every=1, checkpoint_every=10)
+    config = TrainConfig(
+        steps=steps, lr=3e-3, warmup_steps=5, log_every=1, checkpoint_every=10, **config_kwargs
+    )
     trainer = Trainer(
         objective,
         lambda: _batch(gen),
@@ -154,6 +156,39 @@ def test_resume_reproduces_the_uninterrupted_loss_sequence(tmp_path):
     assert [s for s, _ in killed] == list(range(1, 41))
     assert killed == straight
     assert not list(tmp_path.rglob("*.tmp"))
+
+
+def _tensorboard_events(run_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    return EventAccumulator(str(run_dir / "tensorboard")).Reload()
+
+
+def test_tensorboard_scalars_equal_the_csv_across_a_resume(tmp_path):
+    _run(tmp_path, kill_at=25, tensorboard=True)  # events up to step 25, checkpoint at 20
+    _run(tmp_path, resume=True, tensorboard=True)
+    events = _tensorboard_events(tmp_path)
+    scalars = [(e.step, e.value) for e in events.Scalars("loss_meanflow")]
+    csv_rows = _losses(tmp_path)
+    assert [s for s, _ in scalars] == list(range(1, 41))  # steps 21-25 purged, then logged once
+    assert [s for s, _ in scalars] == [s for s, _ in csv_rows]
+    torch.testing.assert_close(
+        torch.tensor([v for _, v in scalars]), torch.tensor([v for _, v in csv_rows]), rtol=1e-6, atol=0
+    )
+    assert {"lr", "steps_per_s", "mse"} <= set(events.Tags()["scalars"])
+
+
+def test_tensorboard_is_optional(tmp_path, monkeypatch):
+    _run(tmp_path / "off", steps=3, tensorboard=False)
+    assert (tmp_path / "off" / "train_log.csv").exists()
+    assert not (tmp_path / "off" / "tensorboard").exists()
+    for module in ("dm1.train.trainer", "dm1.train.logs"):  # as if the package were not installed
+        monkeypatch.setattr(f"{module}.tensorboard_available", lambda: False)
+    _run(tmp_path / "auto", steps=3)
+    assert (tmp_path / "auto" / "train_log.csv").exists()
+    assert not (tmp_path / "auto" / "tensorboard").exists()
+    with pytest.raises(ImportError, match=r"pip install 'dm1\[tb\]'"):
+        _run(tmp_path / "forced", steps=3, tensorboard=True)
 
 
 def test_corrupt_and_mismatched_checkpoints(tmp_path):

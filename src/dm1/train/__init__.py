@@ -1,16 +1,20 @@
-"""Training: AdamW with warmup + cosine, gradient clipping, EMA, checkpoints with exact resume, NaN guard."""
+"""Training: AdamW with warmup + cosine, gradient clipping, EMA, checkpoints with exact resume, NaN guard,
+CSV and TensorBoard logs."""
 
 from dm1.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 from dm1.train.ema import EMA
 from dm1.train.export import TrainedPolicy, load_trained_policy
+from dm1.train.logs import CSVLog, TensorBoardLog
 from dm1.train.schedule import warmup_cosine
 from dm1.train.trainer import NonFiniteLossError, TrainConfig, Trainer, TrainResult, total_loss, train
 
 __all__ = [
     "CHECKPOINT_FORMAT",
     "EMA",
+    "CSVLog",
     "CheckpointError",
     "NonFiniteLossError",
+    "TensorBoardLog",
     "TrainConfig",
     "TrainResult",
     "TrainedPolicy",

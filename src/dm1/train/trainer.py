@@ -1,8 +1,7 @@
-"""``Trainer``: optimise any dm1 objective, with checkpoints, exact resume, CSV logs and a NaN guard."""
+"""``Trainer``: optimise any dm1 objective, with checkpoints, exact resume, logs and a NaN guard."""
 
 from __future__ import annotations
 
-import csv
 import os
 import time
 from collections.abc import Callable
@@ -14,15 +13,14 @@ from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
-from dm1.atomic import atomic_path
 from dm1.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from dm1.train.ema import EMA
+from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.schedule import warmup_cosine
 
 __all__ = ["NonFiniteLossError", "TrainConfig", "TrainResult", "Trainer", "total_loss", "train"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
-LOG_NAME = "train_log.csv"
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -45,6 +43,9 @@ class TrainConfig:
         log_every: steps between log rows. Defaults to ``50``.
         checkpoint_every: steps between checkpoints (with ``out_dir``). Defaults to ``1000``.
         progress: show a progress bar. Defaults to ``False``.
+        tensorboard: also write the log rows as TensorBoard scalars to ``<out_dir>/tensorboard``
+            (with ``out_dir``). ``None``: when the ``tensorboard`` package is installed; ``True``: always
+            (``ImportError`` without it); ``False``: never. Defaults to ``None``.
     """
 
     steps: int
@@ -58,6 +59,7 @@ class TrainConfig:
     log_every: int = 50
     checkpoint_every: int = 1000
     progress: bool = False
+    tensorboard: bool | None = None
 
     def __post_init__(self) -> None:
         bad = {
@@ -101,8 +103,8 @@ class Trainer:
         config: :class:`TrainConfig`.
 
     Keyword Args:
-        out_dir: where ``checkpoint.pt`` (every ``checkpoint_every`` steps and at the end) and
-            ``train_log.csv`` go; ``None`` writes nothing.
+        out_dir: where ``checkpoint.pt`` (every ``checkpoint_every`` steps and at the end),
+            ``train_log.csv`` and ``tensorboard/`` (:mod:`dm1.train.logs`) go; ``None`` writes nothing.
         batch_generator: the ``torch.Generator`` that ``next_batch`` draws from; its state is
             checkpointed so that a resumed run sees the same batches (replay buffers:
             ``rb.set_rng(generator)``).
@@ -140,8 +142,6 @@ class Trainer:
         self.step = 0
         if resume and self.checkpoint_path is not None and self.checkpoint_path.exists():
             self.load(self.checkpoint_path)
-        else:
-            self._truncate_log(0)  # a fresh run starts a fresh log
 
     @property
     def checkpoint_path(self) -> Path | None:
@@ -181,7 +181,6 @@ class Trainer:
             self.batch_generator.set_state(state["rng"]["batch"])
         self.step = int(state["step"])
         self.extra_state = state.get("extra", {})
-        self._truncate_log(self.step)
 
     def save(self) -> Path | None:
         if self.checkpoint_path is None:
@@ -190,43 +189,41 @@ class Trainer:
 
     # -- logs ----------------------------------------------------------------------------------------
 
-    def _append_log(self, row: dict) -> None:
+    def _open_logs(self) -> list[CSVLog | TensorBoardLog]:
+        """The run's logs, opened at the current step (rows an earlier run logged past it are dropped)."""
         if self.out_dir is None:
-            return
-        path = self.out_dir / LOG_NAME
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        new = not path.exists()
-        with path.open("a", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(row))
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
-
-    def _truncate_log(self, step: int) -> None:
-        """Drop log rows past the checkpoint being resumed from (they will be produced again)."""
-        path = self.out_dir / LOG_NAME if self.out_dir is not None else None
-        if path is None or not path.exists():
-            return
-        with path.open(newline="") as handle:
-            rows = [row for row in csv.DictReader(handle) if int(row["step"]) <= step]
-        if not rows:
-            path.unlink()
-            return
-        with atomic_path(path) as tmp, tmp.open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
+            return []
+        logs: list[CSVLog | TensorBoardLog] = [CSVLog(self.out_dir, self.step)]
+        tensorboard = self.config.tensorboard
+        if tensorboard or (tensorboard is None and tensorboard_available()):
+            logs.append(TensorBoardLog(self.out_dir, self.step))
+        return logs
 
     # -- loop ----------------------------------------------------------------------------------------
 
     def run(self, on_log: Callable[[dict], None] | None = None) -> TrainResult:
         """Train from the current step to ``config.steps``; returns the EMA and the rows logged now."""
-        config = self.config
         result = TrainResult(self.ema)
         self.objective.train()
-        start = self.step
-        bar = tqdm(total=config.steps, initial=start, disable=not config.progress, desc="train")
-        tic = time.perf_counter()
+        logs = self._open_logs()
+        bar = tqdm(total=self.config.steps, initial=self.step, disable=not self.config.progress, desc="train")
+        try:
+            self._loop(result, logs, bar, on_log)
+        finally:
+            bar.close()
+            for log in logs:
+                log.close()
+        return result
+
+    def _loop(
+        self,
+        result: TrainResult,
+        logs: list[CSVLog | TensorBoardLog],
+        bar: tqdm,
+        on_log: Callable[[dict], None] | None,
+    ) -> None:
+        config = self.config
+        start, tic = self.step, time.perf_counter()
         while self.step < config.steps:
             losses = self.objective(self.next_batch())
             _check_finite(losses, self.step)
@@ -245,14 +242,13 @@ class Trainer:
                 row = {"step": self.step, "lr": self.scheduler.get_last_lr()[0], "steps_per_s": rate}
                 row.update({k: float(v.detach()) for k, v in losses.items() if v.numel() == 1})
                 result.history.append(row)
-                self._append_log(row)
+                for log in logs:
+                    log.append(row)
                 bar.set_postfix(loss=f"{float(total_loss(losses).detach()):.4f}", it_s=f"{rate:.1f}")
                 if on_log is not None:
                     on_log(row)
             if self.step % config.checkpoint_every == 0 or self.step == config.steps:
                 self.save()
-        bar.close()
-        return result
 
     @staticmethod
     def load_extra_state(path: str | os.PathLike) -> dict:

@@ -1,0 +1,75 @@
+"""``recipes/sweep.py``: recipes come from the recipe files, finished runs are collected, not rerun."""
+
+from __future__ import annotations
+
+import json
+import runpy
+import sys
+from pathlib import Path
+
+import pytest
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+sys.path.insert(0, str(RECIPES))
+import sweep  # noqa: E402
+
+
+def test_every_recipe_file_is_a_sweep_recipe_named_after_it():
+    names = sweep.recipe_names()
+    assert {"rf", "sc", "mf", "mf_disp", "sc_l2", "sc_cos", "sc_hinge", "sc_cov"} <= set(names)
+    for path in RECIPES.glob("*_*.py"):
+        if path.stem == "mf_disp_lift_image":
+            continue
+        recipe = runpy.run_path(str(path))["RECIPE"]
+        assert path.stem == f"{recipe.name}_{recipe.task}", path
+
+
+def test_load_recipe_moves_a_recipe_to_another_task():
+    square = runpy.run_path(str(RECIPES / "sc_hinge_square.py"))["RECIPE"]
+    can = sweep.load_recipe("sc_hinge", "can")
+    assert can.task == "can"
+    assert can.dispersion_kwargs == square.dispersion_kwargs == {"margin": 2.0}
+    assert (can.nfe, can.alpha, can.dispersion) == (square.nfe, square.alpha, square.dispersion)
+    with pytest.raises(FileNotFoundError, match=r"no recipe file ddpm_<task>\.py"):
+        sweep.load_recipe("ddpm", "lift")
+
+
+def _fake_result(task, method, nfe, success):
+    return {
+        "task": task,
+        "method": method,
+        "steps": nfe,
+        "success_rate": success,
+        "success_ci95": [success / 2, (1 + success) / 2],
+        "episodes": 50,
+        "mean_return": success,
+        "latency_ms": 1.0,
+    }
+
+
+def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
+    for alpha_dir, success in (("mf_disp_square", 0.7), ("mf_disp_square_alpha0.1", 0.6)):
+        for nfe in (1, 2, 5):
+            (tmp_path / alpha_dir).mkdir(exist_ok=True)
+            result = _fake_result("square", "mf_disp", nfe, success)
+            (tmp_path / alpha_dir / f"eval_nfe{nfe}.json").write_text(json.dumps(result))
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a finished run was run again")
+
+    monkeypatch.setattr(sweep, "run", no_training)
+    sweep.main(
+        ["--tasks", "square", "--recipes", "mf_disp", "--alphas", "0.1", "0.5", "--out", str(tmp_path)]
+    )
+    rows = json.loads((tmp_path / "summary.json").read_text())
+    assert [(r["alpha"], r["steps"], r["success_rate"]) for r in rows] == [
+        (0.1, 1, 0.6),
+        (0.1, 2, 0.6),
+        (0.1, 5, 0.6),
+        (0.5, 1, 0.7),
+        (0.5, 2, 0.7),
+        (0.5, 5, 0.7),
+    ]
+    table = (tmp_path / "summary.md").read_text()
+    assert "| square | mf_disp | 0.1 | 1 | 0.600 | [0.300, 0.800] | 50 |" in table
+    assert not list(tmp_path.glob(".*.tmp"))

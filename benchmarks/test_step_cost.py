@@ -1,6 +1,8 @@
 """Training-step cost: MeanFlow vs ReFlow on the same net and batch, and the dispersion overhead.
 
 Targets (issue 2): one MeanFlow step <= 1.5x one ReFlow step; dispersion <= 5% of a MeanFlow step.
+MeanFlow's default (split, hand-written JVP) is timed beside the same split step with ``torch.func.jvp``
+and the fused mode.
 Net: the low-dim policy network (residual MLP width 512, depth 3; horizon 4, action dim 7, obs dim 19,
 batch 256). Command: ``make bench`` or
 ``.venv/bin/python -m pytest benchmarks/test_step_cost.py --benchmark-enable -s``; one torch thread.
@@ -20,9 +22,15 @@ from timing import interleaved_medians, write_result
 LAYERS = ["time_embed", "r_embed", "cond_embed"]
 
 
-def make_net():
+class AutodiffJVPNet(FlowVelocityNet):
+    """The same network without its hand-written JVP: MeanFlow's split mode falls back to torch.func.jvp."""
+
+    has_time_derivative = False
+
+
+def make_net(cls=FlowVelocityNet):
     torch.manual_seed(0)
-    return FlowVelocityNet((4, 7), MLPObsEncoder(19), width=512, depth=3)
+    return cls((4, 7), MLPObsEncoder(19), width=512, depth=3)
 
 
 def make_batch(b=256):
@@ -67,6 +75,7 @@ def test_step_cost_ratios(threads):
     fns = {
         "reflow": step_fn(ReFlowLoss(net), td),
         "meanflow": step_fn(MeanFlowLoss(net), td),
+        "meanflow_torch_func_jvp": step_fn(MeanFlowLoss(make_net(AutodiffJVPNet)), td),
         "meanflow_fused": step_fn(MeanFlowLoss(net, jvp="fused"), td),
         "meanflow_disp": step_fn(
             MeanFlowLoss(disp_net, dispersion=Dispersion(disp_net, LAYERS, InfoNCEL2(0.5), 0.5)), td
@@ -75,6 +84,7 @@ def test_step_cost_ratios(threads):
     med = interleaved_medians(fns, rounds=40)
     ratios = {
         "meanflow_over_reflow": med["meanflow"] / med["reflow"],
+        "meanflow_torch_func_jvp_over_reflow": med["meanflow_torch_func_jvp"] / med["reflow"],
         "meanflow_fused_over_reflow": med["meanflow_fused"] / med["reflow"],
         "dispersion_overhead": med["meanflow_disp"] / med["meanflow"] - 1,
     }

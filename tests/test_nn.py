@@ -99,12 +99,20 @@ def test_meanflow_jvp_through_vit_with_dispersion_on_the_condition():
     assert vit_grad is not None and vit_grad.abs().sum() > 0
 
 
-def test_image_net_in_split_mode_needs_eval_or_fused():
-    net = image_net()
-    with pytest.raises(RuntimeError, match="fused"):
-        MeanFlowLoss(net)(image_batch())  # random shift makes the training-mode network stochastic
-    net.cond_embed.augment.pad = 0
-    assert torch.isfinite(MeanFlowLoss(net)(image_batch())["loss_meanflow"])
+def test_image_net_with_random_shift_trains_in_split_mode_as_in_fused_mode():
+    """The hand-written JVP reuses the one forward pass, so the random shift is drawn once, as in fused."""
+    net, td = image_net(), image_batch()
+    results = []
+    for mode in ("split", "fused"):
+        net.zero_grad()
+        torch.manual_seed(5)
+        out = MeanFlowLoss(net, jvp=mode)(td)
+        out["loss_meanflow"].backward()
+        vit_grad = net.cond_embed.vit["agentview"].patchify[0].weight.grad
+        assert vit_grad is not None and vit_grad.abs().sum() > 0
+        results.append((out["mse"].detach(), vit_grad.clone()))
+    torch.testing.assert_close(results[0][0], results[1][0], rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(results[0][1], results[1][1], rtol=1e-3, atol=1e-6)
 
 
 @pytest.mark.parametrize("batch_shape", [(), (3,), (2, 3)])

@@ -210,12 +210,16 @@ def test_split_and_fused_meanflow_agree():
     torch.testing.assert_close(grads[0], grads[1])
 
 
-def test_split_mode_rejects_stochastic_networks():
+def test_split_mode_rejects_stochastic_networks_without_hand_written_jvps():
     net = small_net()
-    net.cond_embed.mlp.insert(1, torch.nn.Dropout(0.5))
+    net.trunk.blocks[0].body.insert(1, torch.nn.Dropout(0.5))  # no JVP rule: torch.func.jvp, second pass
+    assert not net.has_time_derivative
     with pytest.raises(RuntimeError, match="fused"):
         MeanFlowLoss(net)(batch())
     assert torch.isfinite(MeanFlowLoss(net, jvp="fused")(batch())["loss_meanflow"])
+    encoder_dropout = small_net()  # outside the trunk: the hand-written JVP reuses the one forward pass
+    encoder_dropout.cond_embed.mlp.insert(1, torch.nn.Dropout(0.5))
+    assert torch.isfinite(MeanFlowLoss(encoder_dropout)(batch())["loss_meanflow"])
 
 
 def test_meanflow_time_pairs_and_flow_ratio():

@@ -145,14 +145,19 @@ class FlowLoss(LossModule):
             )
         return action, mask
 
-    def _velocity(self, tensordict: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor) -> Tensor:
-        """``u(x_t, r, t, obs)`` from the network, on a shallow copy of ``tensordict``."""
+    def _with_inputs(self, tensordict: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor) -> TensorDictBase:
+        """A shallow copy of ``tensordict`` with the network inputs ``x_t``, ``r``, ``t`` set."""
         keys = self.tensor_keys
         td = tensordict.copy()
         td.set(keys.noisy_action, x_t)
         td.set(keys.interval_start, r)
         td.set(keys.time, t)
-        u = self.velocity_net(td).get(keys.velocity)
+        return td
+
+    def _velocity(self, tensordict: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor) -> Tensor:
+        """``u(x_t, r, t, obs)`` from the network, on a shallow copy of ``tensordict``."""
+        keys = self.tensor_keys
+        u = self.velocity_net(self._with_inputs(tensordict, x_t, r, t)).get(keys.velocity)
         if u.shape != x_t.shape:
             raise ValueError(
                 f"velocity_net wrote {keys.velocity!r} of shape {tuple(u.shape)}, expected {tuple(x_t.shape)}"

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -42,8 +42,13 @@ def meanflow_target(
     tangents = (v, torch.zeros_like(r), torch.ones_like(t))
     with forward_ad_safe_attention():
         u, dudt, *aux = jvp(velocity, (x_t, r, t), tangents, has_aux=has_aux)
-    gap = (t - r).reshape(-1, *([1] * (x_t.ndim - 1)))
-    return (u, (v - gap * dudt).detach(), *aux)
+    return (u, target_from_derivative(v, r, t, dudt), *aux)
+
+
+def target_from_derivative(v: Tensor, r: Tensor, t: Tensor, dudt: Tensor) -> Tensor:
+    """``sg(v - (t - r) du/dt)``; ``v``, ``dudt``: ``[B, ...]``, ``r``, ``t``: ``[B]``."""
+    gap = (t - r).reshape(-1, *([1] * (v.ndim - 1)))
+    return (v - gap * dudt).detach()
 
 
 class MeanFlowLoss(FlowLoss):
@@ -61,12 +66,16 @@ class MeanFlowLoss(FlowLoss):
     Two ways to get ``du/dt`` (same values and gradients; tested):
 
     - ``jvp="split"`` (default): ``u`` from an ordinary forward pass over the batch (it carries the
-      gradient and the dispersion features), ``du/dt`` from a no-grad JVP over only the samples with
-      ``r < t`` (``r = t`` multiplies ``du/dt`` by zero). Cheapest. The JVP's primal output is compared
-      with ``u``: a network that is not deterministic in training mode (dropout, augmentation inside the
-      network) raises an error asking for ``jvp="fused"``.
+      gradient and the dispersion features) and ``du/dt``, without gradient, for only the samples with
+      ``r < t`` (``r = t`` multiplies ``du/dt`` by zero). Cheapest. A network that offers hand-written
+      JVPs (``has_time_derivative``, ``record_primal``, ``time_derivative``, as
+      :class:`~dm1.nn.FlowVelocityNet` does) gets ``du/dt`` from the activations of that same forward
+      pass, with no second pass, so augmentation or dropout outside its trunk is fine. Any other
+      network gets a second, ``torch.func.jvp`` pass whose primal output is compared with ``u``: if the
+      network is not deterministic in training mode, that raises an error asking for ``jvp="fused"``.
     - ``jvp="fused"``: one JVP over the whole batch with gradient enabled; ``u`` is its primal output and
-      the dispersion features leave the JVP as auxiliary outputs. Use for stochastic networks.
+      the dispersion features leave the JVP as auxiliary outputs. For stochastic networks without
+      hand-written JVPs.
 
     Args:
         mean_velocity_net: see :class:`~dm1.losses.flow_base.FlowLoss`.
@@ -127,22 +136,28 @@ class MeanFlowLoss(FlowLoss):
     def _split_target(
         self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor
     ) -> tuple[Tensor, Tensor, FeatureStore | None]:
-        with self._capture() as features:
+        net = self.velocity_net
+        hand_written = getattr(net, "has_time_derivative", False)
+        with self._capture() as features, net.record_primal() if hand_written else nullcontext() as primal:
             u = self._velocity(td, x_t, r, t)
         target = v.clone()
         idx = (r < t).nonzero().squeeze(-1)
-        if idx.numel():
+        if not idx.numel():
+            return u, target, features
+        with torch.no_grad():
+            if hand_written:
+                dudt = net.time_derivative(primal, v[idx], idx)
+                target[idx] = target_from_derivative(v[idx], r[idx], t[idx], dudt)
+                return u, target, features
             sub = td[idx]
-            with torch.no_grad():
-                u_sub, target_sub = meanflow_target(
-                    lambda x, r_, t_: self._velocity(sub, x, r_, t_), x_t[idx], r[idx], t[idx], v[idx]
-                )
-            if not torch.allclose(u_sub, u[idx].detach(), rtol=1e-4, atol=1e-5):
-                raise RuntimeError(
-                    "MeanFlowLoss(jvp='split'): the network gave different outputs for the same inputs "
-                    "(dropout or augmentation inside it?); use jvp='fused', which runs a single pass"
-                )
-            target[idx] = target_sub
+            u_sub, target[idx] = meanflow_target(
+                lambda x, r_, t_: self._velocity(sub, x, r_, t_), x_t[idx], r[idx], t[idx], v[idx]
+            )
+        if not torch.allclose(u_sub, u[idx].detach(), rtol=1e-4, atol=1e-5):
+            raise RuntimeError(
+                "MeanFlowLoss(jvp='split'): the network gave different outputs for the same inputs "
+                "(dropout or augmentation inside it?); use jvp='fused', which runs a single pass"
+            )
         return u, target, features
 
     def _fused_target(

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import torch
 from tensordict import TensorDictBase
@@ -11,6 +12,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from dm1.nn.embeddings import TimeEmbedding
+from dm1.nn.jvp import PrimalInputs, record_primal, supports_tangent, tangent
 from dm1.nn.mlp import ResidualMLP
 
 __all__ = ["FlowVelocityNet"]
@@ -94,17 +96,50 @@ class FlowVelocityNet(TensorDictModuleBase):
                 f"{self.noisy_action_key!r} must be [B, {self.action_shape[0]}, {self.action_shape[1]}], "
                 f"got {tuple(x_t.shape)}"
             )
-        cond = tensordict.get(self.condition_key, None)
-        if cond is None:
-            cond = self.cond_embed(*(tensordict.get(k) for k in self.obs_keys))
         features = torch.cat(
             [
                 x_t.flatten(1),
                 self.time_embed(tensordict.get(self.time_key)),
                 self.r_embed(tensordict.get(self.interval_start_key)),
-                cond,
+                self._condition(tensordict),
             ],
             dim=-1,
         )
         tensordict.set(self.out_keys[0], self.trunk(features).view_as(x_t))
         return tensordict
+
+    def _condition(self, tensordict: TensorDictBase) -> torch.Tensor:
+        cond = tensordict.get(self.condition_key, None)
+        return cond if cond is not None else self.cond_embed(*(tensordict.get(k) for k in self.obs_keys))
+
+    @property
+    def has_time_derivative(self) -> bool:
+        """Whether :meth:`time_derivative` can run: hand-written JVP rules (:mod:`dm1.nn.jvp`) cover the
+        time embedding and the trunk (the condition and ``r`` have zero tangent and need none)."""
+        return supports_tangent(self.time_embed) and supports_tangent(self.trunk)
+
+    @contextmanager
+    def record_primal(self) -> Iterator[PrimalInputs]:
+        """Record what :meth:`time_derivative` needs from the forward passes run inside the block."""
+        with record_primal(self.time_embed, self.trunk) as inputs:
+            yield inputs
+
+    def time_derivative(
+        self, inputs: PrimalInputs, dx_t: torch.Tensor, rows: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``du/dt = dx_t . grad_x u + d_t u``, the JVP with tangent ``(dx_t, 0, 1)`` on ``(x_t, r, t)``
+        that MeanFlow's target needs, for ``rows`` of a forward pass recorded by :meth:`record_primal`.
+
+        Args:
+            inputs: the recording.
+            dx_t: tangent of ``x_t`` for the chosen rows, ``[R, H, A]``.
+            rows: their indices ``[R]`` in the recorded batch (``None``: all rows).
+
+        Returns ``[R, H, A]``; equal to ``torch.func.jvp`` of :meth:`forward` to float rounding, for about
+        the cost of one forward pass's matrix products over ``R`` rows (no second primal pass).
+        """
+        n = dx_t.shape[0]
+        dtime = tangent(self.time_embed, dx_t.new_ones(n), inputs, rows)
+        zeros = dx_t.new_zeros(n, self.r_embed.dim + self.cond_embed.out_dim)
+        du = tangent(self.trunk, torch.cat([dx_t.flatten(1), dtime, zeros], dim=-1), inputs, rows)
+        return du.view_as(dx_t)

@@ -1,0 +1,113 @@
+"""Hand-written forward-mode derivatives (JVPs) of dm1's MLP building blocks, reusing a forward pass.
+
+MeanFlow's target needs ``du/dt`` along the tangent ``(v, 0, 1)`` for some rows of a batch whose
+ordinary forward pass (with gradient) is run anyway. The tangent of a network is a chain of linear maps
+whose nonlinear factors depend only on the primal inputs of the nonlinear layers. So:
+
+1. :func:`record_primal` records, during that forward pass, the input of every nonlinear layer
+   (``nn.Mish``, :class:`~dm1.nn.SinusoidalEmbedding`) of a module, detached;
+2. :func:`tangent` pushes a tangent through the module for the chosen rows with those inputs:
+   ``nn.Linear`` -> ``W dx`` (no bias), ``nn.Mish`` -> ``mish'(x) dx``, sinusoids -> their derivative,
+   ``nn.Sequential`` / :class:`~dm1.nn.mlp.ResidualBlock` / :class:`~dm1.nn.ResidualMLP` -> chained.
+
+No second primal pass, no forward-mode AD: the tangent costs about the matrix products of one forward
+pass over the chosen rows. Equal to ``torch.func.jvp`` to float rounding (tested). Any other module
+makes :func:`supports_tangent` false (callers then use ``torch.func.jvp``) and :func:`tangent` raise
+``NotImplementedError``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from dm1.nn.embeddings import SinusoidalEmbedding
+from dm1.nn.mlp import ResidualBlock, ResidualMLP
+
+__all__ = ["PrimalInputs", "record_primal", "supports_tangent", "tangent"]
+
+#: nonlinear layer -> its input during the recorded forward pass ``[B, ...]`` (detached)
+PrimalInputs = dict[nn.Module, Tensor]
+
+_NONLINEAR = (nn.Mish, SinusoidalEmbedding)
+_CONTAINERS = (nn.Sequential, ResidualBlock, ResidualMLP)
+
+
+def supports_tangent(module: nn.Module) -> bool:
+    """Whether :func:`tangent` has a rule for ``module`` and everything inside it."""
+    if isinstance(module, (nn.Linear, *_NONLINEAR)):
+        return True
+    if isinstance(module, _CONTAINERS):
+        return all(supports_tangent(child) for child in module.children())
+    return False
+
+
+@contextmanager
+def record_primal(*modules: nn.Module) -> Iterator[PrimalInputs]:
+    """Record the inputs of the nonlinear layers inside ``modules`` during the forward pass in the block.
+
+    Raises ``RuntimeError`` if one layer runs twice in the block (its input would be ambiguous).
+    """
+    inputs: PrimalInputs = {}
+
+    def store(layer: nn.Module, args: tuple) -> None:
+        if layer in inputs:
+            raise RuntimeError(f"{type(layer).__name__} ran twice while recording primal inputs")
+        inputs[layer] = args[0].detach()
+
+    layers = {m for root in modules for m in root.modules() if isinstance(m, _NONLINEAR)}
+    handles = [layer.register_forward_pre_hook(store) for layer in layers]
+    try:
+        yield inputs
+    finally:
+        for handle in handles:
+            handle.remove()
+
+
+def _mish_slope(x: Tensor) -> Tensor:
+    """``d/dx [x tanh(softplus(x))]``."""
+    tanh_sp = torch.tanh(F.softplus(x))
+    return tanh_sp + x * (1.0 - tanh_sp * tanh_sp) * torch.sigmoid(x)
+
+
+def _primal(layer: nn.Module, inputs: PrimalInputs, rows: Tensor | None) -> Tensor:
+    if layer not in inputs:
+        raise RuntimeError(f"no recorded input for {type(layer).__name__}: run the forward pass first")
+    x = inputs[layer]
+    return x if rows is None else x[rows]
+
+
+def tangent(module: nn.Module, dx: Tensor, inputs: PrimalInputs, rows: Tensor | None = None) -> Tensor:
+    """The tangent of ``module``'s output for the tangent ``dx`` of its input.
+
+    Args:
+        module: a module :func:`supports_tangent` accepts, run inside :func:`record_primal` before.
+        dx: input tangent ``[R, ...]`` for the ``R`` chosen rows of the recorded batch.
+        inputs: what :func:`record_primal` recorded.
+        rows: indices ``[R]`` of the chosen rows in the recorded batch (``None``: all rows).
+    """
+    if isinstance(module, nn.Linear):
+        return F.linear(dx, module.weight)
+    if isinstance(module, nn.Mish):
+        return _mish_slope(_primal(module, inputs, rows)) * dx
+    if isinstance(module, SinusoidalEmbedding):
+        t = _primal(module, inputs, rows).reshape(-1, 1).to(module.frequencies.dtype)
+        rate = module.scale * module.frequencies
+        angles = t * rate
+        dangles = dx.reshape(-1, 1) * rate
+        return torch.cat([angles.cos() * dangles, -angles.sin() * dangles], dim=-1)
+    if isinstance(module, ResidualBlock):
+        return dx + tangent(module.body, dx, inputs, rows)
+    if isinstance(module, ResidualMLP):
+        children = (module.input, module.blocks, module.output)
+    elif isinstance(module, nn.Sequential):
+        children = tuple(module)
+    else:
+        raise NotImplementedError(f"no hand-written JVP for {type(module).__name__}; use torch.func.jvp")
+    for child in children:
+        dx = tangent(child, dx, inputs, rows)
+    return dx

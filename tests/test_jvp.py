@@ -1,0 +1,121 @@
+"""Hand-written JVPs (``dm1.nn.jvp``) equal ``torch.func.jvp``; MeanFlow uses them and falls back cleanly."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from tensordict import TensorDict
+from torch import nn
+from torch.func import jvp
+
+from dm1.losses import MeanFlowLoss
+from dm1.nn import FlowVelocityNet, MLPObsEncoder, ResidualMLP, TimeEmbedding
+from dm1.nn.jvp import record_primal, supports_tangent, tangent
+
+
+def _net(depth=2):
+    return FlowVelocityNet((4, 3), MLPObsEncoder(5, hidden=16, out_dim=8), width=32, depth=depth).double()
+
+
+def _inputs(seed, b=12):
+    g = torch.Generator().manual_seed(seed)
+    t = torch.rand(b, generator=g, dtype=torch.float64)
+    td = TensorDict(
+        {
+            "x_t": torch.randn(b, 4, 3, generator=g, dtype=torch.float64),
+            "r": t * torch.rand(b, generator=g, dtype=torch.float64),
+            "t": t,
+            "observation": torch.randn(b, 1, 5, generator=g, dtype=torch.float64),
+        },
+        [b],
+    )
+    return td, torch.randn(b, 4, 3, generator=g, dtype=torch.float64)
+
+
+def _batch(b=16):
+    return TensorDict(
+        {
+            "observation": torch.randn(b, 1, 5, dtype=torch.float64),
+            "action": torch.rand(b, 4, 3, dtype=torch.float64) * 2 - 1,
+        },
+        [b],
+    )
+
+
+@settings(deadline=None, max_examples=20)
+@given(seed=st.integers(0, 2**31 - 1), depth=st.integers(0, 3))
+def test_velocity_net_time_derivative_equals_forward_mode_ad(seed, depth):
+    torch.manual_seed(seed)
+    net = _net(depth)
+    for p in net.parameters():  # non-trivial biases and scales everywhere
+        nn.init.normal_(p, std=0.5)
+    td, v = _inputs(seed)
+
+    def velocity(x, r, t):
+        return net(td.copy().update({"x_t": x, "r": r, "t": t}))["velocity"]
+
+    tangents = (v, torch.zeros_like(td["r"]), torch.ones_like(td["t"]))
+    _, dudt_ref = jvp(velocity, (td["x_t"], td["r"], td["t"]), tangents)
+    with net.record_primal() as inputs:
+        net(td.copy())
+    torch.testing.assert_close(net.time_derivative(inputs, v), dudt_ref, rtol=1e-9, atol=1e-11)
+    rows = torch.tensor([0, 3, 4, 11])
+    torch.testing.assert_close(
+        net.time_derivative(inputs, v[rows], rows), dudt_ref[rows], rtol=1e-9, atol=1e-11
+    )
+
+
+@pytest.mark.parametrize(
+    "module, shape",
+    [
+        (TimeEmbedding(8, 16), (7,)),
+        (ResidualMLP(6, 5, width=16, depth=2), (7, 6)),
+        (nn.Sequential(nn.Linear(6, 4, bias=False), nn.Mish()), (7, 6)),
+    ],
+    ids=["time_embedding", "residual_mlp", "sequential_no_bias"],
+)
+def test_module_tangent_equals_forward_mode_ad(module, shape):
+    module = module.double()
+    x, dx = torch.randn(*shape, dtype=torch.float64), torch.randn(*shape, dtype=torch.float64)
+    y_ref, dy_ref = jvp(module, (x,), (dx,))
+    with record_primal(module) as inputs:
+        y = module(x)
+    torch.testing.assert_close(y, y_ref)
+    torch.testing.assert_close(tangent(module, dx, inputs), dy_ref)
+
+
+def test_recording_errors():
+    mish = nn.Mish()
+    twice = nn.Sequential(mish, mish)
+    with pytest.raises(RuntimeError, match="Mish ran twice"), record_primal(twice):
+        twice(torch.randn(2, 3))
+    with pytest.raises(RuntimeError, match="no recorded input for Mish"):
+        tangent(mish, torch.randn(2, 3), {})
+    relu = nn.Sequential(nn.Linear(3, 3), nn.ReLU())
+    assert not supports_tangent(relu) and supports_tangent(ResidualMLP(3, 3, 8, 1))
+    with pytest.raises(NotImplementedError, match="no hand-written JVP for ReLU"):
+        tangent(relu, torch.randn(2, 3), {})
+
+
+def test_unsupported_trunk_falls_back_to_torch_func():
+    net = _net()
+    assert net.has_time_derivative
+    net.trunk.output[0] = nn.ReLU()  # the user's own activation: no rule, so MeanFlow uses torch.func.jvp
+    assert not net.has_time_derivative
+    assert torch.isfinite(MeanFlowLoss(net)(_batch())["loss_meanflow"])
+
+
+def test_meanflow_split_uses_the_hand_written_jvp_on_the_r_below_t_rows(monkeypatch):
+    net = _net()
+    rows = []
+    original = FlowVelocityNet.time_derivative
+
+    def counting(self, inputs, dx_t, idx=None):
+        rows.append(idx.numel())
+        return original(self, inputs, dx_t, idx)
+
+    monkeypatch.setattr(FlowVelocityNet, "time_derivative", counting)
+    out = MeanFlowLoss(net, flow_ratio=0.25)(_batch())
+    assert rows == [12] and out["frac_r_eq_t"] == 0.25

@@ -9,7 +9,8 @@ A recipe name ``<name>`` is a file ``recipes/<name>_<task>.py`` (its ``RECIPE``)
 file, the recipe of another task's file is run with the task replaced. Each run goes to
 ``<out>/<name>_<task>[_alpha<a>]`` (the suffix only for an alpha other than the recipe's) with everything the
 recipe writes. Finished runs (an ``eval_nfe<K>.json`` for every K) are skipped and ``--resume`` continues
-an interrupted one from its checkpoint, so a sweep can be stopped and restarted.
+an interrupted one from its checkpoint, so a sweep can be stopped and restarted. ``--collect`` runs
+nothing: it tabulates the finished runs (the NFE evaluated so far) and lists the unfinished ones.
 """
 
 from __future__ import annotations
@@ -82,6 +83,7 @@ def main(argv: list[str] | None = None) -> None:
         "--quick", action="store_true", help="apply each recipe's --quick budget, but keep its NFE list"
     )
     p.add_argument("--resume", action="store_true", help="continue unfinished runs from their checkpoints")
+    p.add_argument("--collect", action="store_true", help="run nothing; tabulate what is finished")
     p.add_argument("--out", default="runs/sweep")
     p.add_argument("--data-dir", default="data")
     args = p.parse_args(argv)
@@ -106,8 +108,10 @@ def main(argv: list[str] | None = None) -> None:
                 recipe = replace(base, alpha=alpha)
                 run_dir = out / (f"{name}_{task}" + ("" if alpha == base.alpha else f"_alpha{alpha:g}"))
                 done = [run_dir / f"eval_nfe{k}.json" for k in recipe.nfe]
-                if all(f.exists() for f in done):
-                    found = [json.loads(f.read_text()) for f in done]
+                if args.collect or all(f.exists() for f in done):
+                    found = [json.loads(f.read_text()) for f in done if f.exists()]
+                    if len(found) < len(done):
+                        print(f"unfinished: {run_dir} ({len(found)}/{len(done)} NFE evaluated)")
                 else:
                     found = run(recipe, run_dir, Path(args.data_dir), resume=args.resume)
                 results += [r | {"alpha": alpha} for r in found]

@@ -71,5 +71,22 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
         (0.5, 5, 0.7),
     ]
     table = (tmp_path / "summary.md").read_text()
+    (tmp_path / "mf_disp_square_alpha0.1" / "eval_nfe5.json").unlink()
+    sweep.main(
+        [
+            "--tasks",
+            "square",
+            "--recipes",
+            "mf_disp",
+            "mf",
+            "--alphas",
+            "0.1",
+            "--out",
+            str(tmp_path),
+            "--collect",
+        ]
+    )
+    rows = json.loads((tmp_path / "summary.json").read_text())
+    assert [(r["alpha"], r["steps"]) for r in rows] == [(0.1, 1), (0.1, 2)]  # mf: nothing run, nothing found
     assert "| square | mf_disp | 0.1 | 1 | 0.600 | [0.300, 0.800] | 50 |" in table
     assert not list(tmp_path.glob(".*.tmp"))

@@ -46,8 +46,9 @@ def load_recipe(name: str, task: str) -> Recipe:
 
 def _row(result: dict) -> str:
     lo, hi = result["success_ci95"]
+    alpha = "-" if result["alpha"] is None else f"{result['alpha']:g}"
     return (
-        f"| {result['task']} | {result['method']} | {result['alpha']:g} | {result['steps']} "
+        f"| {result['task']} | {result['method']} | {alpha} | {result['steps']} "
         f"| {result['success_rate']:.3f} | [{lo:.3f}, {hi:.3f}] | {result['episodes']} "
         f"| {result['mean_return']:.2f} | {result['latency_ms']:.2f} |"
     )
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> None:
                         print(f"unfinished: {run_dir} ({len(found)}/{len(done)} NFE evaluated)")
                 else:
                     found = run(recipe, run_dir, Path(args.data_dir), resume=args.resume)
-                results += [r | {"alpha": alpha} for r in found]
+                results += [r | {"alpha": alpha if recipe.dispersion else None} for r in found]
     print(_write_summary(out, results))
 
 

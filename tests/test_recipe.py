@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from dm1.recipe import Recipe, run
+from dm1.recipe import QUICK_LOW_DIM, Recipe, configure, run
 from dm1.train import CheckpointError, load_trained_policy
 
 TINY = Recipe(
@@ -58,3 +58,13 @@ def test_recipe_validation_and_foreign_checkpoint(tmp_path):
     (tmp_path / "x.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match=r"x\.pt"):
         load_trained_policy(tmp_path / "x.pt")
+
+
+def test_command_line_overrides():
+    base = replace(TINY, quick=QUICK_LOW_DIM)
+    recipe, _ = configure(base, ["--quick", "--task", "can", "--alpha", "0.1", "--steps", "1", "5"])
+    assert (recipe.task, recipe.alpha, recipe.nfe, recipe.train_steps) == ("can", 0.1, (1, 5), 3000)
+    recipe, args = configure(base, ["--horizon", "8", "--act-steps", "6", "--train-steps", "7", "--out", "x"])
+    assert (recipe.horizon, recipe.act_steps, recipe.train_steps, args.out) == (8, 6, 7, "x")
+    with pytest.raises(ValueError, match=r"act_steps must be in \[1, horizon=4\], got 6"):
+        configure(base, ["--act-steps", "6"])

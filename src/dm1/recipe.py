@@ -38,7 +38,16 @@ from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.tasks import get_task
 from dm1.train import TrainConfig, Trainer
 
-__all__ = ["DISPERSIVE_LOSSES", "METHODS", "QUICK_IMAGE", "QUICK_LOW_DIM", "Recipe", "main", "run"]
+__all__ = [
+    "DISPERSIVE_LOSSES",
+    "METHODS",
+    "QUICK_IMAGE",
+    "QUICK_LOW_DIM",
+    "Recipe",
+    "configure",
+    "main",
+    "run",
+]
 
 #: dispersive regularizer name -> class
 DISPERSIVE_LOSSES = {
@@ -121,6 +130,8 @@ class Recipe:
                 f"unknown dispersion {self.dispersion!r}; choose from {sorted(DISPERSIVE_LOSSES)}"
             )
         get_task(self.task)
+        if self.act_steps is not None and not 1 <= self.act_steps <= self.horizon:
+            raise ValueError(f"act_steps must be in [1, horizon={self.horizon}], got {self.act_steps}")
 
 
 def _parser(recipe: Recipe) -> argparse.ArgumentParser:
@@ -134,6 +145,15 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
         "--train-steps", type=int, default=None, help=f"gradient steps (default {recipe.train_steps})"
     )
     p.add_argument("--demos", type=int, default=None, help=f"demonstrations (default {recipe.demos})")
+    p.add_argument(
+        "--horizon", type=int, default=None, help=f"action chunk length (default {recipe.horizon})"
+    )
+    p.add_argument(
+        "--act-steps",
+        type=int,
+        default=None,
+        help="actions executed per chunk (default: the whole chunk)",
+    )
     p.add_argument(
         "--eval-episodes", type=int, default=None, help=f"episodes per NFE (default {recipe.eval_episodes})"
     )
@@ -157,6 +177,8 @@ def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
         "nfe": tuple(args.steps) if args.steps else None,
         "train_steps": args.train_steps,
         "demos": args.demos,
+        "horizon": args.horizon,
+        "act_steps": args.act_steps,
         "eval_episodes": args.eval_episodes,
         "num_envs": args.num_envs,
         "seed": args.seed,
@@ -301,10 +323,15 @@ def print_table(recipe: Recipe, results: Sequence[dict]) -> None:
         )
 
 
+def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe, argparse.Namespace]:
+    """``recipe`` with the command-line overrides of ``argv`` applied, and the parsed arguments."""
+    args = _parser(recipe).parse_args(argv)
+    return _apply_overrides(recipe, args), args
+
+
 def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
     """Command-line entry of a recipe file."""
-    args = _parser(recipe).parse_args(argv)
-    recipe = _apply_overrides(recipe, args)
+    recipe, args = configure(recipe, argv)
     torch.set_num_threads(1)
     out = Path(args.out) if args.out else Path("runs") / f"{recipe.name}_{recipe.task}"
     return run(recipe, out, Path(args.data_dir), resume=args.resume)

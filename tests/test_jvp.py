@@ -93,10 +93,39 @@ def test_recording_errors():
         twice(torch.randn(2, 3))
     with pytest.raises(RuntimeError, match="no recorded input for Mish"):
         tangent(mish, torch.randn(2, 3), {})
+    assert not mish._forward_pre_hooks  # the recording hooks are gone after the block
     relu = nn.Sequential(nn.Linear(3, 3), nn.ReLU())
     assert not supports_tangent(relu) and supports_tangent(ResidualMLP(3, 3, 8, 1))
     with pytest.raises(NotImplementedError, match="no hand-written JVP for ReLU"):
         tangent(relu, torch.randn(2, 3), {})
+
+
+class _ScaledVelocityNet(FlowVelocityNet):
+    def forward(self, tensordict):
+        out = super().forward(tensordict)
+        return out.set("velocity", out["velocity"] * (1 + out["t"].view(-1, 1, 1)))
+
+
+def test_networks_the_rules_do_not_describe_have_no_hand_written_jvp():
+    assert not supports_tangent(nn.Sequential(nn.Linear(3, 3), nn.Mish(inplace=True)))
+    shared = nn.Mish()
+    assert not supports_tangent(nn.Sequential(shared, nn.Linear(3, 3), shared))
+
+    class TwiceLinear(nn.Linear):
+        def forward(self, x):
+            return 2 * super().forward(x)
+
+    assert not supports_tangent(nn.Sequential(TwiceLinear(3, 3)))
+    scaled = _ScaledVelocityNet((4, 3), MLPObsEncoder(5, hidden=16, out_dim=8), width=32, depth=1)
+    assert not scaled.has_time_derivative
+    net = _net()
+    net.r_embed[2] = net.time_embed[2]  # one Mish shared by the recorded and the unrecorded embedding
+    assert not net.has_time_derivative
+    td, losses = _batch(), []
+    for mode in ("split", "fused"):  # MeanFlow still trains it, through torch.func.jvp
+        torch.manual_seed(3)
+        losses.append(MeanFlowLoss(net, jvp=mode)(td)["loss_meanflow"])
+    torch.testing.assert_close(*losses)
 
 
 def test_unsupported_trunk_falls_back_to_torch_func():

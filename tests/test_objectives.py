@@ -217,9 +217,14 @@ def test_split_mode_rejects_stochastic_networks_without_hand_written_jvps():
     with pytest.raises(RuntimeError, match="fused"):
         MeanFlowLoss(net)(batch())
     assert torch.isfinite(MeanFlowLoss(net, jvp="fused")(batch())["loss_meanflow"])
-    encoder_dropout = small_net()  # outside the trunk: the hand-written JVP reuses the one forward pass
-    encoder_dropout.cond_embed.mlp.insert(1, torch.nn.Dropout(0.5))
-    assert torch.isfinite(MeanFlowLoss(encoder_dropout)(batch())["loss_meanflow"])
+    encoder_dropout = small_net()  # outside the trunk: the hand-written JVP reuses the one forward pass,
+    encoder_dropout.cond_embed.mlp.insert(1, torch.nn.Dropout(0.5))  # so split mode is exact, as fused
+    assert encoder_dropout.has_time_derivative
+    td, losses = batch(), []
+    for mode in ("split", "fused"):
+        torch.manual_seed(11)  # same (r, t), noise and dropout mask in both modes
+        losses.append(MeanFlowLoss(encoder_dropout, jvp=mode)(td)["loss_meanflow"])
+    torch.testing.assert_close(*losses)
 
 
 def test_meanflow_time_pairs_and_flow_ratio():

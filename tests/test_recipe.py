@@ -68,3 +68,5 @@ def test_command_line_overrides():
     assert (recipe.horizon, recipe.act_steps, recipe.train_steps, args.out) == (8, 6, 7, "x")
     with pytest.raises(ValueError, match=r"act_steps must be in \[1, horizon=4\], got 6"):
         configure(base, ["--act-steps", "6"])
+    with pytest.raises(ValueError, match="horizon must be >= 1, got 0"):
+        configure(base, ["--horizon", "0"])

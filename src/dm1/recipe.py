@@ -130,6 +130,8 @@ class Recipe:
                 f"unknown dispersion {self.dispersion!r}; choose from {sorted(DISPERSIVE_LOSSES)}"
             )
         get_task(self.task)
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.act_steps is not None and not 1 <= self.act_steps <= self.horizon:
             raise ValueError(f"act_steps must be in [1, horizon={self.horizon}], got {self.act_steps}")
 

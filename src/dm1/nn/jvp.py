@@ -12,7 +12,8 @@ whose nonlinear factors depend only on the primal inputs of the nonlinear layers
 
 No second primal pass, no forward-mode AD: the tangent costs about the matrix products of one forward
 pass over the chosen rows. Equal to ``torch.func.jvp`` to float rounding (tested). Any other module
-makes :func:`supports_tangent` false (callers then use ``torch.func.jvp``) and :func:`tangent` raise
+(a subclass that overrides ``forward``, an in-place ``nn.Mish``, a layer used twice included) makes
+:func:`supports_tangent` false (callers then use ``torch.func.jvp``) and :func:`tangent` raise
 ``NotImplementedError``.
 """
 
@@ -28,22 +29,45 @@ from torch.nn import functional as F
 from dm1.nn.embeddings import SinusoidalEmbedding
 from dm1.nn.mlp import ResidualBlock, ResidualMLP
 
-__all__ = ["PrimalInputs", "record_primal", "supports_tangent", "tangent"]
+__all__ = ["PrimalInputs", "nonlinear_layers", "record_primal", "supports_tangent", "tangent"]
 
 #: nonlinear layer -> its input during the recorded forward pass ``[B, ...]`` (detached)
 PrimalInputs = dict[nn.Module, Tensor]
 
 _NONLINEAR = (nn.Mish, SinusoidalEmbedding)
-_CONTAINERS = (nn.Sequential, ResidualBlock, ResidualMLP)
+#: class -> the forward whose derivative the rule implements (a subclass overriding it has no rule)
+_FORWARDS = {
+    cls: cls.forward
+    for cls in (nn.Linear, nn.Mish, SinusoidalEmbedding, nn.Sequential, ResidualBlock, ResidualMLP)
+}
+
+
+def _has_rule(module: nn.Module) -> bool:
+    base = next((cls for cls in type(module).__mro__ if cls in _FORWARDS), None)
+    if base is None or type(module).forward is not _FORWARDS[base]:
+        return False
+    return not getattr(module, "inplace", False)  # an in-place Mish would overwrite its recorded input
+
+
+def nonlinear_layers(*modules: nn.Module) -> list[nn.Module]:
+    """The nonlinear layers inside ``modules``, once per occurrence (a shared layer appears twice)."""
+    return [
+        m
+        for root in modules
+        for _, m in root.named_modules(remove_duplicate=False)
+        if isinstance(m, _NONLINEAR)
+    ]
 
 
 def supports_tangent(module: nn.Module) -> bool:
-    """Whether :func:`tangent` has a rule for ``module`` and everything inside it."""
-    if isinstance(module, (nn.Linear, *_NONLINEAR)):
-        return True
-    if isinstance(module, _CONTAINERS):
-        return all(supports_tangent(child) for child in module.children())
-    return False
+    """Whether :func:`tangent` has a rule for ``module`` and everything inside it, and every nonlinear
+    layer inside it occurs once (a shared layer's recorded input would be ambiguous)."""
+
+    def rules(m: nn.Module) -> bool:
+        return _has_rule(m) and all(rules(child) for child in m.children())
+
+    layers = nonlinear_layers(module)
+    return rules(module) and len(layers) == len(set(layers))
 
 
 @contextmanager
@@ -59,7 +83,7 @@ def record_primal(*modules: nn.Module) -> Iterator[PrimalInputs]:
             raise RuntimeError(f"{type(layer).__name__} ran twice while recording primal inputs")
         inputs[layer] = args[0].detach()
 
-    layers = {m for root in modules for m in root.modules() if isinstance(m, _NONLINEAR)}
+    layers = set(nonlinear_layers(*modules))
     handles = [layer.register_forward_pre_hook(store) for layer in layers]
     try:
         yield inputs
@@ -90,6 +114,8 @@ def tangent(module: nn.Module, dx: Tensor, inputs: PrimalInputs, rows: Tensor | 
         inputs: what :func:`record_primal` recorded.
         rows: indices ``[R]`` of the chosen rows in the recorded batch (``None``: all rows).
     """
+    if not _has_rule(module):
+        raise NotImplementedError(f"no hand-written JVP for {type(module).__name__}; use torch.func.jvp")
     if isinstance(module, nn.Linear):
         return F.linear(dx, module.weight)
     if isinstance(module, nn.Mish):
@@ -102,12 +128,7 @@ def tangent(module: nn.Module, dx: Tensor, inputs: PrimalInputs, rows: Tensor | 
         return torch.cat([angles.cos() * dangles, -angles.sin() * dangles], dim=-1)
     if isinstance(module, ResidualBlock):
         return dx + tangent(module.body, dx, inputs, rows)
-    if isinstance(module, ResidualMLP):
-        children = (module.input, module.blocks, module.output)
-    elif isinstance(module, nn.Sequential):
-        children = tuple(module)
-    else:
-        raise NotImplementedError(f"no hand-written JVP for {type(module).__name__}; use torch.func.jvp")
+    children = (module.input, module.blocks, module.output) if isinstance(module, ResidualMLP) else module
     for child in children:
         dx = tangent(child, dx, inputs, rows)
     return dx

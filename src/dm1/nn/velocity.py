@@ -12,7 +12,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from dm1.nn.embeddings import TimeEmbedding
-from dm1.nn.jvp import PrimalInputs, record_primal, supports_tangent, tangent
+from dm1.nn.jvp import PrimalInputs, nonlinear_layers, record_primal, supports_tangent, tangent
 from dm1.nn.mlp import ResidualMLP
 
 __all__ = ["FlowVelocityNet"]
@@ -114,9 +114,25 @@ class FlowVelocityNet(TensorDictModuleBase):
 
     @property
     def has_time_derivative(self) -> bool:
-        """Whether :meth:`time_derivative` can run: hand-written JVP rules (:mod:`dm1.nn.jvp`) cover the
-        time embedding and the trunk (the condition and ``r`` have zero tangent and need none)."""
-        return supports_tangent(self.time_embed) and supports_tangent(self.trunk)
+        """Whether :meth:`time_derivative` is exact for this network: hand-written JVP rules
+        (:mod:`dm1.nn.jvp`) cover the time embedding and the trunk, the condition and ``r`` have zero
+        tangent, and :meth:`forward` is this class's own (a subclass that overrides it, a condition that
+        reads ``x_t``/``r``/``t``, or layers shared between the parts make it ``False``, and
+        :class:`~dm1.losses.MeanFlowLoss` then uses ``torch.func.jvp``)."""
+        recorded = set(nonlinear_layers(self.time_embed, self.trunk))
+        others = set(nonlinear_layers(self.r_embed, self.cond_embed))
+        reads_flow_inputs = {self.noisy_action_key, self.interval_start_key, self.time_key} & set(
+            self.obs_keys
+        )
+        return (
+            type(self).forward is FlowVelocityNet.forward  # the JVP rules assume this forward
+            and type(self)._condition is FlowVelocityNet._condition
+            and not reads_flow_inputs  # the condition must not depend on x_t, r or t (zero tangent)
+            and supports_tangent(self.time_embed)
+            and supports_tangent(self.trunk)
+            and not recorded & others  # no layer shared with the parts not recorded
+            and len(nonlinear_layers(self.time_embed, self.trunk)) == len(recorded)
+        )
 
     @contextmanager
     def record_primal(self) -> Iterator[PrimalInputs]:

@@ -21,8 +21,14 @@ TENSORBOARD_DIR = "tensorboard"
 
 
 def tensorboard_available() -> bool:
-    """Whether ``torch.utils.tensorboard`` can write events (the ``tensorboard`` package is installed)."""
-    return importlib.util.find_spec("tensorboard") is not None
+    """Whether ``torch.utils.tensorboard`` imports (the ``tensorboard`` package is installed and works)."""
+    if importlib.util.find_spec("tensorboard") is None:
+        return False
+    try:
+        import torch.utils.tensorboard  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 class CSVLog:

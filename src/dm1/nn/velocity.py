@@ -119,7 +119,8 @@ class FlowVelocityNet(TensorDictModuleBase):
         tangent, and :meth:`forward` is this class's own (a subclass that overrides it, a condition that
         reads ``x_t``/``r``/``t``, or layers shared between the parts make it ``False``, and
         :class:`~dm1.losses.MeanFlowLoss` then uses ``torch.func.jvp``)."""
-        recorded = set(nonlinear_layers(self.time_embed, self.trunk))
+        layers = nonlinear_layers(self.time_embed, self.trunk)
+        recorded = set(layers)
         others = set(nonlinear_layers(self.r_embed, self.cond_embed))
         reads_flow_inputs = {self.noisy_action_key, self.interval_start_key, self.time_key} & set(
             self.obs_keys
@@ -131,7 +132,7 @@ class FlowVelocityNet(TensorDictModuleBase):
             and supports_tangent(self.time_embed)
             and supports_tangent(self.trunk)
             and not recorded & others  # no layer shared with the parts not recorded
-            and len(nonlinear_layers(self.time_embed, self.trunk)) == len(recorded)
+            and len(layers) == len(recorded)  # and none shared between them
         )
 
     @contextmanager

@@ -9,7 +9,6 @@ and a fresh run (``start_step = 0``) starts fresh logs.
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
 
 from dm1.atomic import atomic_path
@@ -22,8 +21,6 @@ TENSORBOARD_DIR = "tensorboard"
 
 def tensorboard_available() -> bool:
     """Whether ``torch.utils.tensorboard`` imports (the ``tensorboard`` package is installed and works)."""
-    if importlib.util.find_spec("tensorboard") is None:
-        return False
     try:
         import torch.utils.tensorboard  # noqa: F401
     except ImportError:

@@ -19,7 +19,7 @@ from dm1.nn import FlowVelocityNet, MLPObsEncoder
 from dm1.train import total_loss
 from timing import interleaved_medians, write_result
 
-LAYERS = ["time_embed", "r_embed", "cond_embed"]
+LAYERS = ["time_embed", "interval_embed", "cond_embed"]
 
 
 class AutodiffJVPNet(FlowVelocityNet):

@@ -3,7 +3,7 @@
     python recipes/collapse.py --checkpoints runs/mf_lift/checkpoint.pt runs/mf_disp_lift/checkpoint.pt \\
         --data data/lift_low_dim_200.hdf5 --out docs/img
 
-For each checkpoint (EMA weights) and each hooked layer (``time_embed``, ``r_embed``, ``cond_embed``) the
+For each checkpoint (EMA weights) and each hooked layer (``time_embed``, ``interval_embed``, ``cond_embed``) the
 embeddings of held-out observations (the ``valid`` split) give the effective rank and the mean pairwise
 distance: ``cond_embed`` at the one-step query ``(r, t) = (0, 1)``, the time embeddings at ``(r, t)`` drawn
 as in MeanFlow training (they do not depend on the observation); ``<out>/pca_cond_<label>.png`` scatters the
@@ -24,7 +24,7 @@ from dm1.data import RobomimicDataset
 from dm1.losses import LogitNormal, sample_interval
 from dm1.train import load_trained_policy
 
-LAYERS = ("time_embed", "r_embed", "cond_embed")
+LAYERS = ("time_embed", "interval_embed", "cond_embed")
 
 
 def measure(
@@ -43,7 +43,7 @@ def measure(
     batch = dataset[idx]
     features = layer_embeddings(net, batch, ["cond_embed"])
     r, t = sample_interval(LogitNormal(), len(idx), 0.5, generator=torch.Generator().manual_seed(0))
-    features |= layer_embeddings(net, batch, ["time_embed", "r_embed"], t=t, r=r)
+    features |= layer_embeddings(net, batch, ["time_embed", "interval_embed"], t=t, r=r)
     stats = {
         layer: {
             "effective_rank": effective_rank(f),

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from dm1.recipe import Recipe, run
+from dm1.recipe import Recipe, eval_paths, run_or_collect
 from dm1.tasks import TASKS
 
 RECIPE_DIR = Path(__file__).resolve().parent
@@ -108,13 +108,13 @@ def main(argv: list[str] | None = None) -> None:
             for alpha in alphas:
                 recipe = replace(base, alpha=alpha)
                 run_dir = out / (f"{name}_{task}" + ("" if alpha == base.alpha else f"_alpha{alpha:g}"))
-                done = [run_dir / f"eval_nfe{k}.json" for k in recipe.nfe]
-                if args.collect or all(f.exists() for f in done):
+                if args.collect:
+                    done = eval_paths(recipe, run_dir)
                     found = [json.loads(f.read_text()) for f in done if f.exists()]
                     if len(found) < len(done):
                         print(f"unfinished: {run_dir} ({len(found)}/{len(done)} NFE evaluated)")
                 else:
-                    found = run(recipe, run_dir, Path(args.data_dir), resume=args.resume)
+                    found = run_or_collect(recipe, run_dir, Path(args.data_dir), resume=args.resume)
                 results += [r | {"alpha": alpha if recipe.dispersion else None} for r in found]
     print(_write_summary(out, results))
 

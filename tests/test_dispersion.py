@@ -10,7 +10,7 @@ from torch import nn
 from dm1.losses import Dispersion, InfoNCECosine, InfoNCEL2, MeanFlowLoss, ReFlowLoss, ShortCutLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 
-LAYERS = ["time_embed", "r_embed", "cond_embed"]
+LAYERS = ["time_embed", "interval_embed", "cond_embed"]
 
 
 def small_net():

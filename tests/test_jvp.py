@@ -14,9 +14,22 @@ from dm1.losses import MeanFlowLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder, ResidualMLP, TimeEmbedding
 from dm1.nn.jvp import record_primal, supports_tangent, tangent
 
+#: dm1's default network, and DM1's (``(t, r)`` with time MLPs, Mish residual trunk without norms)
+NET_CONFIGS = {
+    "default": {},
+    "dm1": {
+        "interval": "start",
+        "time_dim": 16,
+        "time_hidden": 32,
+        "activation": "mish",
+        "layer_norm": False,
+    },
+}
 
-def _net(depth=2):
-    return FlowVelocityNet((4, 3), MLPObsEncoder(5, hidden=16, out_dim=8), width=32, depth=depth).double()
+
+def _net(depth=2, config="default"):
+    encoder = MLPObsEncoder(5, hidden=16, out_dim=8)
+    return FlowVelocityNet((4, 3), encoder, width=32, depth=depth, **NET_CONFIGS[config]).double()
 
 
 def _inputs(seed, b=12):
@@ -45,10 +58,11 @@ def _batch(b=16):
 
 
 @settings(deadline=None, max_examples=20)
-@given(seed=st.integers(0, 2**31 - 1), depth=st.integers(0, 3))
-def test_velocity_net_time_derivative_equals_forward_mode_ad(seed, depth):
+@given(seed=st.integers(0, 2**31 - 1), depth=st.integers(0, 3), config=st.sampled_from(sorted(NET_CONFIGS)))
+def test_velocity_net_time_derivative_equals_forward_mode_ad(seed, depth, config):
     torch.manual_seed(seed)
-    net = _net(depth)
+    net = _net(depth, config)
+    assert net.has_time_derivative
     for p in net.parameters():  # non-trivial biases and scales everywhere
         nn.init.normal_(p, std=0.5)
     td, v = _inputs(seed)
@@ -71,13 +85,29 @@ def test_velocity_net_time_derivative_equals_forward_mode_ad(seed, depth):
     "module, shape",
     [
         (TimeEmbedding(8, 16), (7,)),
+        (TimeEmbedding(8), (7,)),
         (ResidualMLP(6, 5, width=16, depth=2), (7, 6)),
+        (ResidualMLP(6, 5, width=16, depth=2, activation="mish", layer_norm=False), (7, 6)),
         (nn.Sequential(nn.Linear(6, 4, bias=False), nn.Mish()), (7, 6)),
+        (nn.Sequential(nn.LayerNorm(6), nn.SiLU()), (7, 6)),
+        (nn.LayerNorm([2, 3]), (7, 2, 3)),
+        (nn.LayerNorm(6, elementwise_affine=False), (7, 6)),
     ],
-    ids=["time_embedding", "residual_mlp", "sequential_no_bias"],
+    ids=[
+        "time_embedding_mlp",
+        "time_embedding_sinusoids",
+        "residual_mlp_preln_silu",
+        "residual_mlp_mish",
+        "sequential_no_bias",
+        "layer_norm_silu",
+        "layer_norm_2d",
+        "layer_norm_no_affine",
+    ],
 )
 def test_module_tangent_equals_forward_mode_ad(module, shape):
     module = module.double()
+    for p in module.parameters():  # LayerNorm's unit weights and zero biases would hide a missing factor
+        nn.init.normal_(p, std=0.7)
     x, dx = torch.randn(*shape, dtype=torch.float64), torch.randn(*shape, dtype=torch.float64)
     y_ref, dy_ref = jvp(module, (x,), (dx,))
     with record_primal(module) as inputs:
@@ -118,9 +148,12 @@ def test_networks_the_rules_do_not_describe_have_no_hand_written_jvp():
     assert not supports_tangent(nn.Sequential(TwiceLinear(3, 3)))
     scaled = _ScaledVelocityNet((4, 3), MLPObsEncoder(5, hidden=16, out_dim=8), width=32, depth=1)
     assert not scaled.has_time_derivative
-    net = _net()
-    net.r_embed[2] = net.time_embed[2]  # one Mish shared by the recorded and the unrecorded embedding
+    net = _net(config="dm1")  # interval="start": interval_embed has zero tangent and is not recorded
+    net.interval_embed[2] = net.time_embed[2]  # one Mish shared by the recorded and the unrecorded embedding
     assert not net.has_time_derivative
+    shared = _net()  # interval="length": both embeddings are recorded, a shared one would be ambiguous
+    shared.interval_embed = shared.time_embed
+    assert not shared.has_time_derivative
     td, losses = _batch(), []
     for mode in ("split", "fused"):  # MeanFlow still trains it, through torch.func.jvp
         torch.manual_seed(3)

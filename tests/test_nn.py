@@ -22,7 +22,7 @@ from dm1.samplers import MeanFlowSampler
 def test_velocity_net_shapes_and_named_embeddings():
     net = FlowVelocityNet((4, 7), MLPObsEncoder(19, obs_horizon=2), width=64, depth=2)
     names = dict(net.named_modules())
-    assert {"time_embed", "r_embed", "cond_embed", "trunk"} <= set(names)
+    assert {"time_embed", "interval_embed", "cond_embed", "trunk"} <= set(names)
     td = TensorDict(
         {
             "x_t": torch.randn(5, 4, 7),

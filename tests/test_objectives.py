@@ -199,7 +199,7 @@ def test_split_and_fused_meanflow_agree():
     grads, losses = [], []
     for mode in ("split", "fused"):
         net.zero_grad()
-        disp = Dispersion(net, ["time_embed", "r_embed", "cond_embed"], InfoNCEL2(0.5), 0.5)
+        disp = Dispersion(net, ["time_embed", "interval_embed", "cond_embed"], InfoNCEL2(0.5), 0.5)
         torch.manual_seed(7)
         out = MeanFlowLoss(net, jvp=mode, dispersion=disp)(td)
         (out["loss_meanflow"] + out["loss_dispersive"]).backward()

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+import dm1.recipe
+
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 import sweep  # noqa: E402
@@ -17,9 +19,10 @@ import sweep  # noqa: E402
 def test_every_recipe_file_is_a_sweep_recipe_named_after_it():
     names = sweep.recipe_names()
     assert {"rf", "sc", "mf", "mf_disp", "sc_l2", "sc_cos", "sc_hinge", "sc_cov"} <= set(names)
-    for path in RECIPES.glob("*_*.py"):
-        if path.stem == "mf_disp_lift_image":
-            continue
+    tasks = ("lift", "can", "square", "transport")
+    recipe_files = [p for p in RECIPES.glob("*.py") if p.stem.endswith(tasks)]
+    assert len(recipe_files) >= 17
+    for path in recipe_files:
         recipe = runpy.run_path(str(path))["RECIPE"]
         assert path.stem == f"{recipe.name}_{recipe.task}", path
 
@@ -57,7 +60,7 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
     def no_training(*args, **kwargs):
         raise AssertionError("a finished run was run again")
 
-    monkeypatch.setattr(sweep, "run", no_training)
+    monkeypatch.setattr(dm1.recipe, "run", no_training)
     sweep.main(
         ["--tasks", "square", "--recipes", "mf_disp", "--alphas", "0.1", "0.5", "--out", str(tmp_path)]
     )

@@ -36,16 +36,28 @@ def test_warmup_cosine_shape():
     assert lrs[-1] == pytest.approx(0.1, abs=1e-3) and all(a >= b for a, b in itertools.pairwise(lrs[9:]))
 
 
-def test_ema_tracks_and_stays_in_eval():
+def test_ema_copies_first_then_averages_and_stays_in_eval():
     net = torch.nn.Linear(2, 2)
-    ema = EMA(net, decay=0.5)
+    ema = EMA(net, decay=0.5, warmup=False)
+    with torch.no_grad():
+        net.weight.add_(1.0)
+    ema.update(net)  # the first update copies: the average never holds the initial weights
+    torch.testing.assert_close(ema.module.weight, net.weight)
     with torch.no_grad():
         net.weight.add_(1.0)
     before = ema.module.weight.clone()
     ema.update(net)
     torch.testing.assert_close(ema.module.weight, 0.5 * before + 0.5 * net.weight)
+    assert ema.updates == 2
     ema.train()
     assert not ema.module.training and not ema.module.weight.requires_grad
+
+
+def test_ema_warmup_decay():
+    ema = EMA(torch.nn.Linear(2, 2), decay=0.999)
+    assert ema.decay_at(2) == pytest.approx(3 / 12)
+    assert ema.decay_at(10**6) == 0.999
+    assert EMA(torch.nn.Linear(2, 2), decay=0.999, warmup=False).decay_at(2) == 0.999
 
 
 def _objective():

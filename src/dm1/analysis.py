@@ -1,6 +1,10 @@
-"""Representation-collapse measurements: effective rank, pairwise spread and a PCA scatter of embeddings.
+"""Measurements of trained networks: how well the one-step map fits, and representation collapse.
 
-Embeddings are the outputs of named layers of a velocity network (the same hooks as
+Fit: :func:`meanflow_residual` is the MeanFlow training residual at a fixed interval ``(r, t)`` (e.g. the
+one-step query ``(0, 1)``, which training draws only near its corner); :func:`sample_error` is the mean
+squared distance of a policy's samples to the demonstrated chunks of the same observations.
+
+Collapse: effective rank, pairwise spread and a PCA scatter of embeddings. Embeddings are the outputs of named layers of a velocity network (the same hooks as
 :class:`~dm1.losses.Dispersion`) on a batch of held-out observations. The network is queried at a
 fixed flow time (default ``t = 1``, ``r = 0``: the one-step sampling query) so that only the observation
 varies across the batch; pass ``[B]`` times to measure the time embeddings.
@@ -16,8 +20,61 @@ from tensordict import TensorDictBase
 from torch import Tensor
 
 from dm1.losses import Dispersion, InfoNCEL2
+from dm1.losses.meanflow import meanflow_target
 
-__all__ = ["effective_rank", "layer_embeddings", "mean_pairwise_distance", "pca_2d", "save_scatter_png"]
+__all__ = [
+    "effective_rank",
+    "layer_embeddings",
+    "mean_pairwise_distance",
+    "meanflow_residual",
+    "pca_2d",
+    "sample_error",
+    "save_scatter_png",
+]
+
+
+def meanflow_residual(net, batch: TensorDictBase, r: float, t: float, seed: int = 0) -> float:
+    """Mean squared MeanFlow residual ``|u(x_t, r, t) - sg(v - (t - r) du/dt)|^2`` per action entry.
+
+    ``batch`` holds the network's observation keys and ``action`` ``[B, H, A]`` (normalised); ``x_t``
+    interpolates it with seeded noise at time ``t``. At ``r = t`` this is the flow-matching error; at
+    ``(r, t) = (0, 1)`` it is how far the one-step query is from satisfying the MeanFlow identity.
+    """
+    action = batch.get("action")
+    b = action.shape[0]
+    noise = torch.randn(action.shape, generator=torch.Generator().manual_seed(seed), dtype=action.dtype)
+    rr, tt = torch.full((b,), float(r)), torch.full((b,), float(t))
+    x_t = (1 - t) * action + t * noise
+    td = batch.select(*net.obs_keys).copy()
+
+    def velocity(x, r_, t_):
+        return net(td.copy().update({"x_t": x, "r": r_, "t": t_})).get("velocity")
+
+    was_training = net.training
+    try:
+        net.eval()
+        u, target = meanflow_target(velocity, x_t, rr, tt, noise - action)
+    finally:
+        net.train(was_training)
+    return float((u.detach() - target).pow(2).mean())
+
+
+@torch.no_grad()
+def sample_error(policy, batch: TensorDictBase, steps: int = 1, seed: int = 0) -> float:
+    """Mean squared distance (per action entry, normalised units) between ``policy``'s chunks at ``steps``
+    NFE and the demonstrated ``action`` chunks of the same observations in ``batch`` (padded steps,
+    ``action_mask`` False, excluded). For multimodal data even the data distribution scores above 0."""
+    policy.steps = steps
+    policy.generator = torch.Generator().manual_seed(seed)
+    was_training = policy.training
+    try:
+        policy.eval()
+        sampled = policy(batch.select(*policy.in_keys).copy()).get(policy.out_keys[0])
+    finally:
+        policy.train(was_training)
+    err = (sampled - batch.get("action")).pow(2).mean(-1)
+    mask = batch.get("action_mask", None)
+    return float(err[mask].mean() if mask is not None else err.mean())
 
 
 def effective_rank(features: Tensor) -> float:

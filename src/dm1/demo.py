@@ -21,7 +21,7 @@ from dm1.train import TrainConfig, train
 __all__ = ["METHODS", "train_toy_policy"]
 
 METHODS = ("mf_disp", "mf", "reflow", "shortcut")
-_DISPERSED_LAYERS = ["time_embed", "r_embed", "cond_embed"]
+_DISPERSED_LAYERS = ["time_embed", "interval_embed", "cond_embed"]
 
 
 def _objective(method: str, net: FlowVelocityNet, alpha: float):

@@ -45,8 +45,15 @@ __all__ = [
     "QUICK_LOW_DIM",
     "Recipe",
     "configure",
+    "eval_paths",
+    "load_dataset",
     "main",
+    "objective",
+    "policy_spec",
     "run",
+    "run_or_collect",
+    "train",
+    "train_config",
 ]
 
 #: dispersive regularizer name -> class
@@ -80,13 +87,22 @@ class Recipe:
         task, method (``"mf"``, ``"sc"``, ``"rf"``), dispersion (a key of :data:`DISPERSIVE_LOSSES` or
             ``None``), alpha (its weight), dispersion_kwargs, layers (hooked layer names).
         obs (``"low_dim"``/``"image"``), cameras, image_size.
-        demos: number of demonstrations. horizon, act_steps (``None``: the whole chunk), obs_horizon.
-        train_steps, batch_size, lr, warmup_steps, width, depth, ema_decay.
+        demos: number of demonstrations; split: the file's mask trained on (``"train"``) or ``None``
+            for every demo. horizon, act_steps (``None``: the whole chunk), obs_horizon.
+        width, depth, activation, layer_norm, interval, time_dim, time_hidden, cond_hidden: the velocity
+            network (:class:`~dm1.nn.PolicySpec`).
+        train_steps, batch_size, lr, weight_decay, warmup_steps, min_lr_ratio (``1.0``: constant after
+            warmup), grad_clip, ema_decay: optimisation (:class:`~dm1.train.TrainConfig`); keep_every: keep
+            a checkpoint every this many steps under ``<out>/snapshots/`` (``None``: only the latest).
         jvp, flow_ratio, adaptive_p: :class:`~dm1.losses.MeanFlowLoss` options (MeanFlow only). The
-            adaptive weight is on (``p = 1``, MeanFlow's best) although DM1's configs leave it off: on
-            quick low-dim Lift it raised 1-NFE success from 0.80 to 0.93 (``docs/results.md``).
+            adaptive weight is off (plain MSE, as in DM1's configs): on the Can ablation it cost 1-NFE
+            success (``docs/results.md``, learner ablation).
         nfe: step counts to evaluate. eval_episodes, eval_horizon (episode limit; ``None``: the task's
-            robomimic horizon), num_envs, seed, mcap_episodes.
+            robomimic horizon), num_envs, mcap_episodes.
+        seed: training seed (weights, batches, noise). demo_seed: seed of the scripted demonstrations
+            (the same data for every training seed). eval_seed: evaluation seed (:mod:`dm1.eval.seeds`);
+            the default 100 is none of the training seeds, so evaluation scenes are not tied to them and
+            are the same for every training seed.
         quick: field overrides applied by ``--quick``.
     """
 
@@ -96,29 +112,42 @@ class Recipe:
     dispersion: str | None = None
     alpha: float = 0.5
     dispersion_kwargs: dict = field(default_factory=dict)
-    layers: tuple[str, ...] = ("time_embed", "r_embed", "cond_embed")
+    layers: tuple[str, ...] = ("time_embed", "interval_embed", "cond_embed")
     obs: str = "low_dim"
     cameras: tuple[str, ...] = ()
     image_size: int = 84
     demos: int = 200
+    split: str | None = None
     horizon: int = 4
     act_steps: int | None = None
     obs_horizon: int = 1
     train_steps: int = 30_000
     batch_size: int = 256
     lr: float = 3e-4
-    warmup_steps: int = 200
+    weight_decay: float = 0.01
+    warmup_steps: int = 0
+    min_lr_ratio: float = 1.0
+    grad_clip: float | None = None
     width: int = 256
     depth: int = 3
-    ema_decay: float = 0.995
+    activation: str = "silu"
+    layer_norm: bool = True
+    interval: str = "length"
+    time_dim: int = 64
+    time_hidden: int | None = 128
+    cond_hidden: int | None = 128
+    ema_decay: float = 0.999
+    keep_every: int | None = None
     jvp: str = "split"
     flow_ratio: float = 0.5
-    adaptive_p: float = 1.0
+    adaptive_p: float = 0.0
     nfe: tuple[int, ...] = (1, 2, 5)
     eval_episodes: int = 50
     eval_horizon: int | None = None
     num_envs: int = 2
     seed: int = 0
+    demo_seed: int = 0
+    eval_seed: int = 100
     mcap_episodes: int = 2
     quick: dict = field(default_factory=dict)
 
@@ -162,7 +191,13 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     p.add_argument(
         "--num-envs", type=int, default=None, help=f"parallel eval envs (default {recipe.num_envs})"
     )
-    p.add_argument("--seed", type=int, default=None, help=f"seed (default {recipe.seed})")
+    p.add_argument("--seed", type=int, default=None, help=f"training seed (default {recipe.seed})")
+    p.add_argument(
+        "--eval-seed", type=int, default=None, help=f"evaluation seed (default {recipe.eval_seed})"
+    )
+    p.add_argument(
+        "--keep-every", type=int, default=None, help="keep a checkpoint every N steps in <out>/snapshots/"
+    )
     p.add_argument("--quick", action="store_true", help=f"small CPU budget: {recipe.quick}")
     p.add_argument("--out", default=None, help="output folder (default runs/<name>_<task>)")
     p.add_argument("--data-dir", default="data", help="demonstration cache (default data/)")
@@ -184,23 +219,27 @@ def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
         "eval_episodes": args.eval_episodes,
         "num_envs": args.num_envs,
         "seed": args.seed,
+        "eval_seed": args.eval_seed,
+        "keep_every": args.keep_every,
     }
     return replace(recipe, **{k: v for k, v in overrides.items() if v is not None})
 
 
 def demonstrations(recipe: Recipe, data_dir: Path) -> Path:
     """The recipe's demonstration file, generated with the scripted expert if it does not exist."""
-    path = data_dir / f"{recipe.task}_{recipe.obs}_{recipe.demos}.hdf5"
+    suffix = f"_seed{recipe.demo_seed}" if recipe.demo_seed else ""
+    path = data_dir / f"{recipe.task}_{recipe.obs}_{recipe.demos}{suffix}.hdf5"
     if not path.exists():
         from dm1.experts import CollectSpec, collect
 
         spec = CollectSpec(recipe.task, recipe.obs, tuple(recipe.cameras), recipe.image_size)
         print(f"generating {recipe.demos} {recipe.task} demonstrations -> {path}")
-        collect(spec, recipe.demos, path, seed=recipe.seed, workers=min(2, recipe.demos))
+        collect(spec, recipe.demos, path, seed=recipe.demo_seed, workers=min(2, recipe.demos))
     return path
 
 
-def _objective(recipe: Recipe, net):
+def objective(recipe: Recipe, net):
+    """The recipe's loss module (with its dispersion, if any) over ``net``."""
     loss_cls, _ = METHODS[recipe.method]
     dispersion = None
     if recipe.dispersion is not None:
@@ -214,43 +253,70 @@ def _objective(recipe: Recipe, net):
     return loss_cls(net, dispersion=dispersion, **kwargs)
 
 
-def run(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list[dict]:
-    """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE)."""
+def load_dataset(recipe: Recipe, path: Path):
+    """The recipe's :class:`~dm1.data.RobomimicDataset` over the demonstration file ``path``."""
     from dm1.data import RobomimicDataset
-    from dm1.eval import evaluate
 
-    torch.manual_seed(recipe.seed)
-    out.mkdir(parents=True, exist_ok=True)
-    path = demonstrations(recipe, data_dir)
     image_keys = [f"{c}_image" for c in recipe.cameras] if recipe.obs == "image" else []
-    dataset = RobomimicDataset(
-        path, image_keys=image_keys, horizon=recipe.horizon, obs_horizon=recipe.obs_horizon, split="train"
-    )
-    generator = torch.Generator().manual_seed(recipe.seed)
-    buffer = dataset.replay_buffer(recipe.batch_size)
-    buffer.set_rng(generator)
-    spec = PolicySpec(
+    return RobomimicDataset(
+        path,
+        image_keys=image_keys,
         horizon=recipe.horizon,
-        action_dim=dataset.meta["action_dim"],
-        obs_dim=dataset.meta["obs_dim"],
+        obs_horizon=recipe.obs_horizon,
+        split=recipe.split,
+    )
+
+
+def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
+    """The recipe's network and sampler for a dataset with ``meta`` (``obs_dim``, ``action_dim``)."""
+    return PolicySpec(
+        horizon=recipe.horizon,
+        action_dim=meta["action_dim"],
+        obs_dim=meta["obs_dim"],
         obs_horizon=recipe.obs_horizon,
         sampler=METHODS[recipe.method][1],
         steps=recipe.nfe[0],
         width=recipe.width,
         depth=recipe.depth,
+        activation=recipe.activation,
+        layer_norm=recipe.layer_norm,
+        interval=recipe.interval,
+        time_dim=recipe.time_dim,
+        time_hidden=recipe.time_hidden,
+        cond_hidden=recipe.cond_hidden,
         cameras=list(recipe.cameras) if recipe.obs == "image" else [],
         image_size=recipe.image_size,
     )
-    net = build_velocity_net(spec)
-    config = TrainConfig(
+
+
+def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
+    """The recipe's optimisation settings (logs 100 rows, checkpoints every 10% of the run)."""
+    return TrainConfig(
         steps=recipe.train_steps,
         lr=recipe.lr,
+        weight_decay=recipe.weight_decay,
         warmup_steps=recipe.warmup_steps,
+        min_lr_ratio=recipe.min_lr_ratio,
+        grad_clip=recipe.grad_clip,
         ema_decay=recipe.ema_decay,
         log_every=max(1, recipe.train_steps // 100),
         checkpoint_every=max(1, recipe.train_steps // 10),
-        progress=True,
+        keep_every=recipe.keep_every,
+        progress=progress,
     )
+
+
+def train(
+    recipe: Recipe, dataset, out: Path | None = None, resume: bool = False, progress: bool = True
+) -> tuple[Trainer, PolicySpec]:
+    """Train ``recipe``'s objective on ``dataset`` (seeded by ``recipe.seed``); checkpoints and logs go to
+    ``out`` (``None``: nothing is written). Returns the finished trainer and the policy spec."""
+    torch.manual_seed(recipe.seed)
+    generator = torch.Generator().manual_seed(recipe.seed)
+    buffer = dataset.replay_buffer(recipe.batch_size)
+    buffer.set_rng(generator)
+    spec = policy_spec(recipe, dataset.meta)
+    net = build_velocity_net(spec)
     extra = {
         "policy_spec": spec.to_dict(),
         "normalizer": dataset.normalizer.state(),
@@ -258,16 +324,26 @@ def run(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list
         "recipe": json.loads(json.dumps(dataclasses.asdict(recipe))),
     }
     trainer = Trainer(
-        _objective(recipe, net),
+        objective(recipe, net),
         buffer.sample,
-        config,
+        train_config(recipe, progress),
         out_dir=out,
         batch_generator=generator,
         extra_state=extra,
         resume=resume,
     )
-    tic = time.perf_counter()
     trainer.run()
+    return trainer, spec
+
+
+def run(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list[dict]:
+    """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE)."""
+    from dm1.eval import evaluate
+
+    out.mkdir(parents=True, exist_ok=True)
+    dataset = load_dataset(recipe, demonstrations(recipe, data_dir))
+    tic = time.perf_counter()
+    trainer, spec = train(recipe, dataset, out, resume=resume)
     print(
         f"trained {recipe.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
     )
@@ -283,7 +359,7 @@ def run(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list
             episodes=recipe.eval_episodes,
             num_envs=recipe.num_envs,
             steps=nfe,
-            seed=recipe.seed,
+            seed=recipe.eval_seed,
             normalizer=dataset.normalizer,
             obs=recipe.obs,
             cameras=list(recipe.cameras) or None,
@@ -312,6 +388,19 @@ def _mcap_recorder(recipe: Recipe, out: Path, nfe: int, normalizer):
         max_episodes=recipe.mcap_episodes,
         overwrite=True,  # a new run replaces the previous run's logs in the same --out
     )
+
+
+def eval_paths(recipe: Recipe, out: Path) -> list[Path]:
+    """The evaluation JSON a run of ``recipe`` into ``out`` writes for each NFE."""
+    return [out / f"eval_nfe{nfe}.json" for nfe in recipe.nfe]
+
+
+def run_or_collect(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list[dict]:
+    """:func:`run`, unless ``out`` already holds an evaluation for every NFE: then those results."""
+    paths = eval_paths(recipe, out)
+    if all(path.exists() for path in paths):
+        return [json.loads(path.read_text()) for path in paths]
+    return run(recipe, out, data_dir, resume=resume)
 
 
 def print_table(recipe: Recipe, results: Sequence[dict]) -> None:

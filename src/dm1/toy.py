@@ -1,8 +1,13 @@
-"""A 2-D conditional mixture of Gaussians for checking one-step generation, and its sample metrics.
+"""Synthetic conditional mixtures for checking one-step generation, and their sample metrics.
 
-Condition ``c ~ U(-1, 1)`` (``observation [N, 1, 1]``); action chunk ``[N, 1, 2]`` (horizon 1) from
-``n_modes`` equally weighted isotropic Gaussians of std ``std`` at radius ``radius``, rotated by the angle
-``pi * c / 2``. A collapsed policy (the mean) or one that drops modes is caught by :func:`mode_coverage`.
+:class:`ToyMixture`, the 2-D picture: condition ``c ~ U(-1, 1)`` (``observation [N, 1, 1]``); action
+chunk ``[N, 1, 2]`` (horizon 1) from ``n_modes`` equally weighted isotropic Gaussians of std ``std`` at
+radius ``radius``, rotated by the angle ``pi * c / 2``. A collapsed policy (the mean) or one that drops
+modes is caught by :func:`mode_coverage`.
+
+:class:`ChunkMixture`, robot-shaped: a Can-sized observation ``[N, 1, 23]`` and action chunks
+``[N, 4, 7]`` in ``[-1, 1]`` from a few modes whose centres are smooth nonlinear functions of the
+observation; :func:`chunk_precision` scores samples by their distance to the nearest mode.
 """
 
 from __future__ import annotations
@@ -14,7 +19,15 @@ import torch
 from tensordict import TensorDict
 from torch import Tensor
 
-__all__ = ["ReferencePolicy", "ToyMixture", "evaluate_toy", "mode_coverage", "sliced_wasserstein"]
+__all__ = [
+    "ChunkMixture",
+    "ReferencePolicy",
+    "ToyMixture",
+    "chunk_precision",
+    "evaluate_toy",
+    "mode_coverage",
+    "sliced_wasserstein",
+]
 
 
 @dataclass(frozen=True)
@@ -42,6 +55,55 @@ class ToyMixture:
         return TensorDict(
             {"observation": condition.view(n, 1, 1), "action": self.sample_actions(condition, generator)}, [n]
         )
+
+
+@dataclass(frozen=True)
+class ChunkMixture:
+    """Observation ``o ~ U(-1, 1)^obs_dim``; chunk ``a = 0.8 tanh(W_k o + b_k) + std * noise`` for a mode
+    ``k`` drawn uniformly from ``n_modes``, reshaped to ``[horizon, action_dim]``. ``W_k``, ``b_k`` are
+    fixed by ``seed`` (the task), separate from the sampling generator (the data)."""
+
+    obs_dim: int = 23
+    horizon: int = 4
+    action_dim: int = 7
+    n_modes: int = 2
+    std: float = 0.02
+    seed: int = 0
+
+    def _maps(self) -> tuple[Tensor, Tensor]:
+        g = torch.Generator().manual_seed(self.seed)
+        out = self.horizon * self.action_dim
+        weight = torch.randn(self.n_modes, self.obs_dim, out, generator=g) * (1.5 / math.sqrt(self.obs_dim))
+        bias = torch.randn(self.n_modes, out, generator=g)
+        return weight, bias
+
+    def modes(self, observation: Tensor) -> Tensor:
+        """Mode centres ``[N, n_modes, horizon, action_dim]`` for observations ``[N, obs_dim]``."""
+        weight, bias = self._maps()
+        centres = 0.8 * torch.tanh(torch.einsum("nd,kdo->nko", observation, weight) + bias)
+        return centres.reshape(observation.shape[0], self.n_modes, self.horizon, self.action_dim)
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> TensorDict:
+        """``observation [n, 1, obs_dim]`` and ``action [n, horizon, action_dim]``."""
+        obs = torch.rand(n, self.obs_dim, generator=generator) * 2 - 1
+        which = torch.randint(0, self.n_modes, (n,), generator=generator)
+        centre = self.modes(obs)[torch.arange(n), which]
+        action = centre + self.std * torch.randn(centre.shape, generator=generator)
+        return TensorDict({"observation": obs.unsqueeze(1), "action": action}, [n])
+
+
+def chunk_precision(samples: Tensor, modes: Tensor, tolerance: float) -> tuple[float, float]:
+    """``(precision, coverage)`` of chunks ``[N, H, A]`` against mode centres ``[N, K, H, A]``.
+
+    A sample *hits* when its RMS distance to the nearest centre is below ``tolerance``; precision is the
+    share of hits, coverage the smallest share of the samples any one mode receives as hits, times
+    ``K`` (1 for an even split, 0 when a mode is dropped).
+    """
+    rms = (samples.unsqueeze(1) - modes).pow(2).flatten(2).mean(-1).sqrt()
+    nearest, which = rms.min(dim=1)
+    hit = nearest < tolerance
+    counts = torch.bincount(which[hit], minlength=modes.shape[1]).float()
+    return float(hit.float().mean()), float(counts.min() * modes.shape[1] / samples.shape[0])
 
 
 def sliced_wasserstein(

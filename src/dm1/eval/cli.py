@@ -18,7 +18,12 @@ def parser() -> argparse.ArgumentParser:
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--checkpoint", help="checkpoint path (read by dm1.eval.load_policy)")
     source.add_argument("--policy", help="'package.module:factory' returning a dm1.eval.LoadedPolicy")
-    p.add_argument("--task", required=True, choices=sorted(TASKS))
+    p.add_argument(
+        "--task",
+        default=None,
+        choices=sorted(TASKS),
+        help="task (default: the one the policy was trained on)",
+    )
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--steps", type=int, default=None, help="NFE to set on the policy (default: leave it)")
     p.add_argument("--num-envs", type=int, default=1)
@@ -34,9 +39,15 @@ def main(argv: Sequence[str] | None = None) -> dict:
     """Run the evaluation described by ``argv``, write ``--out`` and print a one-line summary."""
     args = parser().parse_args(argv)
     loaded = load_policy(args.checkpoint) if args.checkpoint else load_factory(args.policy)
+    source = args.checkpoint or args.policy
+    if args.task is not None and loaded.task is not None and args.task != loaded.task:
+        parser().error(f"--task {args.task} conflicts with {source}, which was trained on {loaded.task}")
+    task = args.task or loaded.task
+    if task is None:
+        parser().error(f"{source} does not say which task it was trained on: pass --task")
     result = evaluate(
         loaded.policy,
-        args.task,
+        task,
         episodes=args.episodes,
         num_envs=args.num_envs,
         steps=args.steps,

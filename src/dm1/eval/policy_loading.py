@@ -31,6 +31,7 @@ class LoadedPolicy:
         method: label for the results (e.g. ``"meanflow_disp"``).
         obs, cameras, image_size, obs_horizon: the observation setup (see :func:`dm1.envs.make_env`).
         act_steps: actions executed per chunk (``None``: the whole chunk).
+        task: the task it was trained on (``None``: unknown).
     """
 
     policy: TensorDictModuleBase
@@ -41,6 +42,7 @@ class LoadedPolicy:
     image_size: int = 84
     obs_horizon: int = 1
     act_steps: int | None = None
+    task: str | None = None
 
 
 def load_policy(path: str) -> LoadedPolicy:
@@ -58,6 +60,7 @@ def load_policy(path: str) -> LoadedPolicy:
         image_size=trained.spec.image_size,
         obs_horizon=trained.spec.obs_horizon,
         act_steps=recipe.get("act_steps"),
+        task=recipe.get("task", trained.extra.get("meta", {}).get("task")),
     )
 
 

@@ -131,8 +131,24 @@ def roll_out_env(
 
     ``policy`` must already be in eval mode with its NFE set. ``before_collection``, if given, is
     called once the env and actor are built, just before collection starts (workers use it to start
-    together).
+    together). torch's global generator is seeded with ``seed`` for the rollout (and restored after),
+    so the policy's sampling noise, like the env, is fixed by the seed: the same evaluation gives the
+    same episodes.
     """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return _roll_out(policy, config, env_index, seed, quota, keep_trajectories, before_collection)
+
+
+def _roll_out(
+    policy: TensorDictModuleBase,
+    config: EnvConfig,
+    env_index: int,
+    seed: int,
+    quota: int,
+    keep_trajectories: bool,
+    before_collection: Callable[[], None] | None,
+) -> EnvRollout:
     env = make_env(
         config.task,
         obs=config.obs,

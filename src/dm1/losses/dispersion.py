@@ -119,6 +119,13 @@ class Dispersion(nn.Module):
                 f"no output recorded for layer(s) {missing}: were they called inside Dispersion.capture() "
                 "with gradients enabled, and is the regularizer attached to the network being trained?"
             )
+        inert = [name for name in self.layers if not any(f.requires_grad for f in features[name])]
+        if inert:
+            raise RuntimeError(
+                f"the output of layer(s) {inert} depends on no trainable parameter (a parameter-free layer "
+                "fed by the inputs, or frozen weights), so dispersion on it would put gradient nowhere; "
+                "hook a layer with trainable parameters upstream"
+            )
         out = TensorDict({}, batch_size=[])
         total = 0.0
         for name in self.layers:

@@ -96,7 +96,7 @@ class MeanFlowLoss(FlowLoss):
         >>> from dm1.losses import Dispersion, InfoNCEL2
         >>> from dm1.nn import FlowVelocityNet, MLPObsEncoder
         >>> net = FlowVelocityNet((4, 2), MLPObsEncoder(obs_dim=3), width=32, depth=1)
-        >>> disp = Dispersion(net, ["time_embed", "r_embed", "cond_embed"], InfoNCEL2(0.5), weight=0.5)
+        >>> disp = Dispersion(net, ["time_embed", "interval_embed", "cond_embed"], InfoNCEL2(0.5), weight=0.5)
         >>> loss = MeanFlowLoss(net, dispersion=disp)
         >>> td = TensorDict({"observation": torch.randn(8, 1, 3), "action": torch.rand(8, 4, 2)}, [8])
         >>> out = loss(td)

@@ -1,6 +1,6 @@
 """Networks: time embeddings, condition encoders (low-dim MLP, ViT), the velocity net and the policy.
 
-Every embedding is a named submodule (``time_embed``, ``r_embed``, ``cond_embed``) so that
+Every embedding is a named submodule (``time_embed``, ``interval_embed``, ``cond_embed``) so that
 :class:`~dm1.losses.Dispersion` can hook it.
 """
 
@@ -8,13 +8,14 @@ from dm1.nn.builder import SAMPLERS, PolicySpec, build_policy, build_velocity_ne
 from dm1.nn.embeddings import SinusoidalEmbedding, TimeEmbedding
 from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.mlp import ResidualMLP
-from dm1.nn.obs_encoders import MLPObsEncoder
+from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
 from dm1.nn.policy import FlowPolicy
 from dm1.nn.velocity import FlowVelocityNet
 from dm1.nn.vit import RandomShift, ViTEncoder
 
 __all__ = [
     "SAMPLERS",
+    "FlatObsEncoder",
     "FlowPolicy",
     "FlowVelocityNet",
     "ImageObsEncoder",

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 
 from dm1.nn.image_encoder import ImageObsEncoder
-from dm1.nn.obs_encoders import MLPObsEncoder
+from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
 from dm1.nn.policy import FlowPolicy
 from dm1.nn.velocity import FlowVelocityNet
 from dm1.samplers import EulerSampler, FlowSampler, MeanFlowSampler, ShortCutSampler
@@ -33,8 +33,10 @@ class PolicySpec:
         obs_dim: low-dim features per observation step; obs_horizon: history length.
         sampler: ``"meanflow"``, ``"shortcut"`` or ``"euler"`` (how the network was trained).
         steps: default NFE.
-        width, depth: residual trunk. time_dim: time-embedding size.
-        cond_hidden, cond_dim: low-dim condition encoder (``MLPObsEncoder``) sizes.
+        width, depth, activation, layer_norm: residual trunk (:class:`~dm1.nn.ResidualMLP`).
+        interval, time_dim, time_hidden: time conditioning (:class:`~dm1.nn.FlowVelocityNet`).
+        cond_hidden, cond_dim: low-dim condition encoder (``MLPObsEncoder``) sizes; ``cond_hidden=None``
+            feeds the flattened observation to the trunk (``FlatObsEncoder``, no parameters).
         cameras: camera names; non-empty selects ``ImageObsEncoder`` (with ``image_size``, ``vit_embed``,
             ``vit_depth``, ``vit_heads``, ``shift_pad``; ``cond_dim`` is its output size).
     """
@@ -47,8 +49,12 @@ class PolicySpec:
     steps: int = 1
     width: int = 256
     depth: int = 3
-    time_dim: int = 16
-    cond_hidden: int = 128
+    activation: str = "silu"
+    layer_norm: bool = True
+    interval: str = "length"
+    time_dim: int = 64
+    time_hidden: int | None = 128
+    cond_hidden: int | None = 128
     cond_dim: int = 64
     cameras: list[str] = field(default_factory=list)
     image_size: int = 84
@@ -88,10 +94,20 @@ def build_velocity_net(spec: PolicySpec) -> FlowVelocityNet:
             out_dim=spec.cond_dim,
             shift_pad=spec.shift_pad,
         )
+    elif spec.cond_hidden is None:
+        encoder = FlatObsEncoder(spec.obs_dim, spec.obs_horizon)
     else:
         encoder = MLPObsEncoder(spec.obs_dim, spec.obs_horizon, spec.cond_hidden, spec.cond_dim)
     return FlowVelocityNet(
-        (spec.horizon, spec.action_dim), encoder, time_dim=spec.time_dim, width=spec.width, depth=spec.depth
+        (spec.horizon, spec.action_dim),
+        encoder,
+        interval=spec.interval,
+        time_dim=spec.time_dim,
+        time_hidden=spec.time_hidden,
+        width=spec.width,
+        depth=spec.depth,
+        activation=spec.activation,
+        layer_norm=spec.layer_norm,
     )
 
 

@@ -35,8 +35,19 @@ class SinusoidalEmbedding(nn.Module):
 
 
 class TimeEmbedding(nn.Sequential):
-    """Sinusoidal features followed by an MLP: ``[B] -> [B, dim]`` (``dim -> hidden -> dim``, Mish)."""
+    """``[B]`` times -> ``[B, dim]``: sinusoidal features, optionally followed by an MLP.
 
-    def __init__(self, dim: int = 16, hidden: int = 32) -> None:
-        super().__init__(SinusoidalEmbedding(dim), nn.Linear(dim, hidden), nn.Mish(), nn.Linear(hidden, dim))
+    ``hidden=None`` gives the sinusoidal features themselves (no parameters); an integer adds DM1's
+    ``Linear(dim, hidden) -> Mish -> Linear(hidden, dim)``.
+
+    Args:
+        dim: even embedding size. Defaults to ``64``.
+        hidden: hidden width of the MLP, or ``None`` for none. Defaults to ``None``.
+    """
+
+    def __init__(self, dim: int = 64, hidden: int | None = None) -> None:
+        if hidden is not None and hidden < 1:
+            raise ValueError(f"hidden must be >= 1 or None, got {hidden}")
+        mlp = () if hidden is None else (nn.Linear(dim, hidden), nn.Mish(), nn.Linear(hidden, dim))
+        super().__init__(SinusoidalEmbedding(dim), *mlp)
         self.dim = dim

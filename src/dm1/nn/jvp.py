@@ -5,9 +5,11 @@ ordinary forward pass (with gradient) is run anyway. The tangent of a network is
 whose nonlinear factors depend only on the primal inputs of the nonlinear layers. So:
 
 1. :func:`record_primal` records, during that forward pass, the input of every nonlinear layer
-   (``nn.Mish``, :class:`~dm1.nn.SinusoidalEmbedding`) of a module, detached;
+   (``nn.Mish``, ``nn.SiLU``, ``nn.LayerNorm``, :class:`~dm1.nn.SinusoidalEmbedding`) of a module,
+   detached;
 2. :func:`tangent` pushes a tangent through the module for the chosen rows with those inputs:
-   ``nn.Linear`` -> ``W dx`` (no bias), ``nn.Mish`` -> ``mish'(x) dx``, sinusoids -> their derivative,
+   ``nn.Linear`` -> ``W dx`` (no bias), ``nn.Mish`` / ``nn.SiLU`` -> ``act'(x) dx``, ``nn.LayerNorm`` ->
+   ``g (dx - mean(dx) - x_hat mean(x_hat dx)) / sigma``, sinusoids -> their derivative,
    ``nn.Sequential`` / :class:`~dm1.nn.mlp.ResidualBlock` / :class:`~dm1.nn.ResidualMLP` -> chained.
 
 No second primal pass, no forward-mode AD: the tangent costs about the matrix products of one forward
@@ -34,11 +36,20 @@ __all__ = ["PrimalInputs", "nonlinear_layers", "record_primal", "supports_tangen
 #: nonlinear layer -> its input during the recorded forward pass ``[B, ...]`` (detached)
 PrimalInputs = dict[nn.Module, Tensor]
 
-_NONLINEAR = (nn.Mish, SinusoidalEmbedding)
+_NONLINEAR = (nn.Mish, nn.SiLU, nn.LayerNorm, SinusoidalEmbedding)
 #: class -> the forward whose derivative the rule implements (a subclass overriding it has no rule)
 _FORWARDS = {
     cls: cls.forward
-    for cls in (nn.Linear, nn.Mish, SinusoidalEmbedding, nn.Sequential, ResidualBlock, ResidualMLP)
+    for cls in (
+        nn.Linear,
+        nn.Mish,
+        nn.SiLU,
+        nn.LayerNorm,
+        SinusoidalEmbedding,
+        nn.Sequential,
+        ResidualBlock,
+        ResidualMLP,
+    )
 }
 
 
@@ -98,6 +109,23 @@ def _mish_slope(x: Tensor) -> Tensor:
     return tanh_sp + x * (1.0 - tanh_sp * tanh_sp) * torch.sigmoid(x)
 
 
+def _silu_slope(x: Tensor) -> Tensor:
+    """``d/dx [x sigmoid(x)]``."""
+    sig = torch.sigmoid(x)
+    return sig * (1.0 + x * (1.0 - sig))
+
+
+def _layer_norm_tangent(norm: nn.LayerNorm, x: Tensor, dx: Tensor) -> Tensor:
+    """Tangent of ``norm(x)`` for ``dx``: ``g (dx - mean(dx) - x_hat mean(x_hat dx)) / sigma`` over the
+    normalised trailing dims (the bias has no tangent)."""
+    dims = tuple(range(-len(norm.normalized_shape), 0))
+    centred = x - x.mean(dims, keepdim=True)
+    sigma = (centred.pow(2).mean(dims, keepdim=True) + norm.eps).sqrt()
+    x_hat = centred / sigma
+    d_hat = (dx - dx.mean(dims, keepdim=True) - x_hat * (x_hat * dx).mean(dims, keepdim=True)) / sigma
+    return d_hat * norm.weight if norm.weight is not None else d_hat
+
+
 def _primal(layer: nn.Module, inputs: PrimalInputs, rows: Tensor | None) -> Tensor:
     if layer not in inputs:
         raise RuntimeError(f"no recorded input for {type(layer).__name__}: run the forward pass first")
@@ -120,6 +148,10 @@ def tangent(module: nn.Module, dx: Tensor, inputs: PrimalInputs, rows: Tensor | 
         return F.linear(dx, module.weight)
     if isinstance(module, nn.Mish):
         return _mish_slope(_primal(module, inputs, rows)) * dx
+    if isinstance(module, nn.SiLU):
+        return _silu_slope(_primal(module, inputs, rows)) * dx
+    if isinstance(module, nn.LayerNorm):
+        return _layer_norm_tangent(module, _primal(module, inputs, rows), dx)
     if isinstance(module, SinusoidalEmbedding):
         t = _primal(module, inputs, rows).reshape(-1, 1).to(module.frequencies.dtype)
         rate = module.scale * module.frequencies

@@ -5,7 +5,32 @@ from __future__ import annotations
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
-__all__ = ["MLPObsEncoder"]
+__all__ = ["FlatObsEncoder", "MLPObsEncoder"]
+
+
+def _check_shape(key: NestedKey, observation: Tensor, obs_shape: tuple[int, int]) -> None:
+    if tuple(observation.shape[-2:]) != obs_shape:
+        raise ValueError(
+            f"{key!r} must have shape [B, {obs_shape[0]}, {obs_shape[1]}] "
+            f"(batch, obs_horizon, obs_dim), got {tuple(observation.shape)}"
+        )
+
+
+class FlatObsEncoder(nn.Module):
+    """The flattened observation history itself (no parameters): the trunk sees the normalised features.
+
+    Args, attributes: as :class:`MLPObsEncoder`; ``out_dim = obs_horizon * obs_dim``.
+    """
+
+    def __init__(self, obs_dim: int, obs_horizon: int = 1, key: NestedKey = "observation") -> None:
+        super().__init__()
+        self.in_keys = [key]
+        self.obs_shape = (obs_horizon, obs_dim)
+        self.out_dim = obs_horizon * obs_dim
+
+    def forward(self, observation: Tensor) -> Tensor:
+        _check_shape(self.in_keys[0], observation, self.obs_shape)
+        return observation.flatten(-2)
 
 
 class MLPObsEncoder(nn.Module):
@@ -40,9 +65,5 @@ class MLPObsEncoder(nn.Module):
         )
 
     def forward(self, observation: Tensor) -> Tensor:
-        if tuple(observation.shape[-2:]) != self.obs_shape:
-            raise ValueError(
-                f"{self.in_keys[0]!r} must have shape [B, {self.obs_shape[0]}, {self.obs_shape[1]}] "
-                f"(batch, obs_horizon, obs_dim), got {tuple(observation.shape)}"
-            )
+        _check_shape(self.in_keys[0], observation, self.obs_shape)
         return self.mlp(observation.flatten(-2))

@@ -15,15 +15,20 @@ from dm1.nn.embeddings import TimeEmbedding
 from dm1.nn.jvp import PrimalInputs, nonlinear_layers, record_primal, supports_tangent, tangent
 from dm1.nn.mlp import ResidualMLP
 
-__all__ = ["FlowVelocityNet"]
+__all__ = ["INTERVALS", "FlowVelocityNet"]
+
+#: what the second time embedding embeds: ``t - r`` or ``r``
+INTERVALS = ("length", "start")
 
 
 class FlowVelocityNet(TensorDictModuleBase):
     """Velocity network over action chunks; TensorDict in, TensorDict out.
 
-    ``velocity = trunk([x_t.flatten(), time_embed(t), r_embed(r), cond_embed(obs)])`` reshaped to the
-    chunk shape. Every embedding is a named submodule (``time_embed``, ``r_embed``, ``cond_embed``,
-    ``trunk``), so :class:`~dm1.losses.Dispersion` can hook any of them.
+    ``velocity = trunk([x_t.flatten(), time_embed(t), interval_embed(s), cond_embed(obs)])`` reshaped to
+    the chunk shape, where ``s = t - r`` (``interval="length"``, MeanFlow's ``(t, t - r)`` conditioning)
+    or ``s = r`` (``interval="start"``, DM1's ``(t, r)``). Every embedding is a named submodule
+    (``time_embed``, ``interval_embed``, ``cond_embed``, ``trunk``), so :class:`~dm1.losses.Dispersion`
+    can hook any of them.
 
     Args:
         action_shape: ``(horizon, action_dim)``.
@@ -32,9 +37,12 @@ class FlowVelocityNet(TensorDictModuleBase):
             ``cond_embed``.
 
     Keyword Args:
-        time_dim: size of each time embedding. Defaults to ``16``.
-        time_hidden: hidden width of the time-embedding MLPs. Defaults to ``32``.
-        width, depth: residual trunk size. Defaults to ``256`` and ``3``.
+        interval: ``"length"`` (embed ``t - r``) or ``"start"`` (embed ``r``). Defaults to ``"length"``.
+        time_dim: size of each time embedding. Defaults to ``64``.
+        time_hidden: hidden width of an MLP after each sinusoidal time embedding, or ``None`` for none
+            (:class:`~dm1.nn.TimeEmbedding`). Defaults to ``128``.
+        width, depth, activation, layer_norm: the trunk (:class:`~dm1.nn.ResidualMLP`). Defaults to
+            ``256``, ``3``, ``"silu"``, ``True``.
         noisy_action_key, interval_start_key, time_key, velocity_key: TensorDict keys. Defaults to
             ``"x_t"``, ``"r"``, ``"t"``, ``"velocity"``.
 
@@ -52,10 +60,13 @@ class FlowVelocityNet(TensorDictModuleBase):
         action_shape: Sequence[int],
         cond_encoder: nn.Module,
         *,
-        time_dim: int = 16,
-        time_hidden: int = 32,
+        interval: str = "length",
+        time_dim: int = 64,
+        time_hidden: int | None = 128,
         width: int = 256,
         depth: int = 3,
+        activation: str = "silu",
+        layer_norm: bool = True,
         noisy_action_key: NestedKey = "x_t",
         interval_start_key: NestedKey = "r",
         time_key: NestedKey = "t",
@@ -78,11 +89,16 @@ class FlowVelocityNet(TensorDictModuleBase):
         self.obs_keys = list(cond_encoder.in_keys)
         self.in_keys = [noisy_action_key, interval_start_key, time_key, *self.obs_keys]
         self.out_keys = [velocity_key]
+        if interval not in INTERVALS:
+            raise ValueError(f"interval must be one of {INTERVALS}, got {interval!r}")
+        self.interval = interval
         self.time_embed = TimeEmbedding(time_dim, time_hidden)
-        self.r_embed = TimeEmbedding(time_dim, time_hidden)
+        self.interval_embed = TimeEmbedding(time_dim, time_hidden)
         self.cond_embed = cond_encoder
         chunk = self.action_shape[0] * self.action_shape[1]
-        self.trunk = ResidualMLP(chunk + 2 * time_dim + cond_encoder.out_dim, chunk, width, depth)
+        self.trunk = ResidualMLP(
+            chunk + 2 * time_dim + cond_encoder.out_dim, chunk, width, depth, activation, layer_norm
+        )
 
     def encode(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the condition ``[B, cond_dim]`` of the observation keys under ``condition_key``."""
@@ -96,11 +112,12 @@ class FlowVelocityNet(TensorDictModuleBase):
                 f"{self.noisy_action_key!r} must be [B, {self.action_shape[0]}, {self.action_shape[1]}], "
                 f"got {tuple(x_t.shape)}"
             )
+        t, r = tensordict.get(self.time_key), tensordict.get(self.interval_start_key)
         features = torch.cat(
             [
                 x_t.flatten(1),
-                self.time_embed(tensordict.get(self.time_key)),
-                self.r_embed(tensordict.get(self.interval_start_key)),
+                self.time_embed(t),
+                self.interval_embed(t - r if self.interval == "length" else r),
                 self._condition(tensordict),
             ],
             dim=-1,
@@ -112,16 +129,24 @@ class FlowVelocityNet(TensorDictModuleBase):
         cond = tensordict.get(self.condition_key, None)
         return cond if cond is not None else self.cond_embed(*(tensordict.get(k) for k in self.obs_keys))
 
+    def _moving_parts(self) -> tuple[nn.Module, ...]:
+        """The parts whose input moves along the tangent ``(dx_t, 0, 1)``: ``t`` (``time_embed``), ``t - r``
+        (``interval_embed`` with ``interval="length"``) and everything (``trunk``)."""
+        if self.interval == "length":
+            return self.time_embed, self.interval_embed, self.trunk
+        return self.time_embed, self.trunk
+
     @property
     def has_time_derivative(self) -> bool:
         """Whether :meth:`time_derivative` is exact for this network: hand-written JVP rules
-        (:mod:`dm1.nn.jvp`) cover the time embedding and the trunk, the condition and ``r`` have zero
-        tangent, and :meth:`forward` is this class's own (a subclass that overrides it, a condition that
-        reads ``x_t``/``r``/``t``, or layers shared between the parts make it ``False``, and
-        :class:`~dm1.losses.MeanFlowLoss` then uses ``torch.func.jvp``)."""
-        layers = nonlinear_layers(self.time_embed, self.trunk)
+        (:mod:`dm1.nn.jvp`) cover the time embeddings and the trunk, the condition (and ``r`` with
+        ``interval="start"``) have zero tangent, and :meth:`forward` is this class's own (a subclass that
+        overrides it, a condition that reads ``x_t``/``r``/``t``, or layers shared between the parts make
+        it ``False``, and :class:`~dm1.losses.MeanFlowLoss` then uses ``torch.func.jvp``)."""
+        moving = self._moving_parts()
+        still = [self.cond_embed] + ([self.interval_embed] if self.interval == "start" else [])
+        layers = nonlinear_layers(*moving)
         recorded = set(layers)
-        others = set(nonlinear_layers(self.r_embed, self.cond_embed))
         reads_flow_inputs = {self.noisy_action_key, self.interval_start_key, self.time_key} & set(
             self.obs_keys
         )
@@ -129,16 +154,15 @@ class FlowVelocityNet(TensorDictModuleBase):
             type(self).forward is FlowVelocityNet.forward  # the JVP rules assume this forward
             and type(self)._condition is FlowVelocityNet._condition
             and not reads_flow_inputs  # the condition must not depend on x_t, r or t (zero tangent)
-            and supports_tangent(self.time_embed)
-            and supports_tangent(self.trunk)
-            and not recorded & others  # no layer shared with the parts not recorded
-            and len(layers) == len(recorded)  # and none shared between them
+            and all(supports_tangent(part) for part in moving)
+            and not recorded & set(nonlinear_layers(*still))  # no layer shared with the still parts
+            and len(layers) == len(recorded)  # and none shared between the moving ones
         )
 
     @contextmanager
     def record_primal(self) -> Iterator[PrimalInputs]:
         """Record what :meth:`time_derivative` needs from the forward passes run inside the block."""
-        with record_primal(self.time_embed, self.trunk) as inputs:
+        with record_primal(*self._moving_parts()) as inputs:
             yield inputs
 
     def time_derivative(
@@ -155,8 +179,12 @@ class FlowVelocityNet(TensorDictModuleBase):
         Returns ``[R, H, A]``; equal to ``torch.func.jvp`` of :meth:`forward` to float rounding, for about
         the cost of one forward pass's matrix products over ``R`` rows (no second primal pass).
         """
-        n = dx_t.shape[0]
-        dtime = tangent(self.time_embed, dx_t.new_ones(n), inputs, rows)
-        zeros = dx_t.new_zeros(n, self.r_embed.dim + self.cond_embed.out_dim)
-        du = tangent(self.trunk, torch.cat([dx_t.flatten(1), dtime, zeros], dim=-1), inputs, rows)
+        ones = dx_t.new_ones(dx_t.shape[0])
+        dtime = tangent(self.time_embed, ones, inputs, rows)
+        if self.interval == "length":  # d(t - r)/dt = 1
+            dinterval = tangent(self.interval_embed, ones, inputs, rows)
+        else:
+            dinterval = dx_t.new_zeros(dx_t.shape[0], self.interval_embed.dim)
+        dcond = dx_t.new_zeros(dx_t.shape[0], self.cond_embed.out_dim)
+        du = tangent(self.trunk, torch.cat([dx_t.flatten(1), dtime, dinterval, dcond], dim=-1), inputs, rows)
         return du.view_as(dx_t)

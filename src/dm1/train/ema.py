@@ -1,42 +1,72 @@
-"""Exponential moving average of a module's parameters and buffers."""
+"""Exponential moving average of a module's parameters (``torch.optim.swa_utils.AveragedModel``)."""
 
 from __future__ import annotations
 
-import copy
-
 import torch
-from torch import nn
+from torch import Tensor, nn
+from torch.optim.swa_utils import AveragedModel
 
 __all__ = ["EMA"]
 
 
 class EMA(nn.Module):
-    """Keeps ``shadow = decay * shadow + (1 - decay) * param`` after each :meth:`update`.
+    """``shadow <- d_n shadow + (1 - d_n) param`` at the ``n``-th :meth:`update` (``n = 1, 2, ...``).
 
-    ``ema.module`` is a frozen copy of the tracked module (in eval mode) to evaluate with. Buffers are
-    copied as they are. Its ``state_dict`` is an ordinary module state dict.
+    torch's :class:`~torch.optim.swa_utils.AveragedModel` does the bookkeeping: its first update copies
+    the parameters (the average never contains the random initialisation) and it counts the updates;
+    buffers are copied as they are. With ``warmup`` the decay grows as ``d_n = min(decay, (1 + n) /
+    (10 + n))``, so a short run's average is not dominated by its first steps (at ``decay = 0.999`` a
+    plain EMA still gives the weights of its first 1000 steps a third of the mass after 1000 steps).
+
+    ``ema.module`` is the averaged copy (frozen, always in eval mode) to evaluate with; its ``state_dict``
+    is an ordinary module state dict. :attr:`updates` is the count to checkpoint with it.
 
     Args:
         module: the module being trained.
-        decay: Defaults to ``0.995`` (DM1).
+        decay: the decay ``d``. Defaults to ``0.999``.
+        warmup: use the growing decay above. Defaults to ``True``.
     """
 
-    def __init__(self, module: nn.Module, decay: float = 0.995) -> None:
+    def __init__(self, module: nn.Module, decay: float = 0.999, warmup: bool = True) -> None:
         super().__init__()
         if not 0.0 <= decay < 1.0:
             raise ValueError(f"decay must be in [0, 1), got {decay}")
         self.decay = decay
-        self.module = copy.deepcopy(module).eval().requires_grad_(False)
+        self.warmup = warmup
+        self.averaged = AveragedModel(module, multi_avg_fn=self._lerp, use_buffers=False)
+        self.averaged.requires_grad_(False).eval()
+
+    @property
+    def module(self) -> nn.Module:
+        """The averaged copy of the tracked module."""
+        return self.averaged.module
+
+    @property
+    def updates(self) -> int:
+        """Number of :meth:`update` calls folded into the average."""
+        return int(self.averaged.n_averaged)
+
+    @updates.setter
+    def updates(self, value: int) -> None:
+        if value < 0:
+            raise ValueError(f"updates must be >= 0, got {value}")
+        self.averaged.n_averaged.fill_(value)
+
+    def decay_at(self, n: int) -> float:
+        """The decay applied at the ``n``-th update (``n >= 2``; the first one copies)."""
+        return min(self.decay, (1 + n) / (10 + n)) if self.warmup else self.decay
+
+    def _lerp(self, averaged: list[Tensor], current: list[Tensor], num_averaged: Tensor) -> None:
+        weight = 1.0 - self.decay_at(int(num_averaged) + 1)
+        for shadow, param in zip(averaged, current, strict=True):
+            shadow.lerp_(param, weight)
 
     @torch.no_grad()
     def update(self, module: nn.Module) -> None:
-        for shadow, param in zip(self.module.parameters(), module.parameters(), strict=True):
-            shadow.lerp_(param.detach(), 1.0 - self.decay)
-        for shadow, buf in zip(self.module.buffers(), module.buffers(), strict=True):
-            shadow.copy_(buf)
+        self.averaged.update_parameters(module)
 
     def train(self, mode: bool = True) -> EMA:
         """The averaged copy always stays in eval mode."""
         super().train(mode)
-        self.module.eval()
+        self.averaged.eval()
         return self

@@ -21,6 +21,8 @@ from dm1.train.schedule import warmup_cosine
 __all__ = ["NonFiniteLossError", "TrainConfig", "TrainResult", "Trainer", "total_loss", "train"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
+#: folder (under ``out_dir``) of the checkpoints kept every ``TrainConfig.keep_every`` steps
+SNAPSHOT_DIR = "snapshots"
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -42,6 +44,9 @@ class TrainConfig:
         ema_every: EMA update interval in steps. Defaults to ``1``.
         log_every: steps between log rows. Defaults to ``50``.
         checkpoint_every: steps between checkpoints (with ``out_dir``). Defaults to ``1000``.
+        keep_every: also keep a copy of the checkpoint every this many steps as
+            ``<out_dir>/snapshots/step_<step>.pt`` (for success-vs-steps curves); ``None``: keep none.
+            Defaults to ``None``.
         progress: show a progress bar. Defaults to ``False``.
         tensorboard: also write the log rows as TensorBoard scalars to ``<out_dir>/tensorboard``
             (with ``out_dir``). ``None``: when the ``tensorboard`` package is installed; ``True``: always
@@ -58,6 +63,7 @@ class TrainConfig:
     ema_every: int = 1
     log_every: int = 50
     checkpoint_every: int = 1000
+    keep_every: int | None = None
     progress: bool = False
     tensorboard: bool | None = None
 
@@ -65,7 +71,8 @@ class TrainConfig:
         bad = {
             k: v
             for k, v in asdict(self).items()
-            if k in ("steps", "log_every", "ema_every", "checkpoint_every") and v < 1
+            if (k in ("steps", "log_every", "ema_every", "checkpoint_every") and v < 1)
+            or (k == "keep_every" and v is not None and v < 1)
         }
         if bad or self.lr <= 0:
             raise ValueError(f"invalid TrainConfig values: {bad or {'lr': self.lr}}")
@@ -154,6 +161,7 @@ class Trainer:
             "step": self.step,
             "model": self.net.state_dict(),
             "ema": self.ema.module.state_dict() if self.ema is not None else None,
+            "ema_updates": self.ema.updates if self.ema is not None else 0,
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "rng": {
@@ -165,13 +173,16 @@ class Trainer:
 
     def load(self, path: str | os.PathLike) -> None:
         """Restore everything from a checkpoint written by :meth:`save`."""
-        state = load_checkpoint(path, required=("step", "model", "optimizer", "scheduler", "rng", "ema"))
+        state = load_checkpoint(
+            path, required=("step", "model", "optimizer", "scheduler", "rng", "ema", "ema_updates")
+        )
         try:
             self.net.load_state_dict(state["model"])
             if self.ema is not None:
                 if state["ema"] is None:
                     raise CheckpointError(f"{path}: checkpoint has no EMA weights but ema_decay is set")
                 self.ema.module.load_state_dict(state["ema"])
+                self.ema.updates = int(state["ema_updates"])
             self.optimizer.load_state_dict(state["optimizer"])
         except (RuntimeError, ValueError, KeyError) as err:
             raise CheckpointError(f"{path}: checkpoint does not match this model/optimizer: {err}") from err
@@ -182,10 +193,18 @@ class Trainer:
         self.step = int(state["step"])
         self.extra_state = state.get("extra", {})
 
+    def snapshot_path(self, step: int) -> Path | None:
+        """Where the kept copy of the checkpoint at ``step`` goes (``TrainConfig.keep_every``)."""
+        return self.out_dir / SNAPSHOT_DIR / f"step_{step:07d}.pt" if self.out_dir is not None else None
+
     def save(self) -> Path | None:
         if self.checkpoint_path is None:
             return None
-        return save_checkpoint(self.state_dict(), self.checkpoint_path)
+        state = self.state_dict()
+        keep = self.config.keep_every
+        if keep is not None and self.step % keep == 0:
+            save_checkpoint(state, self.snapshot_path(self.step))
+        return save_checkpoint(state, self.checkpoint_path)
 
     # -- logs ----------------------------------------------------------------------------------------
 
@@ -247,7 +266,8 @@ class Trainer:
                 bar.set_postfix(loss=f"{float(total_loss(losses).detach()):.4f}", it_s=f"{rate:.1f}")
                 if on_log is not None:
                     on_log(row)
-            if self.step % config.checkpoint_every == 0 or self.step == config.steps:
+            keep = config.keep_every is not None and self.step % config.keep_every == 0
+            if keep or self.step % config.checkpoint_every == 0 or self.step == config.steps:
                 self.save()
 
     @staticmethod

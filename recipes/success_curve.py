@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--num-envs", type=int, default=1)
     p.add_argument("--seed", type=int, default=100, help="evaluation seed (default 100, the recipes')")
+    p.add_argument("--horizon", type=int, default=None, help="episode limit (default: the task's)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     run = Path(args.run)
@@ -77,6 +78,7 @@ def main(argv: list[str] | None = None) -> None:
                     image_size=loaded.image_size,
                     obs_horizon=loaded.obs_horizon,
                     act_steps=loaded.act_steps,
+                    horizon=args.horizon,
                     method=loaded.method,
                     out=str(out),
                 ).to_dict()

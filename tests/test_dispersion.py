@@ -87,23 +87,25 @@ def _dispersive_value(loss, td, seed):
 
 
 @pytest.mark.parametrize(
-    "objective",
+    ("objective", "layers"),
     [
-        lambda net, d: MeanFlowLoss(net, dispersion=d),
-        lambda net, d: MeanFlowLoss(net, dispersion=d, jvp="fused"),
-        lambda net, d: ShortCutLoss(net, dispersion=d),
-        lambda net, d: ReFlowLoss(net, dispersion=d),
+        (lambda net, d: MeanFlowLoss(net, dispersion=d), LAYERS),
+        (lambda net, d: MeanFlowLoss(net, dispersion=d, jvp="fused"), LAYERS),
+        (lambda net, d: ShortCutLoss(net, dispersion=d), LAYERS),
+        # ReFlow asks for r = t: the interval t - r is 0 for every sample, its embedding one point
+        (lambda net, d: ReFlowLoss(net, dispersion=d), ["time_embed", "cond_embed"]),
     ],
     ids=["meanflow_split", "meanflow_fused", "shortcut", "reflow"],
 )
-def test_gradient_on_hooked_parameters_matches_finite_differences(objective):
+@pytest.mark.parametrize("normalize", [True, False], ids=["normalized", "raw"])
+def test_gradient_on_hooked_parameters_matches_finite_differences(objective, layers, normalize):
     """The regularizer's gradient reaches every hooked layer, through the objective's own pass."""
     net = small_net()
-    disp = Dispersion(net, LAYERS, InfoNCEL2(0.5), weight=0.5)
+    disp = Dispersion(net, layers, InfoNCEL2(0.5, normalize=normalize), weight=0.5)
     loss = objective(net, disp)
     td = batch()
     _dispersive_value(loss, td, seed=11).backward()
-    for layer in LAYERS:
+    for layer in layers:
         param = dict(net.named_parameters())[f"{layer}.{'mlp.0' if layer == 'cond_embed' else '1'}.weight"]
         assert param.grad.abs().sum() > 0, layer
         idx = torch.argmax(param.grad.abs())

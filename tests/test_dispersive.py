@@ -11,12 +11,13 @@ from dm1.losses import Covariance, Hinge, InfoNCECosine, InfoNCEL2
 
 REGULARIZERS = {
     "infonce_l2": lambda: InfoNCEL2(0.5),
+    "infonce_l2_raw": lambda: InfoNCEL2(0.5, normalize=False),
     "infonce_cos": lambda: InfoNCECosine(0.5),
     "hinge": lambda: Hinge(margin=1.0),
     "covariance": lambda: Covariance(lambda_var=1.0, sigma_min=1.0),
 }
-TRANSLATION_INVARIANT = ["infonce_l2", "hinge", "covariance"]
-COLLAPSE_IS_MAXIMUM = ["infonce_l2", "infonce_cos", "hinge"]
+TRANSLATION_INVARIANT = ["infonce_l2", "infonce_l2_raw", "hinge", "covariance"]
+COLLAPSE_IS_MAXIMUM = ["infonce_l2", "infonce_l2_raw", "infonce_cos", "hinge"]
 
 
 def features(seed: int, b: int = 12, d: int = 6, scale: float = 1.0) -> torch.Tensor:
@@ -57,7 +58,7 @@ class TestRegularizerContract:
             assert loss(h * 20) < loss(h)
 
 
-@pytest.mark.parametrize("name", ["infonce_l2", "infonce_cos", "covariance"])
+@pytest.mark.parametrize("name", ["infonce_l2", "infonce_l2_raw", "infonce_cos", "covariance"])
 def test_no_clamping_distant_pairs_still_get_gradient(name):
     """Unlike the reference code's clamp to [-10, 10]; a hinge has no gradient past its margin by design."""
     h = features(4, scale=10.0).requires_grad_()
@@ -88,9 +89,24 @@ def test_collapsed_batch_is_the_worst_case(name, seed):
     assert loss(collapsed) >= loss(h) - 1e-12
 
 
+def test_normalized_infonce_l2_is_scale_invariant_and_bounded():
+    """Scaling the features up lowers the raw form without bound, not the normalised one; the normalised
+    one reaches its lower bound -2B / ((B - 1) tau) exactly for an equidistant batch (a simplex)."""
+    h = features(3)
+    raw, normalized = InfoNCEL2(0.5, normalize=False), InfoNCEL2(0.5)
+    torch.testing.assert_close(normalized(h), normalized(h * 37.0))
+    assert raw(h * 37.0) < raw(h) - 100
+    b, tau = 6, 0.5
+    simplex = torch.eye(b, dtype=torch.float64)  # every pair at the same distance
+    bound = torch.tensor(-2 * b / ((b - 1) * tau), dtype=torch.float64)
+    torch.testing.assert_close(InfoNCEL2(tau)(simplex), bound)
+    assert normalized(h) > bound
+
+
 def test_collapsed_values():
     collapsed = torch.ones(8, 5, dtype=torch.float64)
     assert InfoNCEL2(0.5)(collapsed) == 0.0
+    assert InfoNCEL2(0.5, normalize=False)(collapsed) == 0.0
     torch.testing.assert_close(InfoNCECosine(0.5)(collapsed), torch.tensor(2.0, dtype=torch.float64))
     torch.testing.assert_close(Hinge(margin=2.0, eps=0.0)(collapsed), torch.tensor(2.0, dtype=torch.float64))
     torch.testing.assert_close(

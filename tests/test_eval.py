@@ -97,11 +97,20 @@ class ToyChunkPolicy(nn.Module):
         return chunk
 
 
+class NoisyChunkPolicy(ToyChunkPolicy):
+    """The toy chunks plus noise from torch's global generator, like a flow policy's sampling noise."""
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        chunk = super().forward(observation)
+        return chunk + 0.3 * torch.randn(chunk.shape)
+
+
 class ToyModule(TensorDictModule):
     """TensorDictModule exposing ``steps`` like dm1's policies."""
 
-    def __init__(self) -> None:
-        super().__init__(ToyChunkPolicy(), in_keys=["observation"], out_keys=["action"])
+    def __init__(self, noisy: bool = False) -> None:
+        policy = NoisyChunkPolicy() if noisy else ToyChunkPolicy()
+        super().__init__(policy, in_keys=["observation"], out_keys=["action"])
 
     @property
     def steps(self) -> int:
@@ -114,6 +123,10 @@ class ToyModule(TensorDictModule):
 
 def toy_factory() -> LoadedPolicy:
     return LoadedPolicy(ToyModule(), method="toy", act_steps=2)
+
+
+def lift_factory() -> LoadedPolicy:
+    return LoadedPolicy(ToyModule(), method="toy", task="lift")
 
 
 def test_evaluate_counts_episodes_and_writes_json(tmp_path):
@@ -182,6 +195,24 @@ def test_workers_match_single_env_rollouts():
     assert one.episode_return == result.episode_return[:2] and one.env_seeds == result.env_seeds[:1]
 
 
+def test_the_same_evaluation_gives_the_same_episodes():
+    """The policy's sampling noise is seeded per env from the evaluation seed (caller's RNG untouched)."""
+
+    def actions(seed):
+        seen = []
+        evaluate(
+            ToyModule(noisy=True), "lift", episodes=2, seed=seed, horizon=5, episode_callback=seen.append
+        )
+        return torch.cat([e.trajectory["action"] for e in seen])
+
+    state = torch.get_rng_state()
+    first = actions(3)
+    assert torch.equal(torch.get_rng_state(), state)
+    torch.rand(7)  # whatever the caller drew in between
+    torch.testing.assert_close(actions(3), first, rtol=0, atol=0)
+    assert not torch.equal(actions(4), first)
+
+
 def test_workers_reject_unpicklable_policy():
     policy = ToyModule()
     policy.module.hook = lambda x: x
@@ -235,6 +266,17 @@ def test_cli_with_policy_factory(tmp_path, capsys):
     assert json.loads(out.read_text()) == json.loads(json.dumps(data))
     assert data["method"] == "toy" and data["steps"] == 2 and data["act_steps"] == 2
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 1
+
+
+def test_cli_task_comes_from_the_policy(tmp_path, capsys):
+    out = ["--episodes", "1", "--horizon", "3", "--out", str(tmp_path / "o.json")]
+    assert main(["--policy", f"{__name__}:lift_factory", *out])["task"] == "lift"
+    with pytest.raises(SystemExit) as err:
+        main(["--policy", f"{__name__}:lift_factory", "--task", "can", *out])
+    assert err.value.code == 2 and "--task can conflicts with" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as err:
+        main(["--policy", f"{__name__}:toy_factory", *out])  # a policy that does not know its task
+    assert err.value.code == 2 and "pass --task" in capsys.readouterr().err
 
 
 def test_cli_checkpoint_hook_and_factory_errors(tmp_path):

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
 from dm1.recipe import QUICK_LOW_DIM, Recipe, configure, run
 from dm1.train import CheckpointError, load_trained_policy
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
 TINY = Recipe(
     name="mf_disp",
@@ -46,6 +50,17 @@ def test_recipe_runs_end_to_end(tmp_path):
     rows_before = (out / "train_log.csv").read_text()
     run(replace(TINY, nfe=(1,)), out, tmp_path / "data")  # a second run into the same folder replaces it
     assert (out / "train_log.csv").read_text().count("\n") == rows_before.count("\n")
+
+
+def test_kept_checkpoints_give_a_success_curve(tmp_path):
+    import success_curve
+
+    out = tmp_path / "run"
+    run(replace(TINY, keep_every=10, nfe=(1,), mcap_episodes=0), out, tmp_path / "data")
+    success_curve.main(["--run", str(out), "--episodes", "1", "--horizon", "5"])
+    table = (out / "curve" / "curve.md").read_text().splitlines()
+    assert [row.split("|")[1].strip() for row in table[2:]] == ["10", "20"]
+    assert (out / "curve" / "step_0000020_nfe1.json").exists()
 
 
 def test_recipe_validation_and_foreign_checkpoint(tmp_path):

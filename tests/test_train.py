@@ -159,7 +159,7 @@ def _losses(out_dir):
 
 
 def test_resume_reproduces_the_uninterrupted_loss_sequence(tmp_path):
-    _run(tmp_path / "straight", dispersion=True)
+    uninterrupted = _run(tmp_path / "straight", dispersion=True)
     _run(tmp_path / "killed", kill_at=25, dispersion=True)  # last checkpoint at step 20
     assert Trainer.load_extra_state(tmp_path / "killed" / "checkpoint.pt") == {"note": "hello"}
     resumed = _run(tmp_path / "killed", resume=True, dispersion=True)
@@ -167,7 +167,20 @@ def test_resume_reproduces_the_uninterrupted_loss_sequence(tmp_path):
     straight, killed = _losses(tmp_path / "straight"), _losses(tmp_path / "killed")
     assert [s for s, _ in killed] == list(range(1, 41))
     assert killed == straight
+    # the EMA (its warm-up depends on the update count, restored too) ends on the same weights
+    assert resumed.ema.updates == uninterrupted.ema.updates == 40
+    for key, value in uninterrupted.ema.module.state_dict().items():
+        torch.testing.assert_close(resumed.ema.module.state_dict()[key], value, rtol=0, atol=0)
     assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_kept_checkpoints(tmp_path):
+    trainer = _run(tmp_path, steps=30, keep_every=20)
+    assert sorted(p.name for p in (tmp_path / "snapshots").iterdir()) == ["step_0000020.pt"]
+    assert trainer.snapshot_path(20).exists()
+    assert load_checkpoint(trainer.snapshot_path(20), required=("step",))["step"] == 20
+    with pytest.raises(ValueError, match="keep_every"):
+        TrainConfig(steps=3, keep_every=0)
 
 
 def _tensorboard_events(run_dir):

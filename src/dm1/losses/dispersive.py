@@ -9,7 +9,8 @@ a pure repulsion, which is what dispersion means. Distances are per dimension,
 embedding and a 256-d condition embedding. See ``docs/conventions.md`` for the mapping to the paper.
 
 No value is clamped: every pair contributes gradient (the reference code clamped distances to
-``[-10, 10]``, which zeroes the gradient of distant pairs).
+``[-10, 10]``, which zeroes the gradient of distant pairs). :class:`InfoNCEL2` measures distances in
+units of the batch's spread by default, which bounds it without a clamp.
 """
 
 from __future__ import annotations
@@ -70,24 +71,41 @@ class InfoNCEL2(DispersiveLoss):
     r"""InfoNCE with squared L2 distance and no positive pairs.
 
     .. math:: \mathcal{L} = \log \frac{1}{B(B-1)} \sum_{i \ne j} \exp(-D_{ij} / \tau),
-              \qquad D_{ij} = \|h_i - h_j\|_2^2 / d
+              \qquad D_{ij} = \frac{\|h_i - h_j\|_2^2}{d\, s^2}
 
-    Range ``(-inf, 0]``; 0 for a collapsed batch (all ``h_i`` equal). Invariant to batch permutation and
-    to a common translation of all features. The paper's ``2 tau^2`` denominator corresponds to
-    ``d * tau`` here.
+    With ``normalize=True`` (default) ``s^2`` is the batch's mean squared deviation from its mean,
+    ``s^2 = \frac{1}{B d} \sum_i \|h_i - \bar h\|^2`` (differentiated through): distances are measured in
+    units of the batch's own spread, so the loss cannot be lowered by scaling the features up, only by
+    spreading them more evenly. The mean of ``D`` over pairs is then fixed (``2B / (B - 1)``), and the loss
+    lies in ``[-2B / ((B - 1) tau), 0]``: the lower end for an equidistant batch, 0 for a collapsed one.
+
+    ``normalize=False`` gives ``s = 1`` (the paper's form; range ``(-inf, 0]``): without positive pairs
+    its gradient grows with the feature scale, so a network lowers it without bound by inflating the
+    hooked layer, which swamped MeanFlow's plain-MSE objective on Can (``docs/results.md``).
+
+    Invariant to batch permutation and to a common translation of all features, and with ``normalize``
+    to a common rescaling. The paper's ``2 tau^2`` denominator corresponds to ``d * tau`` here.
 
     Args:
         tau: temperature. Defaults to ``0.5``.
+        normalize: measure distances in units of the batch spread. Defaults to ``True``.
+        eps: added to ``s^2`` (a collapsed batch gives ``D = 0``, not NaN). Defaults to ``1e-8``.
     """
 
-    def __init__(self, tau: float = 0.5) -> None:
+    def __init__(self, tau: float = 0.5, normalize: bool = True, eps: float = 1e-8) -> None:
         super().__init__()
         if tau <= 0:
             raise ValueError(f"tau must be > 0, got {tau}")
         self.tau = tau
+        self.normalize = normalize
+        self.eps = eps
 
     def dispersion(self, h: Tensor) -> Tensor:
-        return _log_mean_exp(_off_diagonal(-_pairwise_sq_dist(h) / self.tau))
+        if not self.normalize:
+            return _log_mean_exp(_off_diagonal(-_pairwise_sq_dist(h) / self.tau))
+        centred = h - h.mean(0, keepdim=True)  # same distances; rounding errors scale with the spread
+        dist = _pairwise_sq_dist(centred) / (centred.pow(2).mean() + self.eps)
+        return _log_mean_exp(_off_diagonal(-dist / self.tau))
 
 
 class InfoNCECosine(DispersiveLoss):

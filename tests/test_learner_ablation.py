@@ -1,0 +1,25 @@
+"""``recipes/learner_ablation.py``: its rows lead from the former defaults to today's ``Recipe`` defaults."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+import learner_ablation
+from dm1.recipe import Recipe
+
+
+def test_default_row_is_the_recipe_defaults_and_former_row_differs_in_every_factor():
+    recipe = Recipe("x")
+    rows = dict(learner_ablation.rows(["single", "cumulative", "variants"]))
+    assert all(getattr(recipe, key) == value for key, value in rows["default"].items())
+    fields = {f.name for f in dataclasses.fields(Recipe)}
+    former = learner_ablation.FORMER_DEFAULTS
+    assert set(former) <= fields
+    for name, change in learner_ablation.FACTORS:
+        assert rows[name] == former | change and any(former[k] != v for k, v in change.items()), name
+    # the cumulative rows end with every factor switched
+    assert rows["plain"] == former | {k: v for _, c in learner_ablation.FACTORS for k, v in c.items()}
+    assert rows["upto_1_plain_mse"] == rows["plain_mse"]

@@ -24,7 +24,7 @@ from dm1.toy import ChunkMixture
 from dm1.train import train
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-from learner_ablation import FORMER_DEFAULTS  # noqa: E402
+from learner_ablation import FORMER_DEFAULTS
 
 THRESHOLD = 0.14
 TOY = ChunkMixture(n_modes=1, obs_dim=8)

@@ -19,8 +19,14 @@ from pathlib import Path
 
 import torch
 
-from dm1.analysis import effective_rank, layer_embeddings, mean_pairwise_distance, pca_2d, save_scatter_png
-from dm1.data import RobomimicDataset
+from dm1.analysis import (
+    demo_batch,
+    effective_rank,
+    layer_embeddings,
+    mean_pairwise_distance,
+    pca_2d,
+    save_scatter_png,
+)
 from dm1.losses import LogitNormal, sample_interval
 from dm1.train import load_trained_policy
 
@@ -32,17 +38,11 @@ def measure(
 ) -> tuple[dict, torch.Tensor, torch.Tensor]:
     trained = load_trained_policy(checkpoint)
     net = trained.policy.velocity_net
-    dataset = RobomimicDataset(
-        data,
-        horizon=trained.spec.horizon,
-        obs_horizon=trained.spec.obs_horizon,
-        split=split,
-        normalizer=trained.normalizer,
-    )
-    idx = torch.linspace(0, len(dataset) - 1, min(max_samples, len(dataset))).long()
-    batch = dataset[idx]
+    batch = demo_batch(trained, data, split, max_samples)
     features = layer_embeddings(net, batch, ["cond_embed"])
-    r, t = sample_interval(LogitNormal(), len(idx), 0.5, generator=torch.Generator().manual_seed(0))
+    r, t = sample_interval(
+        LogitNormal(), batch.batch_size[0], 0.5, generator=torch.Generator().manual_seed(0)
+    )
     features |= layer_embeddings(net, batch, ["time_embed", "interval_embed"], t=t, r=r)
     stats = {
         layer: {

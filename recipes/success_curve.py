@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from dm1.atomic import atomic_path
-from dm1.eval import evaluate, load_policy
+from dm1.eval import load_policy
 from dm1.train.trainer import SNAPSHOT_DIR
 
 
@@ -62,26 +62,18 @@ def main(argv: list[str] | None = None) -> None:
             if out.exists():
                 result = json.loads(out.read_text())
             else:
-                loaded = load_policy(str(snapshot))
-                if loaded.task is None:
-                    raise SystemExit(f"{snapshot}: the checkpoint does not say which task it was trained on")
-                result = evaluate(
-                    loaded.policy,
-                    loaded.task,
-                    episodes=args.episodes,
-                    num_envs=args.num_envs,
-                    steps=nfe,
-                    seed=args.seed,
-                    normalizer=loaded.normalizer,
-                    obs=loaded.obs,
-                    cameras=loaded.cameras,
-                    image_size=loaded.image_size,
-                    obs_horizon=loaded.obs_horizon,
-                    act_steps=loaded.act_steps,
-                    horizon=args.horizon,
-                    method=loaded.method,
-                    out=str(out),
-                ).to_dict()
+                result = (
+                    load_policy(str(snapshot))
+                    .evaluate(
+                        episodes=args.episodes,
+                        num_envs=args.num_envs,
+                        steps=nfe,
+                        seed=args.seed,
+                        horizon=args.horizon,
+                        out=str(out),
+                    )
+                    .to_dict()
+                )
             lo, hi = result["success_ci95"]
             wall = f"{seconds[step]:.0f}" if step in seconds else "-"
             lines.append(f"| {step} | {nfe} | {result['success_rate']:.2f} | [{lo:.2f}, {hi:.2f}] | {wall} |")

@@ -273,10 +273,10 @@ def test_cli_task_comes_from_the_policy(tmp_path, capsys):
     assert main(["--policy", f"{__name__}:lift_factory", *out])["task"] == "lift"
     with pytest.raises(SystemExit) as err:
         main(["--policy", f"{__name__}:lift_factory", "--task", "can", *out])
-    assert err.value.code == 2 and "--task can conflicts with" in capsys.readouterr().err
+    assert err.value.code == 2 and "task 'can' conflicts with" in capsys.readouterr().err
     with pytest.raises(SystemExit) as err:
         main(["--policy", f"{__name__}:toy_factory", *out])  # a policy that does not know its task
-    assert err.value.code == 2 and "pass --task" in capsys.readouterr().err
+    assert err.value.code == 2 and "does not say which task" in capsys.readouterr().err
 
 
 def test_cli_checkpoint_hook_and_factory_errors(tmp_path):

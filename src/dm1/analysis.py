@@ -23,6 +23,7 @@ from dm1.losses import Dispersion, InfoNCEL2
 from dm1.losses.meanflow import meanflow_target
 
 __all__ = [
+    "demo_batch",
     "effective_rank",
     "layer_embeddings",
     "mean_pairwise_distance",
@@ -31,6 +32,22 @@ __all__ = [
     "sample_error",
     "save_scatter_png",
 ]
+
+
+def demo_batch(trained, path, split: str | None = None, max_samples: int = 2048) -> TensorDictBase:
+    """Up to ``max_samples`` chunks, evenly spaced over the demonstrations in ``path`` (the ``split``
+    mask, or every demo), shaped for a :class:`~dm1.train.TrainedPolicy` and normalised with its
+    statistics: a batch as :meth:`dm1.data.RobomimicDataset.__getitem__` gives it."""
+    from dm1.data import RobomimicDataset
+
+    dataset = RobomimicDataset(
+        path,
+        horizon=trained.spec.horizon,
+        obs_horizon=trained.spec.obs_horizon,
+        split=split,
+        normalizer=trained.normalizer,
+    )
+    return dataset[torch.linspace(0, len(dataset) - 1, min(max_samples, len(dataset))).long()]
 
 
 def meanflow_residual(net, batch: TensorDictBase, r: float, t: float, seed: int = 0) -> float:

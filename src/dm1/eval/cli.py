@@ -6,7 +6,6 @@ import argparse
 import json
 from collections.abc import Sequence
 
-from dm1.eval.evaluate import evaluate
 from dm1.eval.policy_loading import load_factory, load_policy
 from dm1.tasks import TASKS
 
@@ -39,27 +38,19 @@ def main(argv: Sequence[str] | None = None) -> dict:
     """Run the evaluation described by ``argv``, write ``--out`` and print a one-line summary."""
     args = parser().parse_args(argv)
     loaded = load_policy(args.checkpoint) if args.checkpoint else load_factory(args.policy)
-    source = args.checkpoint or args.policy
-    if args.task is not None and loaded.task is not None and args.task != loaded.task:
-        parser().error(f"--task {args.task} conflicts with {source}, which was trained on {loaded.task}")
-    task = args.task or loaded.task
-    if task is None:
-        parser().error(f"{source} does not say which task it was trained on: pass --task")
-    result = evaluate(
-        loaded.policy,
+    try:
+        task = loaded.resolve_task(args.task)
+    except ValueError as err:
+        parser().error(f"{args.checkpoint or args.policy}: {err} (--task)")
+    result = loaded.evaluate(
         task,
+        act_steps=args.act_steps,
+        method=args.method,
         episodes=args.episodes,
         num_envs=args.num_envs,
         steps=args.steps,
         seed=args.seed,
-        normalizer=loaded.normalizer,
-        obs=loaded.obs,
-        cameras=loaded.cameras,
-        image_size=loaded.image_size,
-        obs_horizon=loaded.obs_horizon,
-        act_steps=args.act_steps if args.act_steps is not None else loaded.act_steps,
         horizon=args.horizon,
-        method=args.method or loaded.method,
         out=args.out,
     )
     data = result.to_dict()

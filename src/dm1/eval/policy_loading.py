@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 from tensordict.nn import TensorDictModuleBase
 
+from dm1.eval.evaluate import evaluate
+from dm1.eval.results import EvalResult
 from dm1.normalize import MinMaxNormalizer
 
 __all__ = ["LoadedPolicy", "load_factory", "load_policy"]
@@ -43,6 +45,35 @@ class LoadedPolicy:
     obs_horizon: int = 1
     act_steps: int | None = None
     task: str | None = None
+
+    def resolve_task(self, task: str | None = None) -> str:
+        """``task``, or the one the policy was trained on; ``ValueError`` if they differ or neither is known."""
+        if task is not None and self.task is not None and task != self.task:
+            raise ValueError(f"task {task!r} conflicts with the policy's, which was trained on {self.task!r}")
+        if task is None and self.task is None:
+            raise ValueError("the policy does not say which task it was trained on: name the task")
+        return task or self.task
+
+    def evaluate(
+        self, task: str | None = None, act_steps: int | None = None, method: str | None = None, **kwargs
+    ) -> EvalResult:
+        """:func:`~dm1.eval.evaluate` of the policy with the observation setup it was trained with.
+
+        ``task`` (see :meth:`resolve_task`), ``act_steps`` and ``method`` default to the policy's; other
+        keyword arguments (``episodes``, ``num_envs``, ``steps``, ``seed``, ``horizon``, ``out``...) pass on.
+        """
+        return evaluate(
+            self.policy,
+            self.resolve_task(task),
+            normalizer=self.normalizer,
+            obs=self.obs,
+            cameras=self.cameras,
+            image_size=self.image_size,
+            obs_horizon=self.obs_horizon,
+            act_steps=self.act_steps if act_steps is None else act_steps,
+            method=method or self.method,
+            **kwargs,
+        )
 
 
 def load_policy(path: str) -> LoadedPolicy:

@@ -135,48 +135,36 @@ def roll_out_env(
     so the policy's sampling noise, like the env, is fixed by the seed: the same evaluation gives the
     same episodes.
     """
-    with torch.random.fork_rng(devices=[]):
+    with torch.random.fork_rng(devices=[]):  # the caller's generator is left as it was
         torch.manual_seed(seed)
-        return _roll_out(policy, config, env_index, seed, quota, keep_trajectories, before_collection)
-
-
-def _roll_out(
-    policy: TensorDictModuleBase,
-    config: EnvConfig,
-    env_index: int,
-    seed: int,
-    quota: int,
-    keep_trajectories: bool,
-    before_collection: Callable[[], None] | None,
-) -> EnvRollout:
-    env = make_env(
-        config.task,
-        obs=config.obs,
-        cameras=config.cameras,
-        image_size=config.image_size,
-        seed=seed,
-        normalizer=config.normalizer,
-        obs_horizon=config.obs_horizon,
-        horizon=config.horizon,
-    )
-    timed = TimedPolicy(policy)
-    book = _EpisodeBook(env_index, quota, keep_trajectories)
-    try:
-        actor, env, chunk_horizon, act_steps = execute_chunks(timed, env, config.act_steps)
-        frames_per_batch = min(config.horizon, MAX_BATCH_STEPS)
-        collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=-1)
-        if before_collection is not None:
-            before_collection()
-        timed.durations.clear()  # drop the probing calls of execute_chunks and the collector
-        frames, start = 0, time.monotonic()
-        for batch in collector:
-            frames += batch.numel()
-            book.add(batch)
-            if book.complete:
-                break
-        end = time.monotonic()
-        collector.shutdown()
-    finally:
-        if not env.is_closed:
-            env.close()
-    return EnvRollout(book.episodes, list(timed.durations), frames, start, end, chunk_horizon, act_steps)
+        env = make_env(
+            config.task,
+            obs=config.obs,
+            cameras=config.cameras,
+            image_size=config.image_size,
+            seed=seed,
+            normalizer=config.normalizer,
+            obs_horizon=config.obs_horizon,
+            horizon=config.horizon,
+        )
+        timed = TimedPolicy(policy)
+        book = _EpisodeBook(env_index, quota, keep_trajectories)
+        try:
+            actor, env, chunk_horizon, act_steps = execute_chunks(timed, env, config.act_steps)
+            frames_per_batch = min(config.horizon, MAX_BATCH_STEPS)
+            collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=-1)
+            if before_collection is not None:
+                before_collection()
+            timed.durations.clear()  # drop the probing calls of execute_chunks and the collector
+            frames, start = 0, time.monotonic()
+            for batch in collector:
+                frames += batch.numel()
+                book.add(batch)
+                if book.complete:
+                    break
+            end = time.monotonic()
+            collector.shutdown()
+        finally:
+            if not env.is_closed:
+                env.close()
+        return EnvRollout(book.episodes, list(timed.durations), frames, start, end, chunk_horizon, act_steps)

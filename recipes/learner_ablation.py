@@ -21,6 +21,7 @@ interrupted one); the table is printed and written to ``<out>/<recipe>_ablation.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -65,9 +66,7 @@ FACTORS: list[tuple[str, dict]] = [
 #: learner with DM1's embedding MLPs kept, so that dispersion has parameters to act on
 VARIANTS: list[tuple[str, dict]] = [
     ("default", {"time_hidden": 128, "cond_hidden": 128}),
-    ("plain_time_mlp", {"time_hidden": 128}),
-    ("plain_cond_mlp", {"cond_hidden": 128}),
-    ("plain_t_r", {"interval": "start"}),
+    ("default_t_r", {"time_hidden": 128, "cond_hidden": 128, "interval": "start"}),
 ]
 
 ROW_KINDS = ("single", "cumulative", "variants")
@@ -104,15 +103,25 @@ def _cell(result: dict | None) -> str:
     return f"{wins}/{result['episodes']} [{lo:.2f}, {hi:.2f}]"
 
 
-def _table(recipe: Recipe, found: dict[str, list[dict]]) -> str:
-    head = "| row | switched | " + " | ".join(f"NFE {k}" for k in recipe.nfe) + " |"
-    lines = [head, "|" + "---|" * (2 + len(recipe.nfe))]
+def final_mse(run_dir: Path) -> float | None:
+    """The unweighted training error (``mse``) of the last row of ``train_log.csv``."""
+    path = run_dir / "train_log.csv"
+    if not path.exists():
+        return None
+    with path.open() as handle:
+        rows = list(csv.DictReader(handle))
+    return float(rows[-1]["mse"]) if rows and "mse" in rows[-1] else None
+
+
+def _table(recipe: Recipe, found: dict[str, tuple[list[dict], float | None]]) -> str:
+    head = "| row | switched | " + " | ".join(f"NFE {k}" for k in recipe.nfe) + " | final mse |"
+    lines = [head, "|" + "---|" * (3 + len(recipe.nfe))]
     changes = dict(FACTORS) | dict(VARIANTS)
-    for name, results in found.items():
+    for name, (results, mse) in found.items():
         by_nfe = {r["steps"]: r for r in results}
         switched = ", ".join(f"{k}={v}" for k, v in changes.get(name, {}).items()) or "-"
         cells = " | ".join(_cell(by_nfe.get(k)) for k in recipe.nfe)
-        lines.append(f"| {name} | {switched} | {cells} |")
+        lines.append(f"| {name} | {switched} | {cells} | {'-' if mse is None else f'{mse:.4f}'} |")
     return "\n".join(lines)
 
 
@@ -147,15 +156,16 @@ def main(argv: list[str] | None = None) -> None:
         seed=args.seed,
     )
     out = Path(args.out)
-    found: dict[str, list[dict]] = {}
+    found: dict[str, tuple[list[dict], float | None]] = {}
     for i, (name, overrides) in enumerate(rows(args.rows)):
         recipe = replace(base, **overrides)
         run_dir = out / f"{args.recipe}_{name}"
         mine = i % shards == shard and (args.only is None or name in args.only)
         if mine and not args.collect:
-            found[name] = run_or_collect(recipe, run_dir, Path(args.data_dir), resume=args.resume)
+            results = run_or_collect(recipe, run_dir, Path(args.data_dir), resume=args.resume)
         else:
-            found[name] = [json.loads(f.read_text()) for f in eval_paths(recipe, run_dir) if f.exists()]
+            results = [json.loads(f.read_text()) for f in eval_paths(recipe, run_dir) if f.exists()]
+        found[name] = (results, final_mse(run_dir))
     table = _table(base, found)
     print(table)
     with atomic_path(out / f"{args.recipe}_ablation.md") as tmp:

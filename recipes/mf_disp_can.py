@@ -1,9 +1,15 @@
-"""MF + dispersion (InfoNCE-L2, alpha 0.5) on low-dim Can."""
+"""MF + dispersion (InfoNCE-L2, alpha 0.02) on low-dim Can.
+
+Dispersion on ``time_embed``, ``interval_embed`` and ``cond_embed`` (DM1's layers). alpha is 0.02, not the
+paper's 0.5: with MeanFlow's plain MSE (no adaptive weight) the regularizer at 0.5 pulls the one-step
+map off its target (Can, 10 000 steps, 1 NFE: 0.98 without dispersion, 0.46 at alpha 0.5, 0.76 at 0.1,
+0.98 at 0.02; docs/results.md, "Dispersion"); at 0.02 it still raises the condition embedding's
+effective rank from 16 to 26."""
 
 from dm1.recipe import QUICK_LOW_DIM, Recipe, main
 
 RECIPE = Recipe(
-    name="mf_disp", task="can", method="mf", dispersion="infonce_l2", alpha=0.5, quick=QUICK_LOW_DIM
+    name="mf_disp", task="can", method="mf", dispersion="infonce_l2", alpha=0.02, quick=QUICK_LOW_DIM
 )
 
 if __name__ == "__main__":

@@ -79,7 +79,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--demos", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--num-envs", type=int, default=None, help="parallel eval envs per run")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seed", type=int, default=0, help="training seed (the data and evaluation stay the same)"
+    )
+    p.add_argument(
+        "--nfe", type=int, nargs="+", default=None, help="NFE to evaluate (default: each recipe's)"
+    )
     p.add_argument(
         "--quick", action="store_true", help="apply each recipe's --quick budget, but keep its NFE list"
     )
@@ -96,6 +101,7 @@ def main(argv: list[str] | None = None) -> None:
         "eval_episodes": args.eval_episodes,
         "num_envs": args.num_envs,
         "seed": args.seed,
+        "nfe": tuple(args.nfe) if args.nfe else None,
     }
     results = []
     for task in args.tasks:

@@ -31,16 +31,19 @@ class NonFiniteLossError(FloatingPointError):
 
 @dataclass
 class TrainConfig:
-    """Optimisation settings (DM1's defaults where the paper gives them).
+    """Optimisation settings. The defaults are the ones the Can learner ablation chose
+    (``docs/results.md``); DM1's were ``lr=1e-4, weight_decay=1e-6, warmup_steps=100, min_lr_ratio=0.1,
+    grad_clip=1.0, ema_decay=0.995``.
 
     Attributes:
         steps: gradient steps.
-        lr: AdamW learning rate. Defaults to ``1e-4``.
-        weight_decay: Defaults to ``1e-6``.
-        warmup_steps: linear warmup. Defaults to ``100``.
-        min_lr_ratio: cosine floor relative to ``lr``. Defaults to ``0.1``.
-        grad_clip: max global gradient norm (``None``: off). Defaults to ``1.0``.
-        ema_decay: EMA decay (``None``: no EMA). Defaults to ``0.995``.
+        lr: AdamW learning rate. Defaults to ``3e-4``.
+        weight_decay: Defaults to ``0.01``.
+        warmup_steps: linear warmup. Defaults to ``0``.
+        min_lr_ratio: cosine floor relative to ``lr`` (``1.0``: constant after warmup). Defaults to ``1.0``.
+        grad_clip: max global gradient norm (``None``: off). Defaults to ``None``.
+        ema_decay: EMA decay (``None``: no EMA; :class:`~dm1.train.EMA`, with warm-up). Defaults to
+            ``0.999``.
         ema_every: EMA update interval in steps. Defaults to ``1``.
         log_every: steps between log rows. Defaults to ``50``.
         checkpoint_every: steps between checkpoints (with ``out_dir``). Defaults to ``1000``.
@@ -54,12 +57,12 @@ class TrainConfig:
     """
 
     steps: int
-    lr: float = 1e-4
-    weight_decay: float = 1e-6
-    warmup_steps: int = 100
-    min_lr_ratio: float = 0.1
-    grad_clip: float | None = 1.0
-    ema_decay: float | None = 0.995
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup_steps: int = 0
+    min_lr_ratio: float = 1.0
+    grad_clip: float | None = None
+    ema_decay: float | None = 0.999
     ema_every: int = 1
     log_every: int = 50
     checkpoint_every: int = 1000

@@ -85,8 +85,10 @@ def rows(kinds: list[str]) -> list[tuple[str, dict]]:
         out += [(name, FORMER_DEFAULTS | change) for name, change in FACTORS]
     if "cumulative" in kinds:
         config = dict(FORMER_DEFAULTS)
-        for i, (name, change) in enumerate(FACTORS[:-1] if "single" in kinds else FACTORS):
+        for i, (name, change) in enumerate(FACTORS):
             config |= change
+            if "single" in kinds and i in (0, len(FACTORS) - 1):
+                continue  # the first is the first single row, the last is "plain" below
             out.append((f"upto_{i + 1}_{name}", dict(config)))
         if "single" in kinds:  # the last cumulative row has every factor
             out.append(("plain", plain()))
@@ -103,18 +105,19 @@ def _cell(result: dict | None) -> str:
     return f"{wins}/{result['episodes']} [{lo:.2f}, {hi:.2f}]"
 
 
-def final_mse(run_dir: Path) -> float | None:
-    """The unweighted training error (``mse``) of the last row of ``train_log.csv``."""
+def final_mse(run_dir: Path, rows: int = 10) -> float | None:
+    """The unweighted training error (``mse``), averaged over the last ``rows`` rows of
+    ``train_log.csv`` (the last 10% of a recipe's run)."""
     path = run_dir / "train_log.csv"
     if not path.exists():
         return None
     with path.open() as handle:
-        rows = list(csv.DictReader(handle))
-    return float(rows[-1]["mse"]) if rows and "mse" in rows[-1] else None
+        values = [float(row["mse"]) for row in csv.DictReader(handle) if row.get("mse")]
+    return sum(values[-rows:]) / len(values[-rows:]) if values else None
 
 
 def _table(recipe: Recipe, found: dict[str, tuple[list[dict], float | None]]) -> str:
-    head = "| row | switched | " + " | ".join(f"NFE {k}" for k in recipe.nfe) + " | final mse |"
+    head = "| row | switched | " + " | ".join(f"NFE {k}" for k in recipe.nfe) + " | final training mse |"
     lines = [head, "|" + "---|" * (3 + len(recipe.nfe))]
     changes = dict(FACTORS) | dict(VARIANTS)
     for name, (results, mse) in found.items():

@@ -22,4 +22,5 @@ def test_default_row_is_the_recipe_defaults_and_former_row_differs_in_every_fact
         assert rows[name] == former | change and any(former[k] != v for k, v in change.items()), name
     # the cumulative rows end with every factor switched
     assert rows["plain"] == former | {k: v for _, c in learner_ablation.FACTORS for k, v in c.items()}
-    assert rows["upto_1_plain_mse"] == rows["plain_mse"]
+    assert "upto_1_plain_mse" not in rows  # the same run as the first single row
+    assert dict(learner_ablation.rows(["cumulative"]))["upto_1_plain_mse"] == rows["plain_mse"]

@@ -36,7 +36,12 @@ def _objective(method: str, net: FlowVelocityNet, alpha: float):
 
 
 def train_toy_policy(
-    method: str, toy: ToyMixture, train_steps: int = 3000, seed: int = 0, alpha: float = 0.02, batch: int = 256
+    method: str,
+    toy: ToyMixture,
+    train_steps: int = 3000,
+    seed: int = 0,
+    alpha: float = 0.02,
+    batch: int = 256,
 ) -> FlowPolicy:
     """Train ``method`` on ``toy`` and return the EMA policy (1 NFE by default)."""
     torch.manual_seed(seed)

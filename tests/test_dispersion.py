@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from dm1.losses import Dispersion, InfoNCECosine, InfoNCEL2, MeanFlowLoss, ReFlowLoss, ShortCutLoss
+from dm1.losses import Covariance, Dispersion, InfoNCECosine, InfoNCEL2, MeanFlowLoss, ReFlowLoss, ShortCutLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 
 LAYERS = ["time_embed", "interval_embed", "cond_embed"]
@@ -39,9 +39,18 @@ class UserPolicy(nn.Module):
         return self.head(self.backbone(x))
 
 
-def test_unknown_layer_lists_valid_names():
-    with pytest.raises(KeyError, match=r"backbone\.0"):
-        Dispersion(UserPolicy(), ["backbone.7"])
+def test_unknown_layer_suggests_the_closest_names():
+    with pytest.raises(KeyError, match=r"'bakcbone\.2' \(did you mean 'backbone\.2'"):
+        Dispersion(UserPolicy(), ["bakcbone.2"])
+    with pytest.raises(KeyError, match=r"'head\.weight' \(did you mean 'head'\?\).*top-level layers: backbone, head"):
+        Dispersion(UserPolicy(), ["head.weight"])
+
+
+def test_unknown_layer_message_stays_short_on_a_large_net():
+    deep = nn.Sequential(*[nn.Sequential(nn.Linear(4, 4), nn.Tanh()) for _ in range(200)])
+    with pytest.raises(KeyError) as err:
+        Dispersion(deep, ["500"])
+    assert len(str(err.value)) < 400 and "188 more" in str(err.value)
 
 
 def test_hooks_a_users_own_module_and_trains_it():
@@ -138,3 +147,39 @@ def test_layer_called_twice_contributes_the_mean():
     assert len(feats["embed"]) == 2
     expected = (InfoNCEL2(0.5)(net.embed(t)) + InfoNCEL2(0.5)(net.embed(r))) / 2
     torch.testing.assert_close(disp(feats)["loss_dispersive"], expected)
+
+
+@pytest.mark.parametrize(
+    "objective",
+    [
+        lambda net, d: MeanFlowLoss(net, dispersion=d),
+        lambda net, d: MeanFlowLoss(net, dispersion=d, jvp="fused"),
+        lambda net, d: ShortCutLoss(net, dispersion=d),
+        lambda net, d: ReFlowLoss(net, dispersion=d),
+    ],
+    ids=["meanflow_split", "meanflow_fused", "shortcut", "reflow"],
+)
+def test_several_dispersions_compose(objective):
+    """Two regularizers on disjoint layers: their weighted sum, each putting gradient on its own layer."""
+    net = small_net()
+    l2 = Dispersion(net, ["cond_embed"], InfoNCEL2(0.5), weight=0.3)
+    cov = Dispersion(net, ["time_embed"], Covariance(), weight=0.7)
+    both = objective(net, [l2, cov])
+    torch.manual_seed(3)
+    out = both(batch())
+    assert {"dispersive_cond_embed", "dispersive_time_embed", "loss_dispersive"} <= set(out.keys())
+    expected = 0.3 * out["dispersive_cond_embed"] + 0.7 * out["dispersive_time_embed"]
+    torch.testing.assert_close(out["loss_dispersive"].detach(), expected)
+    out["loss_dispersive"].backward()
+    assert net.cond_embed.mlp[0].weight.grad.abs().sum() > 0
+    assert net.time_embed[1].weight.grad.abs().sum() > 0
+    assert all(p.grad is None for p in net.trunk.parameters())  # downstream of every hooked layer
+
+
+def test_dispersions_on_one_layer_are_refused():
+    net = small_net()
+    first, second = Dispersion(net, ["cond_embed"]), Dispersion(net, ["time_embed", "cond_embed"])
+    with pytest.raises(ValueError, match="'cond_embed' is hooked by dispersion 0 and dispersion 1"):
+        MeanFlowLoss(net, dispersion=[first, second])
+    with pytest.raises(TypeError, match="InfoNCEL2"):
+        MeanFlowLoss(net, dispersion=[InfoNCEL2()])

@@ -52,8 +52,8 @@ def train_toy_policy(
         steps=train_steps, lr=2e-3, warmup_steps=100, grad_clip=None, ema_decay=0.99, log_every=train_steps
     )
     result = train(objective, lambda: toy.sample(batch, gen), config)
-    if objective.dispersion is not None:
-        objective.dispersion.remove()
+    for dispersion in objective.dispersions:
+        dispersion.remove()
     return FlowPolicy(result.ema.module, sampler)
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from difflib import get_close_matches
 from functools import partial
 
 import torch
@@ -29,6 +30,22 @@ FeatureStore = dict[str, list[Tensor]]
 
 def _diagnostic_key(layer: str) -> str:
     return "dispersive_" + layer.replace(".", "_")
+
+
+def _unknown_layers_message(module: nn.Module, unknown: list[str], shown: int = 12) -> str:
+    """Names the unknown layers with the closest valid names first (``difflib``), then the top-level
+    children, so that the message stays short on large networks."""
+    valid = [name for name, _ in module.named_modules() if name]
+    hints = []
+    for name in unknown:
+        close = get_close_matches(name, valid, n=3, cutoff=0.5)
+        hints.append(f"{name!r} (did you mean {', '.join(map(repr, close))}?)" if close else repr(name))
+    top = [name for name in valid if "." not in name]
+    listed = ", ".join(top[:shown]) + (f", ... ({len(top) - shown} more)" if len(top) > shown else "")
+    return (
+        f"unknown layer(s) {', '.join(hints)} in {type(module).__name__}; its top-level layers: {listed} "
+        "(nested layers are dotted names from named_modules())"
+    )
 
 
 class Dispersion(nn.Module):
@@ -72,8 +89,7 @@ class Dispersion(nn.Module):
         available = dict(module.named_modules())
         unknown = [name for name in layers if name not in available or name == ""]
         if unknown:
-            valid = sorted(name for name in available if name)
-            raise KeyError(f"unknown layer(s) {unknown} in {type(module).__name__}; valid names: {valid}")
+            raise KeyError(_unknown_layers_message(module, unknown))
         if weight < 0:
             raise ValueError(f"weight must be >= 0, got {weight}")
         self.layers = list(dict.fromkeys(layers))

@@ -10,13 +10,15 @@ so that ``x_r = x_t - (t - r) u``. ``r = t`` gives the instantaneous velocity (R
 
 from __future__ import annotations
 
-from contextlib import nullcontext
+from collections.abc import Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 
+import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torch import Tensor
+from torch import Tensor, nn
 from torchrl.objectives import LossModule
 
 from dm1.losses.dispersion import Dispersion, FeatureStore
@@ -37,8 +39,10 @@ class FlowLoss(LossModule):
             its observation keys, writing ``velocity`` of the action's shape ``[B, horizon, action_dim]``.
 
     Keyword Args:
-        dispersion: optional :class:`~dm1.losses.Dispersion` hooked on layers of ``velocity_net``; adds
-            ``loss_dispersive`` and per-layer ``dispersive_<layer>`` to the output. Defaults to ``None``.
+        dispersion: optional :class:`~dm1.losses.Dispersion` hooked on layers of ``velocity_net``, or a
+            sequence of them (e.g. InfoNCE-L2 on ``cond_embed`` and covariance on ``time_embed``) on
+            disjoint layers; adds ``loss_dispersive`` (their sum) and per-layer ``dispersive_<layer>``
+            to the output. They are kept in ``self.dispersions``. Defaults to ``None``.
         action_bounds: data actions are clamped to ``[low, high]`` before the loss (normalised actions
             live in ``[-1, 1]``); ``None`` disables it. Defaults to ``(-1.0, 1.0)``.
         reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample losses ``[B]``) over the batch.
@@ -74,7 +78,7 @@ class FlowLoss(LossModule):
         self,
         velocity_net: TensorDictModuleBase,
         *,
-        dispersion: Dispersion | None = None,
+        dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
     ) -> None:
@@ -84,7 +88,7 @@ class FlowLoss(LossModule):
         if action_bounds is not None and not action_bounds[0] < action_bounds[1]:
             raise ValueError(f"action_bounds must be (low, high) with low < high, got {action_bounds}")
         self.velocity_net = velocity_net
-        self.dispersion = dispersion
+        self.dispersions = nn.ModuleList(_dispersion_list(dispersion))
         self.action_bounds = action_bounds
         self.reduction = reduction
         self._check_net_keys()
@@ -114,7 +118,7 @@ class FlowLoss(LossModule):
     @property
     def out_keys(self) -> list[str]:
         out = [f"loss_{self.loss_name}"]
-        if self.dispersion is not None:
+        if self.dispersions:
             out.append("loss_dispersive")
         return out
 
@@ -164,9 +168,14 @@ class FlowLoss(LossModule):
             )
         return u
 
-    def _capture(self):
-        """Context recording the dispersion features (a no-op yielding ``None`` without dispersion)."""
-        return self.dispersion.capture() if self.dispersion is not None else nullcontext()
+    @contextmanager
+    def _capture(self) -> Iterator[list[FeatureStore] | None]:
+        """Context recording the dispersion features: one store per dispersion (``None`` without any)."""
+        if not self.dispersions:
+            yield None
+            return
+        with ExitStack() as stack:
+            yield [stack.enter_context(d.capture()) for d in self.dispersions]
 
     @staticmethod
     def _per_sample_sq_error(pred: Tensor, target: Tensor, mask: Tensor | None) -> Tensor:
@@ -184,11 +193,16 @@ class FlowLoss(LossModule):
             return per_sample.sum()
         return per_sample
 
-    def _output(self, per_sample: Tensor, features: FeatureStore | None, **diagnostics: Tensor) -> TensorDict:
-        """``loss_<name>``, optional dispersion terms, and detached diagnostics."""
+    def _output(
+        self, per_sample: Tensor, features: list[FeatureStore] | None, **diagnostics: Tensor
+    ) -> TensorDict:
+        """``loss_<name>``, the dispersion terms (summed over the dispersions), and detached diagnostics."""
         out = TensorDict({f"loss_{self.loss_name}": self._reduce(per_sample)}, batch_size=[])
-        if self.dispersion is not None:
-            out.update(self.dispersion(features))
+        if self.dispersions:
+            terms = [d(store) for d, store in zip(self.dispersions, features, strict=True)]
+            for term in terms:
+                out.update(term.exclude("loss_dispersive"))
+            out.set("loss_dispersive", torch.stack([term["loss_dispersive"] for term in terms]).sum())
         for name, value in diagnostics.items():
             out.set(name, value.detach())
         return out
@@ -202,3 +216,24 @@ class FlowLoss(LossModule):
         """``x_t = (1 - t) a + t eps``."""
         tt = self._expand_time(t, action)
         return (1 - tt) * action + tt * noise
+
+
+def _dispersion_list(dispersion: Dispersion | Sequence[Dispersion] | None) -> list[Dispersion]:
+    """``dispersion`` as a list, checked: :class:`Dispersion` objects on disjoint layers."""
+    if dispersion is None:
+        return []
+    items = [dispersion] if isinstance(dispersion, Dispersion) else list(dispersion)
+    wrong = [type(d).__name__ for d in items if not isinstance(d, Dispersion)]
+    if wrong:
+        raise TypeError(f"dispersion must be a Dispersion or a sequence of them, got {wrong}")
+    seen: dict[str, int] = {}
+    for i, d in enumerate(items):
+        for layer in d.layers:
+            if layer in seen:
+                raise ValueError(
+                    f"layer {layer!r} is hooked by dispersion {seen[layer]} and dispersion {i}; give each "
+                    "layer one Dispersion (several regularizers on one layer: hook its submodules or add "
+                    "their losses in a DispersiveLoss of your own)"
+                )
+            seen[layer] = i
+    return items

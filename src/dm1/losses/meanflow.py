@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager, nullcontext
 
 import torch
@@ -114,7 +114,7 @@ class MeanFlowLoss(FlowLoss):
         adaptive_p: float = 0.0,
         adaptive_c: float = 1e-3,
         jvp: str = "split",
-        dispersion: Dispersion | None = None,
+        dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
     ) -> None:
@@ -135,7 +135,7 @@ class MeanFlowLoss(FlowLoss):
 
     def _split_target(
         self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor
-    ) -> tuple[Tensor, Tensor, FeatureStore | None]:
+    ) -> tuple[Tensor, Tensor, list[FeatureStore] | None]:
         net = self.velocity_net
         hand_written = getattr(net, "has_time_derivative", False)
         with self._capture() as features, net.record_primal() if hand_written else nullcontext() as primal:
@@ -162,14 +162,14 @@ class MeanFlowLoss(FlowLoss):
 
     def _fused_target(
         self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor
-    ) -> tuple[Tensor, Tensor, FeatureStore | None]:
+    ) -> tuple[Tensor, Tensor, list[FeatureStore] | None]:
         def velocity_and_features(x, r_, t_):
             with self._capture() as features:
                 u_ = self._velocity(td, x, r_, t_)
-            return u_, features if features is not None else {}
+            return u_, features if features is not None else []
 
         u, target, features = meanflow_target(velocity_and_features, x_t, r, t, v, has_aux=True)
-        return u, target, features if self.dispersion is not None else None
+        return u, target, features if self.dispersions else None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         action, mask = self._read_batch(tensordict)

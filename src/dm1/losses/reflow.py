@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -48,7 +50,7 @@ class ReFlowLoss(FlowLoss):
         velocity_net: TensorDictModuleBase,
         *,
         time_sampler: TimeSampler | None = None,
-        dispersion: Dispersion | None = None,
+        dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
     ) -> None:

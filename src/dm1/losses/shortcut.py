@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -62,7 +63,7 @@ class ShortCutLoss(FlowLoss):
         bootstrap_fraction: float = 0.25,
         max_steps: int = 128,
         time_sampler: TimeSampler | None = None,
-        dispersion: Dispersion | None = None,
+        dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
     ) -> None:

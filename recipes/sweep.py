@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from dm1.cli_types import at_least, weight
 from dm1.recipe import Recipe, eval_paths, run_or_collect
 from dm1.tasks import TASKS
 
@@ -73,17 +74,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--tasks", nargs="+", default=["lift", "can", "square"], choices=sorted(TASKS))
     p.add_argument("--recipes", nargs="+", default=["rf", "sc", "mf", "mf_disp"], choices=recipe_names())
     p.add_argument(
-        "--alphas", nargs="+", type=float, default=None, help="dispersion weights (dispersive recipes)"
+        "--alphas", nargs="+", type=weight, default=None, help="dispersion weights (dispersive recipes)"
     )
-    p.add_argument("--train-steps", type=int, default=None)
-    p.add_argument("--demos", type=int, default=None)
-    p.add_argument("--eval-episodes", type=int, default=None)
-    p.add_argument("--num-envs", type=int, default=None, help="parallel eval envs per run")
+    p.add_argument("--train-steps", type=at_least(1), default=None)
+    p.add_argument("--demos", type=at_least(1), default=None)
+    p.add_argument("--eval-episodes", type=at_least(1), default=None)
+    p.add_argument("--num-envs", type=at_least(1), default=None, help="parallel eval envs per run")
     p.add_argument(
-        "--seed", type=int, default=0, help="training seed (the data and evaluation stay the same)"
+        "--seed", type=at_least(0), default=0, help="training seed (the data and evaluation stay the same)"
     )
     p.add_argument(
-        "--nfe", type=int, nargs="+", default=None, help="NFE to evaluate (default: each recipe's)"
+        "--nfe", type=at_least(1), nargs="+", default=None, help="NFE to evaluate (default: each recipe's)"
     )
     p.add_argument(
         "--quick", action="store_true", help="apply each recipe's --quick budget, but keep its NFE list"
@@ -120,7 +121,8 @@ def main(argv: list[str] | None = None) -> None:
                     if len(found) < len(done):
                         print(f"unfinished: {run_dir} ({len(found)}/{len(done)} NFE evaluated)")
                 else:
-                    found = run_or_collect(recipe, run_dir, Path(args.data_dir), resume=args.resume)
+                    resume = args.resume and (run_dir / "checkpoint.pt").exists()  # else: not started yet
+                    found = run_or_collect(recipe, run_dir, Path(args.data_dir), resume=resume)
                 results += [r | {"alpha": alpha if recipe.dispersion else None} for r in found]
     print(_write_summary(out, results))
 

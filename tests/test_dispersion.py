@@ -7,7 +7,15 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from dm1.losses import Covariance, Dispersion, InfoNCECosine, InfoNCEL2, MeanFlowLoss, ReFlowLoss, ShortCutLoss
+from dm1.losses import (
+    Covariance,
+    Dispersion,
+    InfoNCECosine,
+    InfoNCEL2,
+    MeanFlowLoss,
+    ReFlowLoss,
+    ShortCutLoss,
+)
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 
 LAYERS = ["time_embed", "interval_embed", "cond_embed"]
@@ -42,7 +50,9 @@ class UserPolicy(nn.Module):
 def test_unknown_layer_suggests_the_closest_names():
     with pytest.raises(KeyError, match=r"'bakcbone\.2' \(did you mean 'backbone\.2'"):
         Dispersion(UserPolicy(), ["bakcbone.2"])
-    with pytest.raises(KeyError, match=r"'head\.weight' \(did you mean 'head'\?\).*top-level layers: backbone, head"):
+    with pytest.raises(
+        KeyError, match=r"'head\.weight' \(did you mean 'head'\?\).*top-level layers: backbone, head"
+    ):
         Dispersion(UserPolicy(), ["head.weight"])
 
 

@@ -279,6 +279,20 @@ def test_cli_task_comes_from_the_policy(tmp_path, capsys):
     assert err.value.code == 2 and "does not say which task" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--task", "lfit"], "unknown task 'lfit' (did you mean 'lift'?)"),
+        (["--episodes", "0"], "--episodes: must be >= 1, got 0"),
+        (["--steps", "0"], "--steps: must be >= 1, got 0"),
+    ],
+)
+def test_cli_bad_arguments_are_usage_errors(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as err:
+        main(["--checkpoint", str(tmp_path / "never_read.pt"), *argv, "--out", str(tmp_path / "o.json")])
+    assert err.value.code == 2 and message in capsys.readouterr().err
+
+
 def test_cli_checkpoint_hook_and_factory_errors(tmp_path):
     with pytest.raises(CheckpointError, match=r"x\.pt: no such checkpoint"):
         main(["--checkpoint", str(tmp_path / "x.pt"), "--task", "lift", "--out", str(tmp_path / "o.json")])

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from dm1.recipe import QUICK_LOW_DIM, Recipe, configure, run
+from dm1.recipe import QUICK_LOW_DIM, Recipe, RecipeError, check_resume, configure, run
 from dm1.train import CheckpointError, load_trained_policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
@@ -68,8 +68,17 @@ def test_recipe_validation_and_foreign_checkpoint(tmp_path):
         replace(TINY, method="ddpm")
     with pytest.raises(ValueError, match="unknown dispersion"):
         replace(TINY, dispersion="l1")
-    with pytest.raises(KeyError, match="unknown task"):
-        replace(TINY, task="stack")
+    with pytest.raises(ValueError, match=r"unknown task 'sqare' \(did you mean 'square'\?\)"):
+        replace(TINY, task="sqare")
+    for field, value in [
+        ("alpha", float("nan")),
+        ("alpha", -1.0),
+        ("train_steps", 0),
+        ("nfe", ()),
+        ("nfe", (1, 0)),
+    ]:
+        with pytest.raises(ValueError, match=field):
+            replace(TINY, **{field: value})
     (tmp_path / "x.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match=r"x\.pt"):
         load_trained_policy(tmp_path / "x.pt")
@@ -81,7 +90,79 @@ def test_command_line_overrides():
     assert (recipe.task, recipe.alpha, recipe.nfe, recipe.train_steps) == ("can", 0.1, (1, 5), 3000)
     recipe, args = configure(base, ["--horizon", "8", "--act-steps", "6", "--train-steps", "7", "--out", "x"])
     assert (recipe.horizon, recipe.act_steps, recipe.train_steps, args.out) == (8, 6, 7, "x")
-    with pytest.raises(ValueError, match=r"act_steps must be in \[1, horizon=4\], got 6"):
-        configure(base, ["--act-steps", "6"])
-    with pytest.raises(ValueError, match="horizon must be >= 1, got 0"):
-        configure(base, ["--horizon", "0"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--task", "sqare"], "unknown task 'sqare' (did you mean 'square'?)"),
+        (["--steps", "0"], "--steps: must be >= 1, got 0"),
+        (["--train-steps", "0"], "--train-steps: must be >= 1, got 0"),
+        (["--alpha", "-1"], "--alpha: must be finite and >= 0, got -1"),
+        (["--alpha", "nan"], "--alpha: must be finite and >= 0, got nan"),
+        (["--demos", "two"], "--demos: expected an integer, got 'two'"),
+        (["--act-steps", "6"], "act_steps must be in [1, horizon=4], got 6"),
+    ],
+)
+def test_bad_command_lines_are_usage_errors(argv, message, capsys):
+    with pytest.raises(SystemExit) as stop:
+        configure(TINY, argv)
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_alpha_on_a_recipe_without_dispersion_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        configure(replace(TINY, name="mf", dispersion=None), ["--alpha", "0.1"])
+    assert "recipe 'mf' has no dispersion" in capsys.readouterr().err
+
+
+def test_bad_command_line_fails_before_any_work(tmp_path, monkeypatch, capsys):
+    import dm1.recipe
+
+    monkeypatch.setattr(dm1.recipe, "demonstrations", lambda *a: pytest.fail("demonstrations were made"))
+    with pytest.raises(SystemExit):
+        dm1.recipe.main(TINY, ["--alpha", "nan", "--out", str(tmp_path / "run")])
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A trained TINY run (no evaluation): its output folder and demonstration file."""
+    from dm1.recipe import demonstrations, load_dataset, train
+
+    root = tmp_path_factory.mktemp("tiny")
+    data = demonstrations(TINY, root / "data")
+    train(TINY, load_dataset(TINY, data), root / "run", progress=False)
+    return root / "run", data
+
+
+def test_resume_refuses_a_missing_checkpoint_or_another_configuration(tiny_checkpoint, tmp_path):
+    out, _ = tiny_checkpoint
+    with pytest.raises(RecipeError, match=r"no checkpoint .*leave out --resume"):
+        check_resume(TINY, tmp_path / "empty")
+    rf = replace(TINY, name="rf", method="rf", dispersion=None)
+    with pytest.raises(RecipeError, match="method: checkpoint 'mf', asked 'rf'") as err:
+        check_resume(rf, out)
+    assert "dispersion: checkpoint 'infonce_l2', asked None" in str(err.value)
+    with pytest.raises(RecipeError, match=r"alpha: checkpoint 0\.5, asked 0\.1"):
+        check_resume(replace(TINY, alpha=0.1), out)
+    check_resume(replace(TINY, nfe=(5,), eval_episodes=9, train_steps=40), out)  # evaluation / longer: fine
+
+
+def test_resume_mismatch_stops_the_command_line(tiny_checkpoint, capsys):
+    import dm1.recipe
+
+    out, data = tiny_checkpoint
+    with pytest.raises(SystemExit, match="seed: checkpoint 0, asked 3"):
+        dm1.recipe.main(TINY, ["--resume", "--seed", "3", "--out", str(out), "--data-dir", str(data.parent)])
+
+
+def test_demonstrations_of_another_task_are_refused(tiny_checkpoint):
+    from dm1.data import DatasetError
+    from dm1.recipe import load_dataset
+
+    _, data = tiny_checkpoint
+    with pytest.raises(
+        DatasetError, match=r"lift_low_dim_3\.hdf5: demonstrations of env 'Lift' \(task 'lift'\).*'can'"
+    ):
+        load_dataset(replace(TINY, task="can"), data)

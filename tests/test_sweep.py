@@ -51,6 +51,8 @@ def _fake_result(task, method, nfe, success):
 
 
 def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
+    default_alpha = sweep.load_recipe("mf_disp", "square").alpha  # its runs go to the folder without suffix
+    assert default_alpha not in (0.1, 0.5)
     for alpha_dir, success in (("mf_disp_square", 0.7), ("mf_disp_square_alpha0.1", 0.6)):
         for nfe in (1, 2, 5):
             (tmp_path / alpha_dir).mkdir(exist_ok=True)
@@ -62,16 +64,26 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
 
     monkeypatch.setattr(dm1.recipe, "run", no_training)
     sweep.main(
-        ["--tasks", "square", "--recipes", "mf_disp", "--alphas", "0.1", "0.5", "--out", str(tmp_path)]
+        [
+            "--tasks",
+            "square",
+            "--recipes",
+            "mf_disp",
+            "--alphas",
+            "0.1",
+            str(default_alpha),
+            "--out",
+            str(tmp_path),
+        ]
     )
     rows = json.loads((tmp_path / "summary.json").read_text())
     assert [(r["alpha"], r["steps"], r["success_rate"]) for r in rows] == [
         (0.1, 1, 0.6),
         (0.1, 2, 0.6),
         (0.1, 5, 0.6),
-        (0.5, 1, 0.7),
-        (0.5, 2, 0.7),
-        (0.5, 5, 0.7),
+        (default_alpha, 1, 0.7),
+        (default_alpha, 2, 0.7),
+        (default_alpha, 5, 0.7),
     ]
     table = (tmp_path / "summary.md").read_text()
     (tmp_path / "mf_disp_square_alpha0.1" / "eval_nfe5.json").unlink()

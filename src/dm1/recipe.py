@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import torch
 
+from dm1.cli_types import at_least, task_name, weight
 from dm1.losses import (
     Covariance,
     Dispersion,
@@ -43,7 +45,10 @@ __all__ = [
     "METHODS",
     "QUICK_IMAGE",
     "QUICK_LOW_DIM",
+    "RESUMABLE_CHANGES",
     "Recipe",
+    "RecipeError",
+    "check_resume",
     "configure",
     "eval_paths",
     "load_dataset",
@@ -152,56 +157,114 @@ class Recipe:
     quick: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        """Every field checked here, so that a bad configuration fails before any work is done."""
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose from {sorted(METHODS)}")
         if self.dispersion is not None and self.dispersion not in DISPERSIVE_LOSSES:
             raise ValueError(
                 f"unknown dispersion {self.dispersion!r}; choose from {sorted(DISPERSIVE_LOSSES)}"
             )
-        get_task(self.task)
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        try:
+            get_task(self.task)
+        except KeyError as err:
+            raise ValueError(err.args[0]) from None
+        if self.obs not in ("low_dim", "image"):
+            raise ValueError(f"obs must be 'low_dim' or 'image', got {self.obs!r}")
+        if self.split not in (None, "train", "valid"):
+            raise ValueError(f"split must be None, 'train' or 'valid', got {self.split!r}")
+        if not (math.isfinite(self.alpha) and self.alpha >= 0):
+            raise ValueError(f"alpha must be finite and >= 0, got {self.alpha}")
+        for name in (
+            "demos",
+            "horizon",
+            "obs_horizon",
+            "train_steps",
+            "batch_size",
+            "eval_episodes",
+            "num_envs",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.nfe or any(k < 1 for k in self.nfe):
+            raise ValueError(f"nfe must be one or more step counts >= 1, got {self.nfe}")
+        if self.keep_every is not None and self.keep_every < 1:
+            raise ValueError(f"keep_every must be >= 1 or None, got {self.keep_every}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
         if self.act_steps is not None and not 1 <= self.act_steps <= self.horizon:
             raise ValueError(f"act_steps must be in [1, horizon={self.horizon}], got {self.act_steps}")
 
 
+#: recipe fields a ``--resume`` may change: they act after training (evaluation, logs) or extend it
+RESUMABLE_CHANGES = frozenset(
+    {
+        "train_steps",
+        "keep_every",
+        "nfe",
+        "eval_episodes",
+        "eval_horizon",
+        "num_envs",
+        "eval_seed",
+        "mcap_episodes",
+        "quick",
+    }
+)
+
+
+class RecipeError(ValueError):
+    """A recipe cannot run as asked (a ``--resume`` that does not match its checkpoint, ...)."""
+
+
 def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=f"dm1 recipe {recipe.name}: {recipe.method} on {recipe.task}")
-    p.add_argument("--task", default=None, help=f"task (default {recipe.task})")
-    p.add_argument("--alpha", type=float, default=None, help=f"dispersion weight (default {recipe.alpha})")
+    p.add_argument("--task", type=task_name, default=None, help=f"task (default {recipe.task})")
+    p.add_argument("--alpha", type=weight, default=None, help=f"dispersion weight (default {recipe.alpha})")
     p.add_argument(
-        "--steps", type=int, nargs="+", default=None, help=f"NFE to evaluate (default {recipe.nfe})"
+        "--steps", type=at_least(1), nargs="+", default=None, help=f"NFE to evaluate (default {recipe.nfe})"
     )
     p.add_argument(
-        "--train-steps", type=int, default=None, help=f"gradient steps (default {recipe.train_steps})"
+        "--train-steps",
+        type=at_least(1),
+        default=None,
+        help=f"gradient steps (default {recipe.train_steps})",
     )
-    p.add_argument("--demos", type=int, default=None, help=f"demonstrations (default {recipe.demos})")
+    p.add_argument("--demos", type=at_least(1), default=None, help=f"demonstrations (default {recipe.demos})")
     p.add_argument(
-        "--horizon", type=int, default=None, help=f"action chunk length (default {recipe.horizon})"
+        "--horizon", type=at_least(1), default=None, help=f"action chunk length (default {recipe.horizon})"
     )
     p.add_argument(
         "--act-steps",
-        type=int,
+        type=at_least(1),
         default=None,
         help="actions executed per chunk (default: the whole chunk)",
     )
     p.add_argument(
-        "--eval-episodes", type=int, default=None, help=f"episodes per NFE (default {recipe.eval_episodes})"
+        "--eval-episodes",
+        type=at_least(1),
+        default=None,
+        help=f"episodes per NFE (default {recipe.eval_episodes})",
     )
     p.add_argument(
-        "--num-envs", type=int, default=None, help=f"parallel eval envs (default {recipe.num_envs})"
+        "--num-envs", type=at_least(1), default=None, help=f"parallel eval envs (default {recipe.num_envs})"
     )
-    p.add_argument("--seed", type=int, default=None, help=f"training seed (default {recipe.seed})")
+    p.add_argument("--seed", type=at_least(0), default=None, help=f"training seed (default {recipe.seed})")
     p.add_argument(
-        "--eval-seed", type=int, default=None, help=f"evaluation seed (default {recipe.eval_seed})"
+        "--eval-seed", type=at_least(0), default=None, help=f"evaluation seed (default {recipe.eval_seed})"
     )
     p.add_argument(
-        "--keep-every", type=int, default=None, help="keep a checkpoint every N steps in <out>/snapshots/"
+        "--keep-every",
+        type=at_least(1),
+        default=None,
+        help="keep a checkpoint every N steps in <out>/snapshots/",
     )
     p.add_argument("--quick", action="store_true", help=f"small CPU budget: {recipe.quick}")
     p.add_argument("--out", default=None, help="output folder (default runs/<name>_<task>)")
     p.add_argument("--data-dir", default="data", help="demonstration cache (default data/)")
-    p.add_argument("--resume", action="store_true", help="continue from <out>/checkpoint.pt")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from <out>/checkpoint.pt (an error if it is missing or from another configuration)",
+    )
     return p
 
 
@@ -255,16 +318,24 @@ def objective(recipe: Recipe, net):
 
 def load_dataset(recipe: Recipe, path: Path):
     """The recipe's :class:`~dm1.data.RobomimicDataset` over the demonstration file ``path``."""
-    from dm1.data import RobomimicDataset
+    from dm1.data import DatasetError, RobomimicDataset
+    from dm1.data.dataset import task_for_env
 
     image_keys = [f"{c}_image" for c in recipe.cameras] if recipe.obs == "image" else []
-    return RobomimicDataset(
+    dataset = RobomimicDataset(
         path,
         image_keys=image_keys,
         horizon=recipe.horizon,
         obs_horizon=recipe.obs_horizon,
         split=recipe.split,
     )
+    found = task_for_env(dataset.meta["env_name"])
+    if found != recipe.task:
+        raise DatasetError(
+            f"{path}: demonstrations of env {dataset.meta['env_name']!r} (task {found!r}), but the recipe's "
+            f"task is {recipe.task!r}"
+        )
+    return dataset
 
 
 def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
@@ -336,10 +407,40 @@ def train(
     return trainer, spec
 
 
+def check_resume(recipe: Recipe, out: Path) -> None:
+    """Raise :class:`RecipeError` unless ``out`` holds a checkpoint of the same configuration as ``recipe``
+    (fields outside :data:`RESUMABLE_CHANGES`), naming the differing fields and both values."""
+    from dm1.train import load_checkpoint
+    from dm1.train.trainer import CHECKPOINT_NAME
+
+    path = out / CHECKPOINT_NAME
+    if not path.exists():
+        raise RecipeError(f"--resume: no checkpoint {path} (leave out --resume to start fresh)")
+    stored = load_checkpoint(path, required=("extra",))["extra"].get("recipe")
+    if not isinstance(stored, dict):
+        raise RecipeError(f"--resume: {path} stores no recipe configuration")
+    asked = json.loads(json.dumps(dataclasses.asdict(recipe)))
+    differ = [
+        f"{name}: checkpoint {stored.get(name)!r}, asked {value!r}"
+        for name, value in asked.items()
+        if name not in RESUMABLE_CHANGES and stored.get(name) != value
+    ]
+    if differ:
+        raise RecipeError(
+            f"--resume: {path} was trained with another configuration ({'; '.join(differ)}); "
+            "use another --out, or the same settings"
+        )
+
+
 def run(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list[dict]:
-    """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE)."""
+    """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE).
+
+    ``resume``: continue from ``out``'s checkpoint, which must exist and match (:func:`check_resume`).
+    """
     from dm1.eval import evaluate
 
+    if resume:
+        check_resume(recipe, out)
     out.mkdir(parents=True, exist_ok=True)
     dataset = load_dataset(recipe, demonstrations(recipe, data_dir))
     tic = time.perf_counter()
@@ -416,8 +517,14 @@ def print_table(recipe: Recipe, results: Sequence[dict]) -> None:
 
 def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe, argparse.Namespace]:
     """``recipe`` with the command-line overrides of ``argv`` applied, and the parsed arguments."""
-    args = _parser(recipe).parse_args(argv)
-    return _apply_overrides(recipe, args), args
+    parser = _parser(recipe)
+    args = parser.parse_args(argv)
+    if args.alpha is not None and recipe.dispersion is None:
+        parser.error(f"--alpha: recipe {recipe.name!r} has no dispersion to weigh")
+    try:
+        return _apply_overrides(recipe, args), args
+    except ValueError as err:
+        parser.error(str(err))
 
 
 def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
@@ -425,4 +532,9 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
     recipe, args = configure(recipe, argv)
     torch.set_num_threads(1)
     out = Path(args.out) if args.out else Path("runs") / f"{recipe.name}_{recipe.task}"
+    if args.resume:
+        try:
+            check_resume(recipe, out)
+        except RecipeError as err:
+            raise SystemExit(f"error: {err}") from None
     return run(recipe, out, Path(args.data_dir), resume=args.resume)

@@ -8,6 +8,7 @@ default camera for image policies.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from difflib import get_close_matches
 
 __all__ = ["TASKS", "TaskSpec", "get_task"]
 
@@ -85,8 +86,10 @@ TASKS: dict[str, TaskSpec] = {
 
 
 def get_task(name: str) -> TaskSpec:
-    """The :class:`TaskSpec` called ``name``; a ``KeyError`` listing the valid names otherwise."""
+    """The :class:`TaskSpec` called ``name``; a ``KeyError`` suggesting the closest name otherwise."""
     try:
         return TASKS[name]
-    except KeyError:
-        raise KeyError(f"unknown task {name!r}; valid tasks: {sorted(TASKS)}") from None
+    except (KeyError, TypeError):
+        close = get_close_matches(str(name), list(TASKS), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise KeyError(f"unknown task {name!r}{hint}; valid tasks: {sorted(TASKS)}") from None

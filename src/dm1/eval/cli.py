@@ -6,6 +6,7 @@ import argparse
 import json
 from collections.abc import Sequence
 
+from dm1.cli_types import at_least, task_name
 from dm1.eval.policy_loading import load_factory, load_policy
 from dm1.tasks import TASKS
 
@@ -20,15 +21,19 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--task",
         default=None,
-        choices=sorted(TASKS),
-        help="task (default: the one the policy was trained on)",
+        type=task_name,
+        help=f"task, one of {sorted(TASKS)} (default: the one the policy was trained on)",
     )
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--steps", type=int, default=None, help="NFE to set on the policy (default: leave it)")
-    p.add_argument("--num-envs", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (env seeds follow dm1.eval.seeds)")
-    p.add_argument("--act-steps", type=int, default=None, help="override the policy's act_steps")
-    p.add_argument("--horizon", type=int, default=None, help="episode limit (default: the task's)")
+    p.add_argument("--episodes", type=at_least(1), default=50)
+    p.add_argument(
+        "--steps", type=at_least(1), default=None, help="NFE to set on the policy (default: leave it)"
+    )
+    p.add_argument("--num-envs", type=at_least(1), default=1)
+    p.add_argument(
+        "--seed", type=at_least(0), default=0, help="evaluation seed (env seeds follow dm1.eval.seeds)"
+    )
+    p.add_argument("--act-steps", type=at_least(1), default=None, help="override the policy's act_steps")
+    p.add_argument("--horizon", type=at_least(1), default=None, help="episode limit (default: the task's)")
     p.add_argument("--method", default=None, help="label in the results (default: the policy's)")
     p.add_argument("--out", required=True, help="results JSON path")
     return p

@@ -1,0 +1,47 @@
+"""argparse types shared by dm1's command lines: bad values fail in the parser (exit 2, usage message)
+before any demonstration, training or evaluation work starts."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from dm1.tasks import get_task
+
+__all__ = ["at_least", "task_name", "weight"]
+
+
+def at_least(low: int):
+    """argparse type: an integer >= ``low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def weight(text: str) -> float:
+    """argparse type: a finite weight >= 0 (a dispersion weight)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
+    return value
+
+
+def task_name(text: str) -> str:
+    """argparse type: a task name, with the closest valid name suggested otherwise."""
+    try:
+        get_task(text)
+    except KeyError as err:
+        raise argparse.ArgumentTypeError(err.args[0]) from None
+    return text

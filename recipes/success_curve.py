@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> None:
                         seed=args.seed,
                         horizon=args.horizon,
                         out=str(out),
+                        progress=True,
                     )
                     .to_dict()
                 )

@@ -161,6 +161,13 @@ def test_evaluate_counts_episodes_and_writes_json(tmp_path):
     assert not list(tmp_path.glob(".*tmp"))  # the temporary file was renamed
 
 
+@pytest.mark.parametrize("num_envs", [1, 2])
+def test_progress_bar_counts_episodes_and_successes(num_envs, capsys):
+    evaluate(ToyModule(), "lift", episodes=3, num_envs=num_envs, horizon=6, method="toy", progress=True)
+    err = capsys.readouterr().err
+    assert "eval lift toy nfe=1" in err and "3/3" in err and "success=0/3" in err and "steps_s=" in err
+
+
 def test_workers_match_single_env_rollouts():
     """num_envs=2 (one worker process per env) gives, env by env, the episodes of that env's seed rolled
     out alone in-process, and the callback sees every counted episode in env then episode order."""

@@ -471,6 +471,7 @@ def run(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list
             method=recipe.name,
             out=str(out / f"eval_nfe{nfe}.json"),
             episode_callback=recorder,
+            progress=True,
         )
         results.append(result.to_dict())
     print_table(recipe, results)

@@ -36,6 +36,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=at_least(1), default=None, help="episode limit (default: the task's)")
     p.add_argument("--method", default=None, help="label in the results (default: the policy's)")
     p.add_argument("--out", required=True, help="results JSON path")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
@@ -57,6 +58,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         seed=args.seed,
         horizon=args.horizon,
         out=args.out,
+        progress=not args.quiet,
     )
     data = result.to_dict()
     summary = {k: data[k] for k in ("task", "method", "steps", "episodes", "success_rate", "success_ci95")}

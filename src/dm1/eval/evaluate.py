@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from tensordict.nn import TensorDictModuleBase
 
 from dm1.envs import env_seeds
+from dm1.eval.progress import ProgressBar
 from dm1.eval.results import EvalResult, write_json
 from dm1.eval.rollout import EnvConfig, EnvRollout, Episode, roll_out_env
 from dm1.eval.seeds import eval_base_seed
@@ -72,6 +73,7 @@ def evaluate(
     method: str = "unknown",
     out: str | None = None,
     episode_callback: EpisodeCallback | None = None,
+    progress: bool = False,
 ) -> EvalResult:
     """Roll ``policy`` out until ``episodes`` episodes are counted and summarise them.
 
@@ -91,6 +93,7 @@ def evaluate(
         out: if given, the result's JSON is written there (atomically).
         episode_callback: called in the calling process with each counted :class:`Episode`, including
             its trajectory, after all rollouts, in env order and then episode order.
+        progress: show a progress bar (counted episodes, successes so far, env steps/s) on stderr.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -109,10 +112,15 @@ def evaluate(
         act_steps=act_steps,
     )
     quotas, keep = _quotas(episodes, num_envs), episode_callback is not None
-    if num_envs == 1:
-        rollouts = [roll_out_env(policy, config, 0, seeds[0], quotas[0], keep)]
-    else:
-        rollouts = roll_out_in_workers(policy, config, seeds, quotas, keep)
+    bar = ProgressBar(episodes, desc=f"eval {task} {method} nfe={nfe}") if progress else None
+    try:
+        if num_envs == 1:
+            rollouts = [roll_out_env(policy, config, 0, seeds[0], quotas[0], keep, on_episodes=bar)]
+        else:
+            rollouts = roll_out_in_workers(policy, config, seeds, quotas, keep, on_episodes=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     counted = [e for r in rollouts for e in r.episodes]
     if episode_callback is not None:
         for episode in counted:

@@ -21,6 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
 from dm1.envs import execute_chunks, make_env
+from dm1.eval.progress import EpisodeProgress
 from dm1.eval.timing import TimedPolicy
 from dm1.normalize import MinMaxNormalizer
 
@@ -89,7 +90,9 @@ class _EpisodeBook:
     def complete(self) -> bool:
         return self._finished >= self.quota
 
-    def add(self, batch: TensorDictBase) -> None:
+    def add(self, batch: TensorDictBase) -> list[Episode]:
+        """Counts the episodes that finish in ``batch``; returns those newly counted."""
+        counted = len(self.episodes)
         rewards = batch["next", "reward"].reshape(-1).tolist()
         dones = batch["next", "done"].reshape(-1).tolist()
         start = 0
@@ -100,6 +103,7 @@ class _EpisodeBook:
                 start = t + 1
         if self.keep and start < len(rewards) and not self.complete:
             self._pieces.append(batch[start:])
+        return self.episodes[counted:]
 
     def _finish(self, tail: TensorDictBase) -> None:
         if not self.complete:
@@ -126,12 +130,14 @@ def roll_out_env(
     quota: int,
     keep_trajectories: bool,
     before_collection: Callable[[], None] | None = None,
+    on_episodes: EpisodeProgress | None = None,
 ) -> EnvRollout:
     """Counts the first ``quota`` episodes of env ``env_index`` (seeded with ``seed``) under ``policy``.
 
     ``policy`` must already be in eval mode with its NFE set. ``before_collection``, if given, is
     called once the env and actor are built, just before collection starts (workers use it to start
-    together). torch's global generator is seeded with ``seed`` for the rollout (and restored after),
+    together). ``on_episodes``, if given, is called with each batch of newly counted episodes'
+    successes (:mod:`dm1.eval.progress`). torch's global generator is seeded with ``seed`` for the rollout (and restored after),
     so the policy's sampling noise, like the env, is fixed by the seed: the same evaluation gives the
     same episodes.
     """
@@ -159,7 +165,9 @@ def roll_out_env(
             frames, start = 0, time.monotonic()
             for batch in collector:
                 frames += batch.numel()
-                book.add(batch)
+                new = book.add(batch)
+                if new and on_episodes is not None:
+                    on_episodes(env_index, [e.success for e in new], frames)
                 if book.complete:
                     break
             end = time.monotonic()

@@ -24,6 +24,7 @@ from collections.abc import Iterator, Sequence
 import torch
 from tensordict.nn import TensorDictModuleBase
 
+from dm1.eval.progress import EpisodeProgress
 from dm1.eval.rollout import EnvConfig, EnvRollout, roll_out_env
 
 __all__ = ["roll_out_in_workers"]
@@ -44,7 +45,8 @@ def _worker(
     quota: int,
     keep_trajectories: bool,
 ) -> None:
-    """Worker entry point: puts ``(index, pickled EnvRollout, None)`` or ``(index, None, traceback)``."""
+    """Worker entry point: puts ``("episodes", index, (successes, frames))`` as episodes are counted, then
+    ``("done", index, pickled EnvRollout)`` or ``("error", index, traceback)``."""
     torch.set_num_threads(1)
     try:
         policy, config = pickle.loads(payload)
@@ -56,13 +58,14 @@ def _worker(
             quota,
             keep_trajectories,
             before_collection=lambda: barrier.wait(START_TIMEOUT_S),
+            on_episodes=lambda i, successes, frames: results.put(("episodes", i, (list(successes), frames))),
         )
         # pickled by value: a tensor put on the queue as is would be shared by file descriptor, which
         # needs this process alive when the parent unpickles it
-        results.put((index, pickle.dumps(rollout), None))
+        results.put(("done", index, pickle.dumps(rollout)))
     except BaseException:
         barrier.abort()
-        results.put((index, None, traceback.format_exc()))
+        results.put(("error", index, traceback.format_exc()))
 
 
 @contextlib.contextmanager
@@ -89,12 +92,15 @@ def _pickled(policy: TensorDictModuleBase, config: EnvConfig) -> bytes:
         ) from err
 
 
-def _gather(results: mp.Queue, processes: Sequence[mp.Process]) -> list[EnvRollout]:
-    """One rollout per worker, in env order; raises ``RuntimeError`` on a worker's failure or death."""
+def _gather(
+    results: mp.Queue, processes: Sequence[mp.Process], on_episodes: EpisodeProgress | None
+) -> list[EnvRollout]:
+    """One rollout per worker, in env order; raises ``RuntimeError`` on a worker's failure or death.
+    Progress messages go to ``on_episodes`` as they arrive."""
     done: dict[int, EnvRollout] = {}
     while len(done) < len(processes):
         try:
-            index, rollout, error = results.get(timeout=POLL_S)
+            kind, index, data = results.get(timeout=POLL_S)
         except queue.Empty:
             dead = [i for i, p in enumerate(processes) if i not in done and p.exitcode is not None]
             if dead and results.empty():
@@ -103,9 +109,13 @@ def _gather(results: mp.Queue, processes: Sequence[mp.Process]) -> list[EnvRollo
                     f"evaluation worker for env {i} exited with code {processes[i].exitcode} without a result"
                 ) from None
             continue
-        if error is not None:
-            raise RuntimeError(f"evaluation worker for env {index} failed:\n{error}")
-        done[index] = pickle.loads(rollout)
+        if kind == "episodes":
+            if on_episodes is not None:
+                on_episodes(index, *data)
+        elif kind == "error":
+            raise RuntimeError(f"evaluation worker for env {index} failed:\n{data}")
+        else:
+            done[index] = pickle.loads(data)
     return [done[i] for i in range(len(processes))]
 
 
@@ -115,9 +125,11 @@ def roll_out_in_workers(
     seeds: Sequence[int],
     quotas: Sequence[int],
     keep_trajectories: bool,
+    on_episodes: EpisodeProgress | None = None,
 ) -> list[EnvRollout]:
     """:func:`~dm1.eval.rollout.roll_out_env` for env ``i`` (seed ``seeds[i]``, quota ``quotas[i]``) in
-    worker process ``i``; returns the rollouts in env order.
+    worker process ``i``; returns the rollouts in env order. ``on_episodes`` is called in this process
+    as workers report counted episodes.
 
     Workers are started with the ``spawn`` method, so the policy (and ``config``) must be picklable and a
     script calling this must guard its entry point with ``if __name__ == "__main__":``.
@@ -139,7 +151,7 @@ def roll_out_in_workers(
         with _single_threaded_children():
             for process in processes:
                 process.start()
-        return _gather(results, processes)
+        return _gather(results, processes, on_episodes)
     finally:
         for process in processes:
             if process.pid is not None:

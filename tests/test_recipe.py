@@ -166,3 +166,22 @@ def test_demonstrations_of_another_task_are_refused(tiny_checkpoint):
         DatasetError, match=r"lift_low_dim_3\.hdf5: demonstrations of env 'Lift' \(task 'lift'\).*'can'"
     ):
         load_dataset(replace(TINY, task="can"), data)
+
+
+def test_the_documented_evaluation_example_runs(tiny_checkpoint, tmp_path):
+    """The ``python -m dm1.eval`` example of docs/recipes.md, on the tiny Lift checkpoint (shorter)."""
+    import re
+    import shlex
+
+    from dm1.eval.cli import main as eval_main
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "recipes.md").read_text()
+    command = re.search(r"^python -m dm1\.eval (.+?)(?:#.*)?$", text.replace("\\\n", ""), re.M).group(1)
+    out, _ = tiny_checkpoint
+    argv = shlex.split(command.replace("runs/mf_disp_square", str(tmp_path)))
+    argv[argv.index("--checkpoint") + 1] = str(out / "checkpoint.pt")
+    argv[argv.index("--episodes") + 1] = "2"
+    data = eval_main([*argv, "--horizon", "6", "--quiet"])
+    assert data["task"] == "lift" and data["episodes"] == 2 and data["seed"] == 7
+    assert (tmp_path / "eval_seed7.json").exists()
+    assert len(list((tmp_path / "eval_seed7_mcap").glob("*.mcap"))) == 2

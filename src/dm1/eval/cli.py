@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Sequence
+from pathlib import Path
 
 from dm1.cli_types import at_least, task_name
 from dm1.eval.policy_loading import load_factory, load_policy
@@ -36,8 +37,32 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=at_least(1), default=None, help="episode limit (default: the task's)")
     p.add_argument("--method", default=None, help="label in the results (default: the policy's)")
     p.add_argument("--out", required=True, help="results JSON path")
+    p.add_argument(
+        "--mcap",
+        type=at_least(0),
+        default=0,
+        metavar="N",
+        help="write the first N episodes as MCAP logs (Foxglove) to --mcap-dir",
+    )
+    p.add_argument("--mcap-dir", default=None, help="MCAP folder (default: <--out without .json>_mcap/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
+
+
+def _mcap_recorder(args: argparse.Namespace, loaded, task: str):
+    """An :class:`~dm1.logging.EpisodeRecorder` of the first ``--mcap`` episodes."""
+    from dm1.logging import EpisodeRecorder
+
+    out = Path(args.out)
+    return EpisodeRecorder(
+        Path(args.mcap_dir) if args.mcap_dir else out.with_name(f"{out.stem}_mcap"),
+        task=task,
+        normalizer=loaded.normalizer,
+        method=args.method or loaded.method,
+        nfe=args.steps if args.steps is not None else getattr(loaded.policy, "steps", None),
+        max_episodes=args.mcap,
+        overwrite=True,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
@@ -48,6 +73,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         task = loaded.resolve_task(args.task)
     except ValueError as err:
         parser().error(f"{args.checkpoint or args.policy}: {err} (--task)")
+    recorder = _mcap_recorder(args, loaded, task) if args.mcap else None
     result = loaded.evaluate(
         task,
         act_steps=args.act_steps,
@@ -59,6 +85,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         horizon=args.horizon,
         out=args.out,
         progress=not args.quiet,
+        episode_callback=recorder,
     )
     data = result.to_dict()
     summary = {k: data[k] for k in ("task", "method", "steps", "episodes", "success_rate", "success_ci95")}

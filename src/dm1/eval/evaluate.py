@@ -92,7 +92,8 @@ def evaluate(
         method: label stored in the result.
         out: if given, the result's JSON is written there (atomically).
         episode_callback: called in the calling process with each counted :class:`Episode`, including
-            its trajectory, after all rollouts, in env order and then episode order.
+            its trajectory, after all rollouts (and after ``out`` is written), in env order and then
+            episode order.
         progress: show a progress bar (counted episodes, successes so far, env steps/s) on stderr.
     """
     if episodes < 1:
@@ -122,9 +123,6 @@ def evaluate(
         if bar is not None:
             bar.close()
     counted = [e for r in rollouts for e in r.episodes]
-    if episode_callback is not None:
-        for episode in counted:
-            episode_callback(episode)
     durations = [d for r in rollouts for d in r.durations]
     steps_per_s, policy_fraction = _throughput(rollouts)
     successes = [e.success for e in counted]
@@ -153,5 +151,8 @@ def evaluate(
         episode_length=[e.length for e in counted],
     )
     if out is not None:
-        write_json(result.to_dict(), out)
+        write_json(result.to_dict(), out)  # before the callbacks: a crash while logging keeps the result
+    if episode_callback is not None:
+        for episode in counted:
+            episode_callback(episode)
     return result

@@ -223,3 +223,26 @@ def test_normalizer_needs_both_keys():
     norm = MinMaxNormalizer({"observation": (torch.zeros(LIFT_OBS_DIM), torch.ones(LIFT_OBS_DIM))})
     with pytest.raises(ValueError, match="lacks statistics for \\['action'\\]"):
         make_env("lift", normalizer=norm)
+
+
+@pytest.mark.parametrize("task", ["can", "square"])
+def test_demonstration_and_evaluation_envs_agree_on_a_seed(task):
+    """The experts' env (dm1.experts.envs) and the evaluation env give the same first observation for the
+    same scene seed, so demonstrations and evaluation are drawn from one scene distribution.
+
+    Lift does not agree yet (issue 9): the experts' env reloads the model at each reset
+    (``hard_reset=True``), which draws the cube's size from the scene generator before the placement,
+    while the evaluation env keeps the model of its first reset; both are deterministic in the seed, but
+    give different scenes for the same seed (docs/envs.md)."""
+    from dm1.envs.robosuite_gym import RobosuiteGymEnv
+    from dm1.experts.envs import make_env as make_expert_env
+    from dm1.experts.envs import reset_with_seed
+
+    spec = get_task(task)
+    expert_env, eval_env = make_expert_env(task), RobosuiteGymEnv(spec, seed=0)
+    for seed in (3, 17):
+        raw = reset_with_seed(expert_env, seed)
+        demo_first = np.concatenate([np.asarray(raw[k], np.float32).ravel() for k in spec.low_dim_keys])
+        np.testing.assert_array_equal(demo_first, eval_env.reset(seed=seed)[0]["observation"])
+    expert_env.close()
+    eval_env.close()

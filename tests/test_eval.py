@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import os
+import signal
 import subprocess
 import sys
+import threading
+import time
 
 import pytest
 import torch
@@ -15,6 +20,7 @@ from torch import nn
 
 from dm1.eval import (
     EVAL_SEED_OFFSET,
+    EvaluationWorkerError,
     LoadedPolicy,
     eval_base_seed,
     evaluate,
@@ -218,6 +224,51 @@ def test_the_same_evaluation_gives_the_same_episodes():
     torch.rand(7)  # whatever the caller drew in between
     torch.testing.assert_close(actions(3), first, rtol=0, atol=0)
     assert not torch.equal(actions(4), first)
+
+
+def _signal_worker_later(sig: int, env_index: int, delay_s: float) -> threading.Thread:
+    """Sends ``sig`` to evaluation worker ``env_index`` ``delay_s`` seconds from now (from a thread)."""
+
+    def send():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            workers = [p for p in mp.active_children() if p.name == f"dm1-eval-env{env_index}"]
+            if workers and time.monotonic() > start + delay_s:
+                os.kill(workers[0].pid, sig)
+                return
+            time.sleep(0.2)
+
+    start = time.monotonic()
+    thread = threading.Thread(target=send, daemon=True)
+    thread.start()
+    return thread
+
+
+@pytest.mark.parametrize(
+    ("sig", "message"),
+    [
+        (signal.SIGSTOP, r"env 1 \(seed 1001001\) sent nothing for \d+ s"),
+        (signal.SIGKILL, r"env 1 \(seed 1001001\) exited with code -9"),
+    ],
+    ids=["stopped", "killed"],
+)
+def test_a_stopped_or_killed_worker_ends_the_evaluation_with_an_error(sig, message, monkeypatch):
+    """Never a hang, never a rate from fewer episodes: an error naming the env and its seed."""
+    import dm1.eval.workers
+
+    monkeypatch.setattr(dm1.eval.workers, "HEARTBEAT_S", 1.0)
+    thread = _signal_worker_later(sig, env_index=1, delay_s=10)
+    tic = time.monotonic()
+    with pytest.raises(EvaluationWorkerError, match=message):
+        evaluate(ToyModule(), "lift", episodes=40, num_envs=2, seed=1, horizon=200, heartbeat_timeout_s=20)
+    assert time.monotonic() - tic < 120
+    thread.join()
+    assert not [p for p in mp.active_children() if p.name.startswith("dm1-eval-env")]
+
+
+def test_deadline_ends_an_in_process_evaluation():
+    with pytest.raises(TimeoutError, match=r"env 0 \(seed 1001000\) counted 0 of 5 episodes"):
+        evaluate(ToyModule(), "lift", episodes=5, seed=1, horizon=400, deadline_s=0.5)
 
 
 def test_workers_reject_unpicklable_policy():

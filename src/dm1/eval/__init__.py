@@ -12,6 +12,7 @@ from dm1.eval.policy_loading import LoadedPolicy, load_factory, load_policy
 from dm1.eval.results import EvalResult, write_json
 from dm1.eval.seeds import EVAL_SEED_OFFSET, EVAL_SEED_STRIDE, eval_base_seed
 from dm1.eval.stats import wilson_interval
+from dm1.eval.workers import EvaluationWorkerError
 
 __all__ = [
     "EVAL_SEED_OFFSET",
@@ -19,6 +20,7 @@ __all__ = [
     "Episode",
     "EpisodeCallback",
     "EvalResult",
+    "EvaluationWorkerError",
     "LoadedPolicy",
     "eval_base_seed",
     "evaluate",

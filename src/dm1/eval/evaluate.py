@@ -26,7 +26,7 @@ from dm1.eval.results import EvalResult, write_json
 from dm1.eval.rollout import EnvConfig, EnvRollout, Episode, roll_out_env
 from dm1.eval.seeds import eval_base_seed
 from dm1.eval.stats import wilson_interval
-from dm1.eval.workers import roll_out_in_workers
+from dm1.eval.workers import HEARTBEAT_TIMEOUT_S, roll_out_in_workers
 from dm1.normalize import MinMaxNormalizer
 from dm1.tasks import get_task
 
@@ -74,6 +74,8 @@ def evaluate(
     out: str | None = None,
     episode_callback: EpisodeCallback | None = None,
     progress: bool = False,
+    deadline_s: float | None = None,
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
 ) -> EvalResult:
     """Roll ``policy`` out until ``episodes`` episodes are counted and summarise them.
 
@@ -95,6 +97,11 @@ def evaluate(
             its trajectory, after all rollouts (and after ``out`` is written), in env order and then
             episode order.
         progress: show a progress bar (counted episodes, successes so far, env steps/s) on stderr.
+        deadline_s: the whole evaluation's time limit in seconds (``None``: none); past it the
+            evaluation raises an error naming an unfinished env and its seed, never a rate computed from
+            fewer episodes than asked.
+        heartbeat_timeout_s: with ``num_envs > 1``, a worker silent this long (stopped, hung) ends the
+            evaluation with :class:`~dm1.eval.workers.EvaluationWorkerError` naming its env and seed.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -116,9 +123,22 @@ def evaluate(
     bar = ProgressBar(episodes, desc=f"eval {task} {method} nfe={nfe}") if progress else None
     try:
         if num_envs == 1:
-            rollouts = [roll_out_env(policy, config, 0, seeds[0], quotas[0], keep, on_episodes=bar)]
+            rollouts = [
+                roll_out_env(
+                    policy, config, 0, seeds[0], quotas[0], keep, on_episodes=bar, deadline_s=deadline_s
+                )
+            ]
         else:
-            rollouts = roll_out_in_workers(policy, config, seeds, quotas, keep, on_episodes=bar)
+            rollouts = roll_out_in_workers(
+                policy,
+                config,
+                seeds,
+                quotas,
+                keep,
+                bar,
+                heartbeat_timeout_s=heartbeat_timeout_s,
+                deadline_s=deadline_s,
+            )
     finally:
         if bar is not None:
             bar.close()

@@ -131,13 +131,15 @@ def roll_out_env(
     keep_trajectories: bool,
     before_collection: Callable[[], None] | None = None,
     on_episodes: EpisodeProgress | None = None,
+    deadline_s: float | None = None,
 ) -> EnvRollout:
     """Counts the first ``quota`` episodes of env ``env_index`` (seeded with ``seed``) under ``policy``.
 
     ``policy`` must already be in eval mode with its NFE set. ``before_collection``, if given, is
     called once the env and actor are built, just before collection starts (workers use it to start
     together). ``on_episodes``, if given, is called with each batch of newly counted episodes'
-    successes (:mod:`dm1.eval.progress`). torch's global generator is seeded with ``seed`` for the rollout (and restored after),
+    successes (:mod:`dm1.eval.progress`). ``deadline_s``: a ``TimeoutError`` naming the env and its seed
+    if the quota is not complete that many seconds after the env was built. torch's global generator is seeded with ``seed`` for the rollout (and restored after),
     so the policy's sampling noise, like the env, is fixed by the seed: the same evaluation gives the
     same episodes.
     """
@@ -170,6 +172,11 @@ def roll_out_env(
                     on_episodes(env_index, [e.success for e in new], frames)
                 if book.complete:
                     break
+                if deadline_s is not None and time.monotonic() - start > deadline_s:
+                    raise TimeoutError(
+                        f"evaluation env {env_index} (seed {seed}) counted {len(book.episodes)} of {quota} "
+                        f"episodes in {deadline_s:.0f} s (deadline_s)"
+                    )
             end = time.monotonic()
             collector.shutdown()
         finally:

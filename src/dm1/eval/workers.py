@@ -8,6 +8,13 @@ inter-process round trip (the cost of a ``ParallelEnv`` driven by a policy in th
 Workers run single-threaded (``OMP_NUM_THREADS=1`` at start-up and ``torch.set_num_threads(1)``), build
 their env, wait for each other at a barrier and then collect, so their collection windows overlap and
 the throughput measured over them is that of the workers running together.
+
+Nothing can hang the parent: each worker's rollout travels through a file (written atomically) and the
+queue carries only small messages (a pipe write under ``PIPE_BUF`` bytes is atomic, so a worker that dies
+mid-message leaves no partial message behind); each worker sends a heartbeat every
+:data:`HEARTBEAT_S` seconds from a thread of its own, and the parent ends the evaluation with an error
+naming the env and its seed when a worker falls silent for ``heartbeat_timeout_s`` (stopped, or killed
+without an exit code yet), exits without a result, or the whole evaluation passes ``deadline_s``.
 """
 
 from __future__ import annotations
@@ -17,23 +24,43 @@ import multiprocessing as mp
 import os
 import pickle
 import queue
+import tempfile
 import threading
+import time
 import traceback
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModuleBase
 
+from dm1.atomic import atomic_path
 from dm1.eval.progress import EpisodeProgress
 from dm1.eval.rollout import EnvConfig, EnvRollout, roll_out_env
 
-__all__ = ["roll_out_in_workers"]
+__all__ = ["HEARTBEAT_TIMEOUT_S", "EvaluationWorkerError", "roll_out_in_workers"]
 
 START_TIMEOUT_S = 600.0
 """How long a worker waits at the start barrier for the others to build their envs."""
 
 POLL_S = 1.0
 """How often the parent checks for workers that died without a result."""
+
+HEARTBEAT_S = 5.0
+"""How often a worker tells the parent it is alive."""
+
+HEARTBEAT_TIMEOUT_S = 120.0
+"""Default silence after which the parent gives a worker up (building an image env can take ~30 s)."""
+
+
+class EvaluationWorkerError(RuntimeError):
+    """An evaluation worker failed, died, fell silent or ran past the deadline; names the env and seed."""
+
+
+def _heartbeat(results: mp.Queue, index: int, interval_s: float) -> None:
+    while True:
+        results.put(("alive", index, None))
+        time.sleep(interval_s)
 
 
 def _worker(
@@ -44,10 +71,15 @@ def _worker(
     seed: int,
     quota: int,
     keep_trajectories: bool,
+    result_path: str,
+    heartbeat_s: float,
 ) -> None:
-    """Worker entry point: puts ``("episodes", index, (successes, frames))`` as episodes are counted, then
-    ``("done", index, pickled EnvRollout)`` or ``("error", index, traceback)``."""
+    """Worker entry point. Puts ``("alive", index, None)`` every ``heartbeat_s`` seconds and
+    ``("episodes", index, (successes, frames))`` as episodes are counted; at the end writes the pickled
+    :class:`EnvRollout` to ``result_path`` and puts ``("done", index, None)``, or puts
+    ``("error", index, traceback)``."""
     torch.set_num_threads(1)
+    threading.Thread(target=_heartbeat, args=(results, index, heartbeat_s), daemon=True).start()
     try:
         policy, config = pickle.loads(payload)
         rollout = roll_out_env(
@@ -60,9 +92,9 @@ def _worker(
             before_collection=lambda: barrier.wait(START_TIMEOUT_S),
             on_episodes=lambda i, successes, frames: results.put(("episodes", i, (list(successes), frames))),
         )
-        # pickled by value: a tensor put on the queue as is would be shared by file descriptor, which
-        # needs this process alive when the parent unpickles it
-        results.put(("done", index, pickle.dumps(rollout)))
+        with atomic_path(result_path) as tmp:
+            tmp.write_bytes(pickle.dumps(rollout))
+        results.put(("done", index, None))
     except BaseException:
         barrier.abort()
         results.put(("error", index, traceback.format_exc()))
@@ -93,29 +125,48 @@ def _pickled(policy: TensorDictModuleBase, config: EnvConfig) -> bytes:
 
 
 def _gather(
-    results: mp.Queue, processes: Sequence[mp.Process], on_episodes: EpisodeProgress | None
+    results: mp.Queue,
+    processes: Sequence[mp.Process],
+    seeds: Sequence[int],
+    result_paths: Sequence[Path],
+    on_episodes: EpisodeProgress | None,
+    heartbeat_timeout_s: float,
+    deadline_s: float | None,
 ) -> list[EnvRollout]:
-    """One rollout per worker, in env order; raises ``RuntimeError`` on a worker's failure or death.
-    Progress messages go to ``on_episodes`` as they arrive."""
+    """One rollout per worker, in env order; raises :class:`EvaluationWorkerError` on a worker's failure,
+    death or silence, or past the deadline. Progress messages go to ``on_episodes`` as they arrive."""
+    start = time.monotonic()
+    heard = [start] * len(processes)
     done: dict[int, EnvRollout] = {}
+
+    def fail(i: int, what: str) -> EvaluationWorkerError:
+        return EvaluationWorkerError(f"evaluation worker for env {i} (seed {seeds[i]}) {what}")
+
     while len(done) < len(processes):
         try:
             kind, index, data = results.get(timeout=POLL_S)
         except queue.Empty:
-            dead = [i for i, p in enumerate(processes) if i not in done and p.exitcode is not None]
-            if dead and results.empty():
-                i = dead[0]
-                raise RuntimeError(
-                    f"evaluation worker for env {i} exited with code {processes[i].exitcode} without a result"
-                ) from None
-            continue
+            kind = None
+        now = time.monotonic()
+        if kind is not None:
+            heard[index] = now
         if kind == "episodes":
             if on_episodes is not None:
                 on_episodes(index, *data)
         elif kind == "error":
-            raise RuntimeError(f"evaluation worker for env {index} failed:\n{data}")
-        else:
-            done[index] = pickle.loads(data)
+            raise fail(index, f"failed:\n{data}")
+        elif kind == "done":
+            done[index] = pickle.loads(result_paths[index].read_bytes())
+        for i, process in enumerate(processes):
+            if i in done:
+                continue
+            if process.exitcode is not None and results.empty():
+                raise fail(i, f"exited with code {process.exitcode} without a result")
+            if now - heard[i] > heartbeat_timeout_s:
+                raise fail(i, f"sent nothing for {now - heard[i]:.0f} s (stopped or hung)")
+        if deadline_s is not None and now - start > deadline_s:
+            missing = [i for i in range(len(processes)) if i not in done]
+            raise fail(missing[0], f"had not finished when the evaluation passed {deadline_s:.0f} s")
     return [done[i] for i in range(len(processes))]
 
 
@@ -126,10 +177,14 @@ def roll_out_in_workers(
     quotas: Sequence[int],
     keep_trajectories: bool,
     on_episodes: EpisodeProgress | None = None,
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
+    deadline_s: float | None = None,
 ) -> list[EnvRollout]:
     """:func:`~dm1.eval.rollout.roll_out_env` for env ``i`` (seed ``seeds[i]``, quota ``quotas[i]``) in
     worker process ``i``; returns the rollouts in env order. ``on_episodes`` is called in this process
-    as workers report counted episodes.
+    as workers report counted episodes. A worker silent for ``heartbeat_timeout_s`` seconds, a worker
+    that dies, or an evaluation longer than ``deadline_s`` (``None``: no limit) raises
+    :class:`EvaluationWorkerError` naming the env and its seed; the workers are then terminated.
 
     Workers are started with the ``spawn`` method, so the policy (and ``config``) must be picklable and a
     script calling this must guard its entry point with ``if __name__ == "__main__":``.
@@ -138,25 +193,28 @@ def roll_out_in_workers(
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
     barrier = ctx.Barrier(len(seeds))
+    scratch = tempfile.TemporaryDirectory(prefix="dm1-eval-")
+    result_paths = [Path(scratch.name) / f"env{i}.pkl" for i in range(len(seeds))]
     processes = [
         ctx.Process(
             target=_worker,
-            args=(results, barrier, payload, i, seed, quota, keep_trajectories),
+            args=(results, barrier, payload, i, seed, quota, keep_trajectories, str(path), HEARTBEAT_S),
             name=f"dm1-eval-env{i}",
             daemon=True,
         )
-        for i, (seed, quota) in enumerate(zip(seeds, quotas, strict=True))
+        for i, (seed, quota, path) in enumerate(zip(seeds, quotas, result_paths, strict=True))
     ]
     try:
         with _single_threaded_children():
             for process in processes:
                 process.start()
-        return _gather(results, processes, on_episodes)
+        return _gather(results, processes, seeds, result_paths, on_episodes, heartbeat_timeout_s, deadline_s)
     finally:
         for process in processes:
             if process.pid is not None:
                 process.join(timeout=POLL_S)
                 if process.is_alive():
-                    process.terminate()
+                    process.kill()  # SIGKILL: a stopped process does not act on SIGTERM
                     process.join()
         results.close()
+        scratch.cleanup()

@@ -185,3 +185,64 @@ def test_the_documented_evaluation_example_runs(tiny_checkpoint, tmp_path):
     assert data["task"] == "lift" and data["episodes"] == 2 and data["seed"] == 7
     assert (tmp_path / "eval_seed7.json").exists()
     assert len(list((tmp_path / "eval_seed7_mcap").glob("*.mcap"))) == 2
+
+
+def _rewritten(path, out, change):
+    from dm1.train import load_checkpoint, save_checkpoint
+
+    state = load_checkpoint(path)
+    state.pop("format")
+    change(state)
+    save_checkpoint(state, out)
+    return out
+
+
+def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tmp_path):
+    out, _ = tiny_checkpoint
+    path = out / "checkpoint.pt"
+    cases = [
+        (lambda s: s.update(ema=None), r"no EMA weights"),
+        (lambda s: s["extra"].update(normalizer=None), r"no normaliser"),
+        (lambda s: next(iter(s["ema"].values())).fill_(float("inf")), r"ema weight '.*' has non-finite"),
+        (lambda s: s["extra"]["policy_spec"].update(width="wide"), r"malformed policy_spec or normalizer"),
+    ]
+    for change, message in cases:
+        bad = _rewritten(path, tmp_path / "bad.pt", change)
+        with pytest.raises(CheckpointError, match=rf"bad\.pt: .*{message}"):
+            load_trained_policy(bad)
+    load_trained_policy(_rewritten(path, tmp_path / "raw.pt", lambda s: s.update(ema=None)), use_ema=False)
+
+
+def test_resume_on_other_demonstrations_is_refused(tiny_checkpoint, tmp_path):
+    import shutil
+
+    import h5py
+
+    from dm1.recipe import load_dataset, train
+
+    out, data = tiny_checkpoint
+    run_dir, other = tmp_path / "run", tmp_path / data.name
+    shutil.copytree(out, run_dir)
+    shutil.copy(data, other)
+    with h5py.File(other, "r+") as file:
+        file["data/demo_0/actions"][0, 0] = 0.123  # same size, same names: only the content differs
+    with pytest.raises(RecipeError, match="was trained on other demonstrations"):
+        train(TINY, load_dataset(TINY, other), run_dir, resume=True, progress=False)
+    train(TINY, load_dataset(TINY, data), run_dir, resume=True, progress=False)  # the same data resumes
+
+
+def test_init_from_starts_a_new_configuration_from_old_weights(tiny_checkpoint, tmp_path, capsys):
+    from dm1.recipe import load_dataset, train
+
+    out, data = tiny_checkpoint
+    longer = replace(TINY, alpha=0.1, train_steps=5)
+    trainer, _ = train(
+        longer, load_dataset(longer, data), tmp_path / "new", progress=False, init_from=out / "checkpoint.pt"
+    )
+    assert trainer.step == 5 and trainer.extra_state["init_from"] == str(out / "checkpoint.pt")
+    with pytest.raises(SystemExit):
+        configure(TINY, ["--resume", "--init-from", str(out / "checkpoint.pt")])
+    assert "give one" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        configure(TINY, ["--init-from", str(tmp_path / "none.pt")])
+    assert "no checkpoint file" in capsys.readouterr().err

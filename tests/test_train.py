@@ -19,6 +19,7 @@ from dm1.train import (
     TrainConfig,
     Trainer,
     load_checkpoint,
+    save_checkpoint,
     train,
     warmup_cosine,
 )
@@ -229,7 +230,7 @@ def test_corrupt_and_mismatched_checkpoints(tmp_path):
     other = Trainer(
         ReFlowLoss(FlowVelocityNet((2, 2), MLPObsEncoder(2), width=64, depth=1)),
         lambda: None,
-        TrainConfig(steps=1),
+        TrainConfig(steps=10),
     )
     with pytest.raises(CheckpointError, match="does not match"):
         other.load(path)
@@ -248,3 +249,68 @@ def test_nan_keeps_the_last_good_checkpoint(tmp_path):
     with pytest.raises(NonFiniteLossError, match=r"step 14: loss term 'loss_reflow'"):
         trainer.run()
     assert load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 10
+
+
+def _largest_tensor_offset(path):
+    """Byte offset of the middle of the largest tensor record in a torch zip archive."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        info = max((i for i in archive.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+    with open(path, "rb") as handle:  # local header: 30 bytes + name + extra field
+        handle.seek(info.header_offset + 26)
+        name_len, extra_len = (int.from_bytes(handle.read(2), "little") for _ in range(2))
+    return info.header_offset + 30 + name_len + extra_len + info.file_size // 2
+
+
+def test_a_flipped_byte_in_tensor_data_is_an_error(tmp_path):
+    _run(tmp_path / "a", steps=10)
+    path = tmp_path / "a" / "checkpoint.pt"
+    data = bytearray(path.read_bytes())
+    data[_largest_tensor_offset(path)] ^= 0x10
+    (tmp_path / "flipped.pt").write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=r"flipped\.pt: the tensor data do not match"):
+        load_checkpoint(tmp_path / "flipped.pt")
+
+
+def _rewritten(path, out, change):
+    """``path``'s state with ``change(state)`` applied, saved (with a valid content hash) to ``out``."""
+    state = load_checkpoint(path)
+    state.pop("format")
+    change(state)
+    save_checkpoint(state, out)
+    return out
+
+
+def test_resume_refuses_non_finite_weights_and_a_step_outside_the_run(tmp_path):
+    trainer = _run(tmp_path / "a", steps=10)
+    path = tmp_path / "a" / "checkpoint.pt"
+    nan = _rewritten(
+        path, tmp_path / "nan.pt", lambda s: s["ema"]["trunk.output.2.weight"].fill_(float("nan"))
+    )
+    with pytest.raises(
+        CheckpointError, match=r"nan\.pt: ema weight 'trunk\.output\.2\.weight' has non-finite"
+    ):
+        trainer.load(nan)
+    for step in (-5, 10**12):
+        bad = _rewritten(path, tmp_path / "step.pt", lambda s, v=step: s.update(step=v))
+        with pytest.raises(CheckpointError, match=rf"step\.pt: step {step} is not in \[0, 10\]"):
+            trainer.load(bad)
+    broken = _rewritten(path, tmp_path / "rng.pt", lambda s: s["rng"].update(torch=torch.zeros(3)))
+    with pytest.raises(CheckpointError, match=r"rng\.pt: malformed scheduler or RNG state"):
+        trainer.load(broken)
+
+
+def test_load_weights_starts_a_fresh_run_from_other_weights(tmp_path):
+    source = _run(tmp_path / "a", steps=10)
+    net = FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1)
+    fresh = Trainer(MeanFlowLoss(net), None, TrainConfig(steps=10))
+    fresh.load_weights(tmp_path / "a" / "checkpoint.pt")
+    assert fresh.step == 0
+    for name, value in source.net.state_dict().items():
+        torch.testing.assert_close(fresh.net.state_dict()[name], value)
+    wider = Trainer(
+        ReFlowLoss(FlowVelocityNet((2, 2), MLPObsEncoder(2), width=64, depth=1)), None, TrainConfig(steps=1)
+    )
+    with pytest.raises(CheckpointError, match="do not fit this network"):
+        wider.load_weights(tmp_path / "a" / "checkpoint.pt")

@@ -39,6 +39,7 @@ from dm1.losses import (
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.tasks import get_task
 from dm1.train import TrainConfig, Trainer
+from dm1.train.trainer import CHECKPOINT_NAME
 
 __all__ = [
     "DISPERSIVE_LOSSES",
@@ -265,6 +266,12 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
         action="store_true",
         help="continue from <out>/checkpoint.pt (an error if it is missing or from another configuration)",
     )
+    p.add_argument(
+        "--init-from",
+        default=None,
+        metavar="CHECKPOINT",
+        help="start a new run from the weights of CHECKPOINT (fresh optimizer, step 0; any configuration)",
+    )
     return p
 
 
@@ -378,10 +385,24 @@ def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
 
 
 def train(
-    recipe: Recipe, dataset, out: Path | None = None, resume: bool = False, progress: bool = True
+    recipe: Recipe,
+    dataset,
+    out: Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    init_from: Path | None = None,
 ) -> tuple[Trainer, PolicySpec]:
     """Train ``recipe``'s objective on ``dataset`` (seeded by ``recipe.seed``); checkpoints and logs go to
-    ``out`` (``None``: nothing is written). Returns the finished trainer and the policy spec."""
+    ``out`` (``None``: nothing is written). Returns the finished trainer and the policy spec.
+
+    ``resume``: continue ``out``'s checkpoint, refused if it was trained on other data (the dataset's
+    :meth:`~dm1.data.RobomimicDataset.fingerprint`). ``init_from``: start a new run from the weights of
+    another checkpoint (any configuration whose network they fit), with a fresh optimizer and step 0.
+    """
+    if resume and init_from is not None:
+        raise RecipeError(
+            "resume and init_from exclude each other: resume continues a run, init_from starts one"
+        )
     torch.manual_seed(recipe.seed)
     generator = torch.Generator().manual_seed(recipe.seed)
     buffer = dataset.replay_buffer(recipe.batch_size)
@@ -393,7 +414,11 @@ def train(
         "normalizer": dataset.normalizer.state(),
         "meta": dataset.meta,
         "recipe": json.loads(json.dumps(dataclasses.asdict(recipe))),
+        "data": dataset.fingerprint(),
+        "init_from": str(init_from) if init_from is not None else None,
     }
+    if resume and out is not None:
+        _check_same_data(out / CHECKPOINT_NAME, extra["data"])
     trainer = Trainer(
         objective(recipe, net),
         buffer.sample,
@@ -403,6 +428,8 @@ def train(
         extra_state=extra,
         resume=resume,
     )
+    if init_from is not None:
+        trainer.load_weights(init_from)
     trainer.run()
     return trainer, spec
 
@@ -411,7 +438,6 @@ def check_resume(recipe: Recipe, out: Path) -> None:
     """Raise :class:`RecipeError` unless ``out`` holds a checkpoint of the same configuration as ``recipe``
     (fields outside :data:`RESUMABLE_CHANGES`), naming the differing fields and both values."""
     from dm1.train import load_checkpoint
-    from dm1.train.trainer import CHECKPOINT_NAME
 
     path = out / CHECKPOINT_NAME
     if not path.exists():
@@ -432,10 +458,27 @@ def check_resume(recipe: Recipe, out: Path) -> None:
         )
 
 
-def run(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list[dict]:
+def _check_same_data(checkpoint: Path, data: dict) -> None:
+    """:class:`RecipeError` unless ``checkpoint`` was trained on the data of fingerprint ``data``."""
+    from dm1.train import load_checkpoint
+
+    if not checkpoint.exists():
+        return
+    stored = load_checkpoint(checkpoint, required=("extra",))["extra"].get("data")
+    if stored != data:
+        raise RecipeError(
+            f"--resume: {checkpoint} was trained on other demonstrations (checkpoint: {stored}, now: {data}); "
+            "use another --out, or the same file"
+        )
+
+
+def run(
+    recipe: Recipe, out: Path, data_dir: Path, resume: bool = False, init_from: Path | None = None
+) -> list[dict]:
     """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE).
 
     ``resume``: continue from ``out``'s checkpoint, which must exist and match (:func:`check_resume`).
+    ``init_from``: start from another checkpoint's weights (:func:`train`).
     """
     from dm1.eval import evaluate
 
@@ -444,7 +487,7 @@ def run(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list
     out.mkdir(parents=True, exist_ok=True)
     dataset = load_dataset(recipe, demonstrations(recipe, data_dir))
     tic = time.perf_counter()
-    trainer, spec = train(recipe, dataset, out, resume=resume)
+    trainer, spec = train(recipe, dataset, out, resume=resume, init_from=init_from)
     print(
         f"trained {recipe.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
     )
@@ -522,6 +565,10 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
     args = parser.parse_args(argv)
     if args.alpha is not None and recipe.dispersion is None:
         parser.error(f"--alpha: recipe {recipe.name!r} has no dispersion to weigh")
+    if args.resume and args.init_from:
+        parser.error("--resume continues a run, --init-from starts one from other weights: give one")
+    if args.init_from and not Path(args.init_from).is_file():
+        parser.error(f"--init-from: no checkpoint file {args.init_from}")
     try:
         return _apply_overrides(recipe, args), args
     except ValueError as err:
@@ -533,9 +580,10 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
     recipe, args = configure(recipe, argv)
     torch.set_num_threads(1)
     out = Path(args.out) if args.out else Path("runs") / f"{recipe.name}_{recipe.task}"
-    if args.resume:
-        try:
+    init_from = Path(args.init_from) if args.init_from else None
+    try:
+        if args.resume:
             check_resume(recipe, out)
-        except RecipeError as err:
-            raise SystemExit(f"error: {err}") from None
-    return run(recipe, out, Path(args.data_dir), resume=args.resume)
+        return run(recipe, out, Path(args.data_dir), resume=args.resume, init_from=init_from)
+    except RecipeError as err:
+        raise SystemExit(f"error: {err}") from None

@@ -14,6 +14,7 @@ A batch (from ``dataset.replay_buffer(...).sample()`` or ``dataset[index]``) is 
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -83,6 +84,7 @@ class RobomimicDataset:
         if horizon < 1 or obs_horizon < 1:
             raise ValueError(f"horizon and obs_horizon must be >= 1, got {horizon} and {obs_horizon}")
         image_keys = list(image_keys)
+        self.path = Path(path)
         with RobomimicFile(path) as file:
             task = task_for_env(file.env_name)
             low_dim_keys = _low_dim_keys(file, obs_keys, task)
@@ -111,6 +113,22 @@ class RobomimicDataset:
         self.frames = _frames(demos, low_dim_keys, image_keys, normalizer)
         self.chunks = chunk_indices(torch.tensor([len(d) for d in demos]), horizon, obs_horizon)
         self._gather = GatherChunks(self.frames)
+
+    def fingerprint(self) -> dict:
+        """What identifies the training data: the file's name and size, the demos loaded, and a SHA-256 of
+        the normalised step tensors (observations, images, actions) the replay buffer samples from.
+        Stored in checkpoints, so that a resume on other data is refused."""
+        digest = hashlib.sha256()
+        for key in sorted(self.frames.keys(include_nested=True, leaves_only=True), key=str):
+            data = self.frames.get(key).contiguous()
+            digest.update(f"{key}|{data.dtype}|{tuple(data.shape)}|".encode())
+            digest.update(data.reshape(-1).view(torch.uint8).numpy().tobytes())
+        return {
+            "file": self.path.name,
+            "bytes": self.path.stat().st_size,
+            "demos": len(self.demo_names),
+            "sha256": digest.hexdigest(),
+        }
 
     def __len__(self) -> int:
         """Number of chunks, i.e. of steps over all loaded demos."""

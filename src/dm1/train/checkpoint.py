@@ -1,7 +1,14 @@
-"""Checkpoints: atomic writes, ``weights_only=True`` loads, clear errors for corrupt or foreign files."""
+"""Checkpoints: atomic writes, ``weights_only=True`` loads, clear errors for corrupt or foreign files.
+
+Every checkpoint carries ``tensor_sha256``, a SHA-256 over the bytes, dtypes, shapes and places of all its
+tensors, checked on load: torch does not verify the archive's own checksums, so without it a flipped byte
+in the tensor data loads as a silently different model. Files of format ``dm1.checkpoint/1`` (written
+before the hash) load without that check.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import pickle
 import zipfile
@@ -11,14 +18,46 @@ import torch
 
 from dm1.atomic import atomic_path
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "load_checkpoint", "save_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CheckpointError",
+    "check_finite",
+    "load_checkpoint",
+    "save_checkpoint",
+    "tensor_digest",
+]
 
 #: value of the ``format`` entry every dm1 checkpoint carries
-CHECKPOINT_FORMAT = "dm1.checkpoint/1"
+CHECKPOINT_FORMAT = "dm1.checkpoint/2"
+#: earlier formats that still load (``dm1.checkpoint/1``: no content hash)
+_READABLE_FORMATS = (CHECKPOINT_FORMAT, "dm1.checkpoint/1")
 
 
 class CheckpointError(ValueError):
     """A checkpoint file is missing, unreadable, not a dm1 checkpoint, or does not fit the model."""
+
+
+def tensor_digest(state: object) -> str:
+    """SHA-256 of the nested ``state`` (dicts in key order, lists in order): each tensor's place in the
+    structure, dtype, shape and bytes, and the ``repr`` of every other leaf (numbers, strings, None)."""
+    digest = hashlib.sha256()
+
+    def visit(node: object, where: str) -> None:
+        if isinstance(node, torch.Tensor):
+            data = node.detach().cpu().contiguous()
+            digest.update(f"{where}|{data.dtype}|{tuple(data.shape)}|".encode())
+            digest.update(data.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(node, dict):
+            for key in sorted(node, key=str):
+                visit(node[key], f"{where}/{key}")
+        elif isinstance(node, (list, tuple)):
+            for i, item in enumerate(node):
+                visit(item, f"{where}[{i}]")
+        else:  # numbers, strings, None: a flipped step count or name is caught too
+            digest.update(f"{where}={node!r}|".encode())
+
+    visit(state, "")
+    return digest.hexdigest()
 
 
 def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
@@ -26,7 +65,7 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
     ``os.replace``. An interrupted write leaves the previous checkpoint intact and no partial file."""
     path = Path(path)
     with atomic_path(path) as tmp, tmp.open("wb") as handle:
-        torch.save({"format": CHECKPOINT_FORMAT, **state}, handle)
+        torch.save({"format": CHECKPOINT_FORMAT, **state, "tensor_sha256": tensor_digest(state)}, handle)
         handle.flush()
         os.fsync(handle.fileno())
     return path
@@ -41,12 +80,29 @@ def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ()) -> 
         state = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as err:
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(err).__name__}: {err})") from err
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(state, dict) or state.get("format") not in _READABLE_FORMATS:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise CheckpointError(
             f"{path}: not a dm1 checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})"
         )
+    if state["format"] == CHECKPOINT_FORMAT:
+        stored = state.pop("tensor_sha256", None)
+        content = {k: v for k, v in state.items() if k != "format"}
+        if stored != tensor_digest(content):
+            raise CheckpointError(
+                f"{path}: the tensor data do not match the checkpoint's content hash (the file was changed "
+                "or corrupted after it was written)"
+            )
     missing = [key for key in required if key not in state]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {missing}")
     return state
+
+
+def check_finite(weights: dict, path: str | os.PathLike, name: str) -> None:
+    """:class:`CheckpointError` naming the first tensor of ``weights`` with a NaN or infinite entry."""
+    if not isinstance(weights, dict):
+        raise CheckpointError(f"{path}: {name} weights are {type(weights).__name__}, not a state dict")
+    for key, value in weights.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point() and not torch.isfinite(value).all():
+            raise CheckpointError(f"{path}: {name} weight {key!r} has non-finite values (NaN or inf)")

@@ -6,7 +6,7 @@ import os
 
 from dm1.nn import FlowPolicy, PolicySpec, build_policy, build_velocity_net
 from dm1.normalize import MinMaxNormalizer
-from dm1.train.checkpoint import CheckpointError, load_checkpoint
+from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint
 
 __all__ = ["TrainedPolicy", "load_trained_policy"]
 
@@ -25,17 +25,36 @@ class TrainedPolicy:
 
 def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> TrainedPolicy:
     """The (EMA, by default) policy of a checkpoint written by :class:`~dm1.train.Trainer` with
-    ``extra_state={"policy_spec": spec.to_dict(), "normalizer": normalizer.state(), ...}``."""
+    ``extra_state={"policy_spec": spec.to_dict(), "normalizer": normalizer.state(), ...}``.
+
+    Raises :class:`CheckpointError` naming the file for what would otherwise run wrong without a word:
+    no EMA weights when ``use_ema`` (``use_ema=False`` reads the raw weights deliberately), no normaliser
+    (the policy would act in raw units), weights that are not finite, or a spec the weights do not fit.
+    """
     state = load_checkpoint(path, required=("model", "ema", "extra"))
     extra = state["extra"]
-    if "policy_spec" not in extra:
+    if not isinstance(extra, dict) or "policy_spec" not in extra:
         raise CheckpointError(f"{path}: checkpoint has no 'policy_spec' in its extra state")
-    spec = PolicySpec.from_dict(extra["policy_spec"])
-    weights = state["ema"] if use_ema and state["ema"] is not None else state["model"]
-    net = build_velocity_net(spec)
+    if use_ema and state["ema"] is None:
+        raise CheckpointError(
+            f"{path}: checkpoint has no EMA weights (load_trained_policy(use_ema=False) for the raw ones)"
+        )
+    if not extra.get("normalizer"):
+        raise CheckpointError(
+            f"{path}: checkpoint has no normaliser; the policy's actions would be in raw units"
+        )
+    weights = state["ema"] if use_ema else state["model"]
+    check_finite(weights, path, "ema" if use_ema else "model")
+    try:
+        spec = PolicySpec.from_dict(extra["policy_spec"])
+        normalizer = MinMaxNormalizer.from_state(extra["normalizer"])
+        net = build_velocity_net(spec)
+    except (TypeError, ValueError, KeyError) as err:
+        raise CheckpointError(
+            f"{path}: malformed policy_spec or normalizer: {type(err).__name__}: {err}"
+        ) from err
     try:
         net.load_state_dict(weights)
     except RuntimeError as err:
         raise CheckpointError(f"{path}: weights do not match the stored policy spec: {err}") from err
-    normalizer = MinMaxNormalizer.from_state(extra["normalizer"]) if extra.get("normalizer") else None
     return TrainedPolicy(build_policy(spec, net).eval(), spec, normalizer, extra)

@@ -13,7 +13,7 @@ from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
-from dm1.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
 from dm1.train.ema import EMA
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.schedule import warmup_cosine
@@ -179,6 +179,14 @@ class Trainer:
         state = load_checkpoint(
             path, required=("step", "model", "optimizer", "scheduler", "rng", "ema", "ema_updates")
         )
+        step = state["step"]
+        if not isinstance(step, int) or not 0 <= step <= self.config.steps:
+            raise CheckpointError(
+                f"{path}: step {step!r} is not in [0, {self.config.steps}] (the run's steps)"
+            )
+        check_finite(state["model"], path, "model")
+        if state["ema"] is not None:
+            check_finite(state["ema"], path, "ema")
         try:
             self.net.load_state_dict(state["model"])
             if self.ema is not None:
@@ -189,12 +197,31 @@ class Trainer:
             self.optimizer.load_state_dict(state["optimizer"])
         except (RuntimeError, ValueError, KeyError) as err:
             raise CheckpointError(f"{path}: checkpoint does not match this model/optimizer: {err}") from err
-        self.scheduler.load_state_dict(state["scheduler"])
-        torch.set_rng_state(state["rng"]["torch"])
-        if self.batch_generator is not None and state["rng"]["batch"] is not None:
-            self.batch_generator.set_state(state["rng"]["batch"])
-        self.step = int(state["step"])
+        try:
+            self.scheduler.load_state_dict(state["scheduler"])
+            torch.set_rng_state(state["rng"]["torch"])
+            if self.batch_generator is not None and state["rng"]["batch"] is not None:
+                self.batch_generator.set_state(state["rng"]["batch"])
+        except (RuntimeError, ValueError, KeyError, TypeError) as err:
+            raise CheckpointError(
+                f"{path}: malformed scheduler or RNG state: {type(err).__name__}: {err}"
+            ) from err
+        self.step = step
         self.extra_state = state.get("extra", {})
+
+    def load_weights(self, path: str | os.PathLike) -> None:
+        """Start from the weights (and EMA weights) of the checkpoint at ``path``, e.g. of a run with another
+        configuration; the optimizer, schedule, step and RNG stay fresh (unlike :meth:`load`)."""
+        state = load_checkpoint(path, required=("model", "ema"))
+        check_finite(state["model"], path, "model")
+        ema = state["ema"] if state["ema"] is not None else state["model"]
+        check_finite(ema, path, "ema")
+        try:
+            self.net.load_state_dict(state["model"])
+            if self.ema is not None:
+                self.ema.module.load_state_dict(ema)
+        except RuntimeError as err:
+            raise CheckpointError(f"{path}: its weights do not fit this network: {err}") from err
 
     def snapshot_path(self, step: int) -> Path | None:
         """Where the kept copy of the checkpoint at ``step`` goes (``TrainConfig.keep_every``)."""

@@ -16,6 +16,7 @@ from dm1.logging import (
     SUCCESS_TOPIC,
     WORLD_FRAME,
     EpisodeLogger,
+    PartialMCAPWarning,
     camera_topic,
     poses_from_mujoco_bodies,
     poses_from_robosuite_obs,
@@ -279,3 +280,30 @@ def test_robosuite_lift_poses(tmp_path):
 def test_obs_without_end_effector_is_rejected():
     with pytest.raises(ValueError, match="no end-effector pose"):
         poses_from_robosuite_obs({"cube_pos": np.zeros(3), "cube_quat": np.array([0, 0, 0, 1.0])})
+
+
+KILLED_WRITER = """
+import os, sys
+import numpy as np
+from dm1.logging import EpisodeLogger
+log = EpisodeLogger(sys.argv[1]).__enter__()
+for i in range(int(sys.argv[2])):
+    log.log_step(i, plan=np.zeros((16, 7), np.float32), action=np.full(7, i, np.float32), reward=0.0,
+                 success=False, nfe=1)
+os._exit(0)  # like kill -9: no __exit__, no summary, the .tmp stays
+"""
+
+
+def test_a_killed_writers_log_keeps_its_completed_chunks(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "episode.mcap"
+    subprocess.run([sys.executable, "-c", KILLED_WRITER, str(path), "3000"], check=True, timeout=120)
+    leftover = tmp_path / "episode.mcap.tmp"
+    assert leftover.exists() and not path.exists()
+    with pytest.warns(PartialMCAPWarning, match=r"episode\.mcap\.tmp: MCAP file cut short"):
+        topics = read_mcap(leftover)
+    actions = [float(msg["action"][0]) if isinstance(msg, dict) else None for _, msg in topics[ACTION_TOPIC]]
+    assert len(actions) > 2000  # all but the open chunk (64 KiB) of the ~3000 steps
+    assert actions == sorted(actions)

@@ -9,15 +9,22 @@ from __future__ import annotations
 
 import json
 import os
+import struct
+import warnings
 from collections.abc import Callable
 from typing import Any
 
 from mcap.decoder import DecoderFactory
-from mcap.reader import make_reader
+from mcap.exceptions import EndOfFile, McapError
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
-__all__ = ["JsonDecoderFactory", "read_mcap", "read_mcap_metadata"]
+__all__ = ["JsonDecoderFactory", "PartialMCAPWarning", "read_mcap", "read_mcap_metadata"]
+
+
+class PartialMCAPWarning(UserWarning):
+    """:func:`read_mcap` read a file that was cut short; the messages before the break are returned."""
 
 
 class JsonDecoderFactory(DecoderFactory):
@@ -32,14 +39,34 @@ class JsonDecoderFactory(DecoderFactory):
 def read_mcap(path: str | os.PathLike[str]) -> dict[str, list[tuple[int, Any]]]:
     """All messages of an MCAP file, ``{topic: [(log_time_ns, decoded message), ...]}`` in log-time order.
 
-    Topics whose channel holds no message are absent.
+    Topics whose channel holds no message are absent. A file cut short (a writer killed before closing
+    it, e.g. a leftover ``<name>.mcap.tmp``) has no summary section; it is then read front to back up to
+    the break, and a :class:`PartialMCAPWarning` says how many messages were recovered.
     """
+    decoders = [ProtobufDecoderFactory(), JsonDecoderFactory()]
     messages: dict[str, list[tuple[int, Any]]] = {}
+    try:
+        with open(path, "rb") as stream:
+            reader = make_reader(stream, decoder_factories=decoders)
+            for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+                messages.setdefault(channel.topic, []).append((message.log_time, decoded))
+        return messages
+    except (McapError, EndOfFile, ValueError, struct.error, OSError):
+        pass
+    messages = {}
     with open(path, "rb") as stream:
-        reader = make_reader(stream, decoder_factories=[ProtobufDecoderFactory(), JsonDecoderFactory()])
-        for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
-            messages.setdefault(channel.topic, []).append((message.log_time, decoded))
-    return messages
+        reader = NonSeekingReader(stream, decoder_factories=decoders)
+        try:
+            for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+                messages.setdefault(channel.topic, []).append((message.log_time, decoded))
+        except (McapError, EndOfFile, ValueError, struct.error) as err:
+            count = sum(len(m) for m in messages.values())
+            warnings.warn(
+                f"{path}: MCAP file cut short ({type(err).__name__}); read the {count} messages before the break",
+                PartialMCAPWarning,
+                stacklevel=2,
+            )
+    return {topic: sorted(items, key=lambda item: item[0]) for topic, items in messages.items()}
 
 
 def read_mcap_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:

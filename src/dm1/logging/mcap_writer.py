@@ -9,7 +9,9 @@ footer) and renames it to ``<path>`` with :func:`os.replace`, so ``<path>`` is e
 MCAP file. An episode whose ``with`` block raised is **kept**: the file holds every step logged before
 the error and its ``dm1.status`` metadata record says ``status: aborted`` with the error text (the error
 still propagates). Only a killed process (no ``__exit__``) can leave a ``<path>.tmp`` behind; ``<path>``
-is never half-written.
+is never half-written. Messages are written in chunks of :data:`CHUNK_BYTES`, so such a leftover holds
+every chunk completed before the kill (:func:`dm1.logging.read_mcap` reads it, with a warning), and the
+next logger of the same ``<path>`` overwrites it.
 
 MCAP metadata records: ``dm1.episode`` (written on open: ``control_freq_hz``, ``start_time_ns``,
 ``cameras``, ``image_format``, ``world_frame``), ``dm1.user`` (the caller's ``metadata``, if any) and
@@ -29,6 +31,7 @@ from typing import Any
 import foxglove
 import numpy as np
 from foxglove.channels import CompressedImageChannel, FrameTransformChannel
+from foxglove.mcap import MCAPWriteOptions
 from foxglove.messages import CompressedImage, FrameTransform, Quaternion, Timestamp, Vector3
 
 from dm1.logging.image_encoding import IMAGE_FORMATS, encode_image, validate_image
@@ -51,6 +54,8 @@ Pose = tuple[Sequence[float], Sequence[float]]
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 _QUAT_NORM_TOL = 1e-3
 _NS_PER_S = 1_000_000_000
+#: MCAP chunk size: what a killed writer can lose at most (a low-dim step is a few hundred bytes)
+CHUNK_BYTES = 64 * 1024
 
 
 class EpisodeLogger:
@@ -129,7 +134,12 @@ class EpisodeLogger:
             raise FileExistsError(f"{self.path} exists; pass overwrite=True to replace it")
         self._context = foxglove.Context()
         # A stale .tmp can only come from a killed earlier run; it is incomplete, so overwrite it.
-        self._writer = foxglove.open_mcap(self.tmp_path, allow_overwrite=True, context=self._context)
+        self._writer = foxglove.open_mcap(
+            self.tmp_path,
+            allow_overwrite=True,
+            context=self._context,
+            writer_options=MCAPWriteOptions(chunk_size=CHUNK_BYTES),
+        )
         try:
             self._open_channels()
         except BaseException:

@@ -89,12 +89,41 @@ def test_object_state_alias_and_custom_order(lift_file):
     )
 
 
-def test_unknown_env_uses_all_low_dim_keys(tmp_path):
+def test_a_foreign_or_missing_env_needs_the_observation_keys_named(tmp_path):
     path = tmp_path / "other.hdf5"
     write_robomimic(path, env_name="Door", obs_dims={"b": 2, "a": 1})
-    ds = RobomimicDataset(path)
-    assert ds.meta["task"] is None and ds.meta["obs_keys"] == ["a", "b"]
+    with pytest.raises(
+        DatasetError, match=r"other\.hdf5: the file is of env 'Door'.*obs_keys=\[\.\.\.\].*\['a', 'b'\]"
+    ):
+        RobomimicDataset(path)
+    ds = RobomimicDataset(path, obs_keys=["b", "a"])
+    assert ds.meta["task"] is None and ds.meta["obs_keys"] == ["b", "a"] and ds.meta["obs_dim"] == 3
+    with h5py.File(path, "r+") as file:
+        del file["data"].attrs["env_args"]
+    with pytest.raises(DatasetError, match=r"other\.hdf5: the file has no 'env_args'"):
+        RobomimicDataset(path)
     assert task_for_env("TwoArmTransport") == "transport" and task_for_env("Door") is None
+
+
+def test_a_mask_naming_a_demo_twice_is_refused(tmp_path):
+    path = tmp_path / "twice.hdf5"
+    write_robomimic(path, masks={"train": ["demo_0", "demo_1", "demo_0"]})
+    with pytest.raises(
+        DatasetError, match=r"twice\.hdf5.*'mask/train' names demos more than once: \['demo_0'\]"
+    ):
+        RobomimicDataset(path, split="train")
+
+
+def test_an_outlier_is_refused_unless_normalization_is_robust(tmp_path):
+    path = tmp_path / "outlier.hdf5"
+    write_robomimic(path, lengths=(50, 40, 60))
+    with h5py.File(path, "r+") as file:
+        file["data/demo_1/obs/object"][7, 2] = 1e6
+    with pytest.raises(DatasetError, match=r"outlier\.hdf5: 'data/demo_1' object\[7, 2\] = 1e\+06 lies"):
+        RobomimicDataset(path)
+    robust = RobomimicDataset(path, normalization="quantile")
+    spread = robust.frames["observation"][:, :3].abs()  # eef_pos: untouched by the outlier
+    assert spread.max() < 2.0 and spread.std() > 0.2  # not squashed to a point by the 1e6
 
 
 def test_end_of_episode_chunks_are_padded_and_masked(lift_file):

@@ -59,17 +59,25 @@ class MinMaxNormalizer(nn.Module):
 
     @classmethod
     def from_data(
-        cls, data: Mapping[str, Tensor], feature_ndim: Mapping[str, int] | None = None
+        cls, data: Mapping[str, Tensor], feature_ndim: Mapping[str, int] | None = None, quantile: float = 0.0
     ) -> MinMaxNormalizer:
         """Statistics over all leading dims of each tensor; ``feature_ndim[key]`` trailing dims are kept
-        (default 1)."""
+        (default 1). ``quantile`` > 0 takes the ``quantile`` and ``1 - quantile`` quantiles as bounds
+        instead of the minimum and maximum (robust to a few outliers)."""
+        if not 0.0 <= quantile < 0.5:
+            raise ValueError(f"quantile must be in [0, 0.5), got {quantile}")
         stats = {}
         for key, value in data.items():
             nd = (feature_ndim or {}).get(key, 1)
             flat = torch.as_tensor(value, dtype=torch.float32).reshape(-1, *value.shape[value.ndim - nd :])
             if flat.shape[0] == 0:
                 raise ValueError(f"cannot compute statistics for {key!r}: no samples")
-            stats[key] = (flat.amin(0), flat.amax(0))
+            if quantile:
+                q = torch.tensor([quantile, 1.0 - quantile], dtype=torch.float64)
+                low, high = torch.quantile(flat.flatten(1).double(), q, dim=0).float()
+                stats[key] = (low.view(flat.shape[1:]), high.view(flat.shape[1:]))
+            else:
+                stats[key] = (flat.amin(0), flat.amax(0))
         return cls(stats)
 
     def _bounds(self, key: str) -> tuple[Tensor, Tensor, Tensor]:

@@ -33,6 +33,19 @@ from dm1.tasks import TASKS
 __all__ = ["RobomimicDataset", "task_for_env"]
 
 
+#: ``RobomimicDataset(normalization=...)`` choices
+NORMALIZATIONS = ("minmax", "quantile")
+#: bounds of ``normalization="quantile"``: this quantile and its complement
+ROBUST_QUANTILE = 0.005
+#: outlier check (``normalization="minmax"``): a value more than ``OUTLIER_WIDTHS`` times the width of its
+#: feature's central range ``[q, 1 - q]`` (q = ``OUTLIER_QUANTILE``, at least 3 / steps so that a few outliers
+#: never set the range of a small file; width at least ``OUTLIER_MIN_WIDTH``)
+#: outside that range is refused. The scripted Lift/Can/Square demonstrations reach at most 0.4 widths.
+OUTLIER_QUANTILE = 0.001
+OUTLIER_WIDTHS = 10.0
+OUTLIER_MIN_WIDTH = 0.1
+
+
 def task_for_env(env_name: str | None) -> str | None:
     """dm1's task name (key of :data:`dm1.tasks.TASKS`) for robosuite environment ``env_name``, or None."""
     return next((name for name, spec in TASKS.items() if spec.env_name == env_name), None)
@@ -45,8 +58,9 @@ class RobomimicDataset:
         path: the HDF5 file (robomimic ``low_dim`` or ``image`` layout, or one written by ``dm1.experts``).
         obs_keys: low-dim observation keys concatenated, in this order, into ``observation``. robosuite's
             ``object-state`` may be given for the file's ``object``. Default: the task's
-            :attr:`~dm1.tasks.TaskSpec.low_dim_keys` when ``env_args.env_name`` names a dm1 task, otherwise
-            every low-dim key of the first demo in file order.
+            :attr:`~dm1.tasks.TaskSpec.low_dim_keys` when ``env_args.env_name`` names a dm1 task; a file
+            without ``env_args``, or of another environment, needs them named (the order decides what
+            the policy sees, so it is never guessed).
         image_keys: image observation keys (``"agentview_image"``...) to return as uint8 ``[3, H, W]``.
         horizon: action chunk length (>= 1).
         obs_horizon: observation history length (>= 1).
@@ -54,6 +68,10 @@ class RobomimicDataset:
         normalizer: a :class:`~dm1.normalize.MinMaxNormalizer` with ``observation`` and ``action`` statistics
             (e.g. the training set's, for a validation set). Default: fitted on the training demos, i.e. the
             file's ``mask/train`` when ``split`` is given and the file has one, else the selected demos.
+        normalization: how a fitted normaliser takes its bounds: ``"minmax"`` (default) the minimum and
+            maximum, after refusing values far outside the rest of the data (:data:`OUTLIER_WIDTHS`; a
+            single 1e6 would otherwise squash a feature to a point); ``"quantile"`` the 0.5% and 99.5%
+            quantiles, robust to a few outliers (values beyond map outside ``[-1, 1]``).
 
     Attributes:
         normalizer: the :class:`~dm1.normalize.MinMaxNormalizer` (keys ``observation``, ``action``).
@@ -80,9 +98,12 @@ class RobomimicDataset:
         obs_horizon: int = 1,
         split: str | None = None,
         normalizer: MinMaxNormalizer | None = None,
+        normalization: str = "minmax",
     ) -> None:
         if horizon < 1 or obs_horizon < 1:
             raise ValueError(f"horizon and obs_horizon must be >= 1, got {horizon} and {obs_horizon}")
+        if normalization not in NORMALIZATIONS:
+            raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
         image_keys = list(image_keys)
         self.path = Path(path)
         with RobomimicFile(path) as file:
@@ -92,7 +113,9 @@ class RobomimicDataset:
             self.demo_names = _split_demos(file, split)
             demos = file.read_demos(self.demo_names, low_dim_keys, image_keys)
             if normalizer is None:
-                normalizer = _fit_normalizer(file, demos, low_dim_keys, split)
+                if normalization == "minmax":
+                    _check_outliers(file.path, demos, low_dim_keys)
+                normalizer = _fit_normalizer(file, demos, low_dim_keys, split, normalization)
             self.env_args = file.env_args
         shapes = demos[0].feature_shapes()
         self.meta = {
@@ -170,10 +193,12 @@ def _low_dim_keys(file: RobomimicFile, obs_keys: Sequence[str] | None, task: str
         return [file_obs_key(key) for key in obs_keys]
     if task is not None:
         return [file_obs_key(key) for key in TASKS[task].low_dim_keys]
+    found = "has no 'env_args'" if file.env_args is None else f"is of env {file.env_name!r}, not a dm1 task"
     keys = file.available_obs_keys()[0]
-    if not keys:
-        raise DatasetError(f"{file.path}: no low-dim observation keys in 'data/{file.demo_names[0]}/obs'")
-    return keys
+    raise DatasetError(
+        f"{file.path}: the file {found}, so its observation keys and their order are unknown; name them "
+        f"with obs_keys=[...] (low-dim keys in the file: {keys})"
+    )
 
 
 def _check_unique(keys: Sequence[str]) -> None:
@@ -194,8 +219,31 @@ def _split_demos(file: RobomimicFile, split: str | None) -> list[str]:
     return file.masks[split]
 
 
+def _check_outliers(path: Path, demos: Sequence[Demo], low_dim_keys: Sequence[str]) -> None:
+    """:class:`DatasetError` naming the demo, key and value of the first entry more than
+    :data:`OUTLIER_WIDTHS` widths outside its feature's central range (module constants)."""
+    arrays = {"actions": [demo.actions for demo in demos]}
+    arrays |= {key: [demo.low_dim[key] for demo in demos] for key in low_dim_keys}
+    for key, per_demo in arrays.items():
+        values = np.concatenate(per_demo)
+        if not values.size:
+            continue
+        q = min(max(OUTLIER_QUANTILE, 3 / len(values)), 0.25)  # small files: leave out at least 3 values
+        low, high = np.quantile(values, q, axis=0), np.quantile(values, 1 - q, axis=0)
+        width = np.maximum(high - low, OUTLIER_MIN_WIDTH)
+        for demo, array in zip(demos, per_demo, strict=True):
+            excess = np.maximum(low - array, array - high) / width
+            if excess.max(initial=0.0) > OUTLIER_WIDTHS:
+                step, feature = np.unravel_index(int(excess.argmax()), excess.shape)
+                raise DatasetError(
+                    f"{path}: 'data/{demo.name}' {key}[{step}, {feature}] = {array[step, feature]:.6g} lies "
+                    f"{excess.max():.0f} widths outside the rest of the data ([{low[feature]:.4g}, "
+                    f"{high[feature]:.4g}]); fix the demo, or load with normalization='quantile'"
+                )
+
+
 def _fit_normalizer(
-    file: RobomimicFile, demos: list[Demo], low_dim_keys: list[str], split: str | None
+    file: RobomimicFile, demos: list[Demo], low_dim_keys: list[str], split: str | None, normalization: str
 ) -> MinMaxNormalizer:
     """Min-max statistics over the training demos: ``mask/train`` when ``split`` is given and the file has
     that mask (demos not yet read are read without images), else ``demos``."""
@@ -210,7 +258,8 @@ def _fit_normalizer(
         {
             "observation": torch.from_numpy(_concat_low_dim(demos, low_dim_keys)),
             "action": torch.from_numpy(np.concatenate([demo.actions for demo in demos])),
-        }
+        },
+        quantile=ROBUST_QUANTILE if normalization == "quantile" else 0.0,
     )
 
 

@@ -177,6 +177,9 @@ class RobomimicFile:
                     f"'mask/{split}' must be a 1-D array of demo names, got {ds.dtype} {ds.shape}"
                 )
             names = [n.decode() if isinstance(n, bytes) else str(n) for n in ds[()]]
+            repeated = sorted({n for n in names if names.count(n) > 1}, key=_demo_sort_key)
+            if repeated:
+                raise self._fail(f"'mask/{split}' names demos more than once: {repeated[:5]}")
             unknown = sorted(set(names) - set(self.demo_names))
             if unknown:
                 raise self._fail(f"'mask/{split}' names demos absent from 'data': {unknown[:5]}")

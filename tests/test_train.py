@@ -314,3 +314,33 @@ def test_load_weights_starts_a_fresh_run_from_other_weights(tmp_path):
     )
     with pytest.raises(CheckpointError, match="do not fit this network"):
         wider.load_weights(tmp_path / "a" / "checkpoint.pt")
+
+
+def test_kill_9_during_training_resumes_to_the_same_weights(tmp_path):
+    """A real kill -9 (no exception handler runs) mid-training; the resumed run ends where an uninterrupted
+    one does, bit for bit, and no temporary file is left behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    steps, out = 600, tmp_path / "killed"
+    script = (
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import test_train; "
+        f"test_train._run(__import__('pathlib').Path({str(out)!r}), steps={steps})"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], env={**os.environ, "OMP_NUM_THREADS": "1"})
+    deadline = time.monotonic() + 120
+    while not (out / "checkpoint.pt").exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = load_checkpoint(out / "checkpoint.pt")["step"]
+    assert 0 < killed_at < steps
+    resumed = _run(out, steps=steps, resume=True)
+    whole = _run(tmp_path / "whole", steps=steps)
+    for name, value in whole.net.state_dict().items():
+        assert torch.equal(resumed.net.state_dict()[name], value), name
+    assert not list(out.glob(".*.tmp"))

@@ -195,14 +195,14 @@ class Trainer:
                 self.ema.module.load_state_dict(state["ema"])
                 self.ema.updates = int(state["ema_updates"])
             self.optimizer.load_state_dict(state["optimizer"])
-        except (RuntimeError, ValueError, KeyError) as err:
+        except (RuntimeError, ValueError, KeyError, TypeError, AttributeError) as err:
             raise CheckpointError(f"{path}: checkpoint does not match this model/optimizer: {err}") from err
         try:
             self.scheduler.load_state_dict(state["scheduler"])
             torch.set_rng_state(state["rng"]["torch"])
             if self.batch_generator is not None and state["rng"]["batch"] is not None:
                 self.batch_generator.set_state(state["rng"]["batch"])
-        except (RuntimeError, ValueError, KeyError, TypeError) as err:
+        except (RuntimeError, ValueError, KeyError, TypeError, AttributeError) as err:
             raise CheckpointError(
                 f"{path}: malformed scheduler or RNG state: {type(err).__name__}: {err}"
             ) from err

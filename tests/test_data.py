@@ -379,6 +379,12 @@ def _mutate(path: Path, kind: str, pick: int, fraction: float) -> None:
             ),
             "flatten": lambda: array.reshape(-1),
             "nan": lambda: np.full(array.shape, np.nan) if array.dtype.kind == "f" else array,
+            "outlier": lambda: (
+                np.where(np.arange(array.size).reshape(array.shape) == pick % array.size, 1e6, array)
+                if array.dtype.kind == "f"
+                else array
+            ),
+            "repeat name": lambda: np.concatenate([array, array[:1]]) if array.dtype.kind == "S" else array,
         }[kind]()
         _replace(f, name, new)
 
@@ -395,10 +401,12 @@ MUTATIONS = [
     "add column",
     "flatten",
     "nan",
+    "outlier",
+    "repeat name",
 ]
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     kind=st.sampled_from(MUTATIONS),
     pick=st.integers(0, 10_000),

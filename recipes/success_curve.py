@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--num-envs", type=int, default=1)
     p.add_argument("--seed", type=int, default=100, help="evaluation seed (default 100, the recipes')")
-    p.add_argument("--horizon", type=int, default=None, help="episode limit (default: the task's)")
+    p.add_argument("--max-episode-steps", type=int, default=None, help="episode limit (default: the task's)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     run = Path(args.run)
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
                         num_envs=args.num_envs,
                         steps=nfe,
                         seed=args.seed,
-                        horizon=args.horizon,
+                        horizon=args.max_episode_steps,
                         out=str(out),
                         progress=True,
                     )

@@ -319,15 +319,15 @@ def test_write_json_is_atomic_replace(tmp_path):
 
 def test_cli_with_policy_factory(tmp_path, capsys):
     out = tmp_path / "cli.json"
-    args = ["--policy", f"{__name__}:toy_factory", "--task", "lift", "--episodes", "1", "--steps", "2"]
-    data = main([*args, "--horizon", "4", "--out", str(out)])
+    args = ["--policy", f"{__name__}:toy_factory", "--task", "lift", "--episodes", "1", "--nfe", "2"]
+    data = main([*args, "--max-episode-steps", "4", "--out", str(out)])
     assert json.loads(out.read_text()) == json.loads(json.dumps(data))
     assert data["method"] == "toy" and data["steps"] == 2 and data["act_steps"] == 2
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 1
 
 
 def test_cli_task_comes_from_the_policy(tmp_path, capsys):
-    out = ["--episodes", "1", "--horizon", "3", "--out", str(tmp_path / "o.json")]
+    out = ["--episodes", "1", "--max-episode-steps", "3", "--out", str(tmp_path / "o.json")]
     assert main(["--policy", f"{__name__}:lift_factory", *out])["task"] == "lift"
     with pytest.raises(SystemExit) as err:
         main(["--policy", f"{__name__}:lift_factory", "--task", "can", *out])
@@ -342,7 +342,7 @@ def test_cli_task_comes_from_the_policy(tmp_path, capsys):
     [
         (["--task", "lfit"], "unknown task 'lfit' (did you mean 'lift'?)"),
         (["--episodes", "0"], "--episodes: must be >= 1, got 0"),
-        (["--steps", "0"], "--steps: must be >= 1, got 0"),
+        (["--nfe", "0"], "--nfe: must be >= 1, got 0"),
     ],
 )
 def test_cli_bad_arguments_are_usage_errors(tmp_path, capsys, argv, message):

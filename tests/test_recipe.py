@@ -27,7 +27,7 @@ TINY = Recipe(
     warmup_steps=2,
     nfe=(1, 2),
     eval_episodes=2,
-    eval_horizon=12,
+    max_episode_steps=12,
     num_envs=1,
     mcap_episodes=1,
 )
@@ -57,7 +57,7 @@ def test_kept_checkpoints_give_a_success_curve(tmp_path):
 
     out = tmp_path / "run"
     run(replace(TINY, keep_every=10, nfe=(1,), mcap_episodes=0), out, tmp_path / "data")
-    success_curve.main(["--run", str(out), "--episodes", "1", "--horizon", "5"])
+    success_curve.main(["--run", str(out), "--episodes", "1", "--max-episode-steps", "5"])
     table = (out / "curve" / "curve.md").read_text().splitlines()
     assert [row.split("|")[1].strip() for row in table[2:]] == ["10", "20"]
     assert (out / "curve" / "step_0000020_nfe1.json").exists()
@@ -86,22 +86,24 @@ def test_recipe_validation_and_foreign_checkpoint(tmp_path):
 
 def test_command_line_overrides():
     base = replace(TINY, quick=QUICK_LOW_DIM)
-    recipe, _ = configure(base, ["--quick", "--task", "can", "--alpha", "0.1", "--steps", "1", "5"])
+    recipe, _ = configure(base, ["--quick", "--task", "can", "--alpha", "0.1", "--nfe", "1", "5"])
     assert (recipe.task, recipe.alpha, recipe.nfe, recipe.train_steps) == ("can", 0.1, (1, 5), 3000)
-    recipe, args = configure(base, ["--horizon", "8", "--act-steps", "6", "--train-steps", "7", "--out", "x"])
-    assert (recipe.horizon, recipe.act_steps, recipe.train_steps, args.out) == (8, 6, 7, "x")
+    recipe, args = configure(
+        base, ["--chunk-len", "8", "--act-steps", "6", "--train-steps", "7", "--out", "x"]
+    )
+    assert (recipe.chunk_len, recipe.act_steps, recipe.train_steps, args.out) == (8, 6, 7, "x")
 
 
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         (["--task", "sqare"], "unknown task 'sqare' (did you mean 'square'?)"),
-        (["--steps", "0"], "--steps: must be >= 1, got 0"),
+        (["--nfe", "0"], "--nfe: must be >= 1, got 0"),
         (["--train-steps", "0"], "--train-steps: must be >= 1, got 0"),
         (["--alpha", "-1"], "--alpha: must be finite and >= 0, got -1"),
         (["--alpha", "nan"], "--alpha: must be finite and >= 0, got nan"),
         (["--demos", "two"], "--demos: expected an integer, got 'two'"),
-        (["--act-steps", "6"], "act_steps must be in [1, horizon=4], got 6"),
+        (["--act-steps", "6"], "act_steps must be in [1, chunk_len=4], got 6"),
     ],
 )
 def test_bad_command_lines_are_usage_errors(argv, message, capsys):
@@ -181,7 +183,7 @@ def test_the_documented_evaluation_example_runs(tiny_checkpoint, tmp_path):
     argv = shlex.split(command.replace("runs/mf_disp_square", str(tmp_path)))
     argv[argv.index("--checkpoint") + 1] = str(out / "checkpoint.pt")
     argv[argv.index("--episodes") + 1] = "2"
-    data = eval_main([*argv, "--horizon", "6", "--quiet"])
+    data = eval_main([*argv, "--max-episode-steps", "6", "--quiet"])
     assert data["task"] == "lift" and data["episodes"] == 2 and data["seed"] == 7
     assert (tmp_path / "eval_seed7.json").exists()
     assert len(list((tmp_path / "eval_seed7_mcap").glob("*.mcap"))) == 2

@@ -103,8 +103,8 @@ class Recipe:
         jvp, flow_ratio, adaptive_p: :class:`~dm1.losses.MeanFlowLoss` options (MeanFlow only). The
             adaptive weight is off (plain MSE, as in DM1's configs): on the Can ablation it cost 1-NFE
             success (``docs/results.md``, learner ablation).
-        nfe: step counts to evaluate. eval_episodes, eval_horizon (episode limit; ``None``: the task's
-            robomimic horizon), num_envs, mcap_episodes.
+        nfe: step counts to evaluate. eval_episodes, max_episode_steps (episode limit in control steps;
+            ``None``: the task's robomimic horizon), num_envs, mcap_episodes.
         seed: training seed (weights, batches, noise). demo_seed: seed of the scripted demonstrations
             (the same data for every training seed). eval_seed: evaluation seed (:mod:`dm1.eval.seeds`);
             the default 100 is none of the training seeds, so evaluation scenes are not tied to them and
@@ -124,7 +124,7 @@ class Recipe:
     image_size: int = 84
     demos: int = 200
     split: str | None = None
-    horizon: int = 4
+    chunk_len: int = 4
     act_steps: int | None = None
     obs_horizon: int = 1
     train_steps: int = 30_000
@@ -149,7 +149,7 @@ class Recipe:
     adaptive_p: float = 0.0
     nfe: tuple[int, ...] = (1, 2, 5)
     eval_episodes: int = 50
-    eval_horizon: int | None = None
+    max_episode_steps: int | None = None
     num_envs: int = 2
     seed: int = 0
     demo_seed: int = 0
@@ -177,7 +177,7 @@ class Recipe:
             raise ValueError(f"alpha must be finite and >= 0, got {self.alpha}")
         for name in (
             "demos",
-            "horizon",
+            "chunk_len",
             "obs_horizon",
             "train_steps",
             "batch_size",
@@ -192,8 +192,8 @@ class Recipe:
             raise ValueError(f"keep_every must be >= 1 or None, got {self.keep_every}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
-        if self.act_steps is not None and not 1 <= self.act_steps <= self.horizon:
-            raise ValueError(f"act_steps must be in [1, horizon={self.horizon}], got {self.act_steps}")
+        if self.act_steps is not None and not 1 <= self.act_steps <= self.chunk_len:
+            raise ValueError(f"act_steps must be in [1, chunk_len={self.chunk_len}], got {self.act_steps}")
 
 
 #: recipe fields a ``--resume`` may change: they act after training (evaluation, logs) or extend it
@@ -203,7 +203,7 @@ RESUMABLE_CHANGES = frozenset(
         "keep_every",
         "nfe",
         "eval_episodes",
-        "eval_horizon",
+        "max_episode_steps",
         "num_envs",
         "eval_seed",
         "mcap_episodes",
@@ -221,7 +221,7 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     p.add_argument("--task", type=task_name, default=None, help=f"task (default {recipe.task})")
     p.add_argument("--alpha", type=weight, default=None, help=f"dispersion weight (default {recipe.alpha})")
     p.add_argument(
-        "--steps", type=at_least(1), nargs="+", default=None, help=f"NFE to evaluate (default {recipe.nfe})"
+        "--nfe", type=at_least(1), nargs="+", default=None, help=f"NFE to evaluate (default {recipe.nfe})"
     )
     p.add_argument(
         "--train-steps",
@@ -231,7 +231,10 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     )
     p.add_argument("--demos", type=at_least(1), default=None, help=f"demonstrations (default {recipe.demos})")
     p.add_argument(
-        "--horizon", type=at_least(1), default=None, help=f"action chunk length (default {recipe.horizon})"
+        "--chunk-len",
+        type=at_least(1),
+        default=None,
+        help=f"action chunk length (default {recipe.chunk_len})",
     )
     p.add_argument(
         "--act-steps",
@@ -281,10 +284,10 @@ def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
     overrides = {
         "task": args.task,
         "alpha": args.alpha,
-        "nfe": tuple(args.steps) if args.steps else None,
+        "nfe": tuple(args.nfe) if args.nfe else None,
         "train_steps": args.train_steps,
         "demos": args.demos,
-        "horizon": args.horizon,
+        "chunk_len": args.chunk_len,
         "act_steps": args.act_steps,
         "eval_episodes": args.eval_episodes,
         "num_envs": args.num_envs,
@@ -332,7 +335,7 @@ def load_dataset(recipe: Recipe, path: Path):
     dataset = RobomimicDataset(
         path,
         image_keys=image_keys,
-        horizon=recipe.horizon,
+        horizon=recipe.chunk_len,
         obs_horizon=recipe.obs_horizon,
         split=recipe.split,
     )
@@ -348,7 +351,7 @@ def load_dataset(recipe: Recipe, path: Path):
 def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
     """The recipe's network and sampler for a dataset with ``meta`` (``obs_dim``, ``action_dim``)."""
     return PolicySpec(
-        horizon=recipe.horizon,
+        horizon=recipe.chunk_len,
         action_dim=meta["action_dim"],
         obs_dim=meta["obs_dim"],
         obs_horizon=recipe.obs_horizon,
@@ -510,7 +513,7 @@ def run(
             image_size=recipe.image_size,
             obs_horizon=recipe.obs_horizon,
             act_steps=recipe.act_steps,
-            horizon=recipe.eval_horizon,
+            horizon=recipe.max_episode_steps,
             method=recipe.name,
             out=str(out / f"eval_nfe{nfe}.json"),
             episode_callback=recorder,

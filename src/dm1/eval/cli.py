@@ -27,14 +27,16 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--episodes", type=at_least(1), default=50)
     p.add_argument(
-        "--steps", type=at_least(1), default=None, help="NFE to set on the policy (default: leave it)"
+        "--nfe", type=at_least(1), default=None, help="NFE to set on the policy (default: leave it)"
     )
     p.add_argument("--num-envs", type=at_least(1), default=1)
     p.add_argument(
         "--seed", type=at_least(0), default=0, help="evaluation seed (env seeds follow dm1.eval.seeds)"
     )
     p.add_argument("--act-steps", type=at_least(1), default=None, help="override the policy's act_steps")
-    p.add_argument("--horizon", type=at_least(1), default=None, help="episode limit (default: the task's)")
+    p.add_argument(
+        "--max-episode-steps", type=at_least(1), default=None, help="episode limit (default: the task's)"
+    )
     p.add_argument("--method", default=None, help="label in the results (default: the policy's)")
     p.add_argument("--out", required=True, help="results JSON path")
     p.add_argument(
@@ -59,7 +61,7 @@ def _mcap_recorder(args: argparse.Namespace, loaded, task: str):
         task=task,
         normalizer=loaded.normalizer,
         method=args.method or loaded.method,
-        nfe=args.steps if args.steps is not None else getattr(loaded.policy, "steps", None),
+        nfe=args.nfe if args.nfe is not None else getattr(loaded.policy, "steps", None),
         max_episodes=args.mcap,
         overwrite=True,
     )
@@ -80,9 +82,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         method=args.method,
         episodes=args.episodes,
         num_envs=args.num_envs,
-        steps=args.steps,
+        steps=args.nfe,
         seed=args.seed,
-        horizon=args.horizon,
+        horizon=args.max_episode_steps,
         out=args.out,
         progress=not args.quiet,
         episode_callback=recorder,

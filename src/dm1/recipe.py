@@ -1,7 +1,7 @@
 """Shared runner behind ``recipes/*.py``: demonstrations -> training -> evaluation per NFE -> MCAP -> table.
 
 A recipe file is a :class:`Recipe` (plain configuration) and ``main(RECIPE)``. ``main`` parses the
-command-line overrides (``--task --alpha --steps --train-steps --quick --out ...``) and runs:
+command-line overrides (``--task --alpha --nfe --train-steps --chunk-len --quick --out ...``) and runs:
 
 1. demonstrations: ``<data-dir>/<task>_<obs>_<demos>.hdf5``, generated with :mod:`dm1.experts` if missing;
 2. training: the recipe's objective on a :class:`~dm1.data.RobomimicDataset` replay buffer with

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from checkpoint_mutation import rewritten
 from dm1.recipe import QUICK_LOW_DIM, Recipe, RecipeError, check_resume, configure, run
 from dm1.train import CheckpointError, load_trained_policy
 
@@ -189,16 +190,6 @@ def test_the_documented_evaluation_example_runs(tiny_checkpoint, tmp_path):
     assert len(list((tmp_path / "eval_seed7_mcap").glob("*.mcap"))) == 2
 
 
-def _rewritten(path, out, change):
-    from dm1.train import load_checkpoint, save_checkpoint
-
-    state = load_checkpoint(path)
-    state.pop("format")
-    change(state)
-    save_checkpoint(state, out)
-    return out
-
-
 def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tmp_path):
     out, _ = tiny_checkpoint
     path = out / "checkpoint.pt"
@@ -209,10 +200,10 @@ def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tm
         (lambda s: s["extra"]["policy_spec"].update(width="wide"), r"malformed policy_spec or normalizer"),
     ]
     for change, message in cases:
-        bad = _rewritten(path, tmp_path / "bad.pt", change)
+        bad = rewritten(path, tmp_path / "bad.pt", change)
         with pytest.raises(CheckpointError, match=rf"bad\.pt: .*{message}"):
             load_trained_policy(bad)
-    load_trained_policy(_rewritten(path, tmp_path / "raw.pt", lambda s: s.update(ema=None)), use_ema=False)
+    load_trained_policy(rewritten(path, tmp_path / "raw.pt", lambda s: s.update(ema=None)), use_ema=False)
 
 
 def test_resume_on_other_demonstrations_is_refused(tiny_checkpoint, tmp_path):

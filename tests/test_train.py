@@ -9,6 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from checkpoint_mutation import rewritten
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss, ReFlowLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 from dm1.normalize import MinMaxNormalizer
@@ -19,7 +20,6 @@ from dm1.train import (
     TrainConfig,
     Trainer,
     load_checkpoint,
-    save_checkpoint,
     train,
     warmup_cosine,
 )
@@ -273,19 +273,10 @@ def test_a_flipped_byte_in_tensor_data_is_an_error(tmp_path):
         load_checkpoint(tmp_path / "flipped.pt")
 
 
-def _rewritten(path, out, change):
-    """``path``'s state with ``change(state)`` applied, saved (with a valid content hash) to ``out``."""
-    state = load_checkpoint(path)
-    state.pop("format")
-    change(state)
-    save_checkpoint(state, out)
-    return out
-
-
 def test_resume_refuses_non_finite_weights_and_a_step_outside_the_run(tmp_path):
     trainer = _run(tmp_path / "a", steps=10)
     path = tmp_path / "a" / "checkpoint.pt"
-    nan = _rewritten(
+    nan = rewritten(
         path, tmp_path / "nan.pt", lambda s: s["ema"]["trunk.output.2.weight"].fill_(float("nan"))
     )
     with pytest.raises(
@@ -293,10 +284,10 @@ def test_resume_refuses_non_finite_weights_and_a_step_outside_the_run(tmp_path):
     ):
         trainer.load(nan)
     for step in (-5, 10**12):
-        bad = _rewritten(path, tmp_path / "step.pt", lambda s, v=step: s.update(step=v))
+        bad = rewritten(path, tmp_path / "step.pt", lambda s, v=step: s.update(step=v))
         with pytest.raises(CheckpointError, match=rf"step\.pt: step {step} is not in \[0, 10\]"):
             trainer.load(bad)
-    broken = _rewritten(path, tmp_path / "rng.pt", lambda s: s["rng"].update(torch=torch.zeros(3)))
+    broken = rewritten(path, tmp_path / "rng.pt", lambda s: s["rng"].update(torch=torch.zeros(3)))
     with pytest.raises(CheckpointError, match=r"rng\.pt: malformed scheduler or RNG state"):
         trainer.load(broken)
 

@@ -222,6 +222,15 @@ def test_resume_on_other_demonstrations_is_refused(tiny_checkpoint, tmp_path):
     with pytest.raises(RecipeError, match="was trained on other demonstrations"):
         train(TINY, load_dataset(TINY, other), run_dir, resume=True, progress=False)
     train(TINY, load_dataset(TINY, data), run_dir, resume=True, progress=False)  # the same data resumes
+    damaged = tmp_path / "damaged"
+    shutil.copytree(out, damaged)
+    rewritten(
+        damaged / "checkpoint.pt",
+        damaged / "checkpoint.pt",
+        lambda s: s["extra"]["policy_spec"].update(width=64),
+    )
+    with pytest.raises(RecipeError, match="stores a policy_spec that differs"):
+        train(TINY, load_dataset(TINY, data), damaged, resume=True, progress=False)
 
 
 def test_init_from_starts_a_new_configuration_from_old_weights(tiny_checkpoint, tmp_path, capsys):

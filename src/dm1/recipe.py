@@ -421,7 +421,7 @@ def train(
         "init_from": str(init_from) if init_from is not None else None,
     }
     if resume and out is not None:
-        _check_same_data(out / CHECKPOINT_NAME, extra["data"])
+        _check_same_run(out / CHECKPOINT_NAME, extra)
     trainer = Trainer(
         objective(recipe, net),
         buffer.sample,
@@ -461,18 +461,45 @@ def check_resume(recipe: Recipe, out: Path) -> None:
         )
 
 
-def _check_same_data(checkpoint: Path, data: dict) -> None:
-    """:class:`RecipeError` unless ``checkpoint`` was trained on the data of fingerprint ``data``."""
+def _check_same_run(checkpoint: Path, extra: dict) -> None:
+    """:class:`RecipeError` unless ``checkpoint`` was trained on the same data (fingerprint) and stores the
+    same policy spec, normaliser and dataset meta as this run computes afresh, so that a damaged entry
+    is refused rather than copied into every later checkpoint."""
     from dm1.train import load_checkpoint
 
     if not checkpoint.exists():
         return
-    stored = load_checkpoint(checkpoint, required=("extra",))["extra"].get("data")
-    if stored != data:
+    stored = load_checkpoint(checkpoint, required=("extra",))["extra"]
+    if not isinstance(stored, dict) or stored.get("data") != extra["data"]:
+        found = stored.get("data") if isinstance(stored, dict) else None
         raise RecipeError(
-            f"--resume: {checkpoint} was trained on other demonstrations (checkpoint: {stored}, now: {data}); "
-            "use another --out, or the same file"
+            f"--resume: {checkpoint} was trained on other demonstrations (checkpoint: {found}, now: "
+            f"{extra['data']}); use another --out, or the same file"
         )
+
+    def comparable(entries: dict) -> dict:  # the default NFE may change on resume (RESUMABLE_CHANGES)
+        spec = entries.get("policy_spec")
+        spec = {k: v for k, v in spec.items() if k != "steps"} if isinstance(spec, dict) else spec
+        return {"policy_spec": spec, "normalizer": entries.get("normalizer"), "meta": entries.get("meta")}
+
+    now, then = comparable(extra), comparable(stored)
+    differ = [key for key in now if not _same(then[key], now[key])]
+    if differ:
+        raise RecipeError(
+            f"--resume: {checkpoint} stores a {', '.join(differ)} that differs from the one this configuration "
+            "and data give (a damaged or edited checkpoint); use another --out"
+        )
+
+
+def _same(a, b) -> bool:
+    """Equality of nested plain values and tensors."""
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        return isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
 
 
 def run(

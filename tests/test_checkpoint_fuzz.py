@@ -105,6 +105,7 @@ def _structural_mutants(state):
     yield "ema of another shape", lambda s: s["ema"].update({ema_key: torch.zeros(3)})
     yield "no normalizer", lambda s: s["extra"].update(normalizer=None)
     yield "normalizer garbage", lambda s: s["extra"].update(normalizer={"keys": ["x"]})
+    yield "normalizer of another size", lambda s: s["extra"]["normalizer"]["low"][0].resize_(3)
     yield "no policy_spec", lambda s: s["extra"].pop("policy_spec")
     yield "spec width str", lambda s: s["extra"]["policy_spec"].update(width="wide")
     yield "spec unknown field", lambda s: s["extra"]["policy_spec"].update(colour="red")

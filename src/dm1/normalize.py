@@ -109,6 +109,16 @@ class MinMaxNormalizer(nn.Module):
             td.set(key, self.denormalize_tensor(key, td.get(key)))
         return td
 
+    def check_shapes(self, **shapes: tuple[int, ...]) -> None:
+        """``ValueError`` unless the statistics of each named key have that feature shape, e.g.
+        ``check_shapes(observation=(19,), action=(7,))``."""
+        for key, shape in shapes.items():
+            found = tuple(getattr(self, f"low_{self.keys.index(key)}").shape) if key in self.keys else None
+            if found != tuple(shape):
+                raise ValueError(
+                    f"normalizer statistics for {key!r} must have shape {tuple(shape)}, got {found}"
+                )
+
     def state(self) -> dict:
         """Plain dict (strings and tensors) for checkpoints loadable with ``weights_only=True``."""
         return {

@@ -131,7 +131,7 @@ class RobomimicDataset:
             "env_name": file.env_name,
             "split": split,
         }
-        _check_normalizer(normalizer, self.meta["obs_dim"], self.meta["action_dim"])
+        normalizer.check_shapes(observation=(self.meta["obs_dim"],), action=(self.meta["action_dim"],))
         self.normalizer = normalizer
         self.frames = _frames(demos, low_dim_keys, image_keys, normalizer)
         self.chunks = chunk_indices(torch.tensor([len(d) for d in demos]), horizon, obs_horizon)
@@ -261,17 +261,6 @@ def _fit_normalizer(
         },
         quantile=ROBUST_QUANTILE if normalization == "quantile" else 0.0,
     )
-
-
-def _check_normalizer(normalizer: MinMaxNormalizer, obs_dim: int, action_dim: int) -> None:
-    state = normalizer.state()
-    shapes = {key: tuple(low.shape) for key, low in zip(state["keys"], state["low"], strict=True)}
-    expected = {"observation": (obs_dim,), "action": (action_dim,)}
-    for key, shape in expected.items():
-        if shapes.get(key) != shape:
-            raise ValueError(
-                f"normalizer statistics for {key!r} must have shape {shape}, got {shapes.get(key)}"
-            )
 
 
 def _concat_low_dim(demos: Sequence[Demo], low_dim_keys: Sequence[str]) -> np.ndarray:

@@ -48,6 +48,7 @@ def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> Traine
     try:
         spec = PolicySpec.from_dict(extra["policy_spec"])
         normalizer = MinMaxNormalizer.from_state(extra["normalizer"])
+        normalizer.check_shapes(observation=(spec.obs_dim,), action=(spec.action_dim,))
         net = build_velocity_net(spec)
     except (TypeError, ValueError, KeyError) as err:
         raise CheckpointError(

@@ -612,8 +612,6 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
     out = Path(args.out) if args.out else Path("runs") / f"{recipe.name}_{recipe.task}"
     init_from = Path(args.init_from) if args.init_from else None
     try:
-        if args.resume:
-            check_resume(recipe, out)
         return run(recipe, out, Path(args.data_dir), resume=args.resume, init_from=init_from)
     except RecipeError as err:
         raise SystemExit(f"error: {err}") from None

@@ -14,7 +14,6 @@ A batch (from ``dataset.replay_buffer(...).sample()`` or ``dataset[index]``) is 
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from torchrl.data import RandomSampler, SamplerWithoutReplacement, TensorDictRep
 from dm1.data.chunks import GatherChunks, chunk_indices
 from dm1.data.errors import DatasetError
 from dm1.data.robomimic_file import Demo, RobomimicFile, file_obs_key
+from dm1.digest import tensor_digest
 from dm1.normalize import MinMaxNormalizer
 from dm1.tasks import TASKS
 
@@ -141,16 +141,11 @@ class RobomimicDataset:
         """What identifies the training data: the file's name and size, the demos loaded, and a SHA-256 of
         the normalised step tensors (observations, images, actions) the replay buffer samples from.
         Stored in checkpoints, so that a resume on other data is refused."""
-        digest = hashlib.sha256()
-        for key in sorted(self.frames.keys(include_nested=True, leaves_only=True), key=str):
-            data = self.frames.get(key).contiguous()
-            digest.update(f"{key}|{data.dtype}|{tuple(data.shape)}|".encode())
-            digest.update(data.reshape(-1).view(torch.uint8).numpy().tobytes())
         return {
             "file": self.path.name,
             "bytes": self.path.stat().st_size,
             "demos": len(self.demo_names),
-            "sha256": digest.hexdigest(),
+            "sha256": tensor_digest(self.frames.to_dict()),
         }
 
     def __len__(self) -> int:

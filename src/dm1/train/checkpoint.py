@@ -8,13 +8,13 @@ before the hash) load without that check.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
 import torch
 
 from dm1.atomic import atomic_path
+from dm1.digest import tensor_digest
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -22,7 +22,6 @@ __all__ = [
     "check_finite",
     "load_checkpoint",
     "save_checkpoint",
-    "tensor_digest",
 ]
 
 #: value of the ``format`` entry every dm1 checkpoint carries
@@ -33,29 +32,6 @@ _READABLE_FORMATS = (CHECKPOINT_FORMAT, "dm1.checkpoint/1")
 
 class CheckpointError(ValueError):
     """A checkpoint file is missing, unreadable, not a dm1 checkpoint, or does not fit the model."""
-
-
-def tensor_digest(state: object) -> str:
-    """SHA-256 of the nested ``state`` (dicts in key order, lists in order): each tensor's place in the
-    structure, dtype, shape and bytes, and the ``repr`` of every other leaf (numbers, strings, None)."""
-    digest = hashlib.sha256()
-
-    def visit(node: object, where: str) -> None:
-        if isinstance(node, torch.Tensor):
-            data = node.detach().cpu().contiguous()
-            digest.update(f"{where}|{data.dtype}|{tuple(data.shape)}|".encode())
-            digest.update(data.reshape(-1).view(torch.uint8).numpy().tobytes())
-        elif isinstance(node, dict):
-            for key in sorted(node, key=str):
-                visit(node[key], f"{where}/{key}")
-        elif isinstance(node, (list, tuple)):
-            for i, item in enumerate(node):
-                visit(item, f"{where}[{i}]")
-        else:  # numbers, strings, None: a flipped step count or name is caught too
-            digest.update(f"{where}={node!r}|".encode())
-
-    visit(state, "")
-    return digest.hexdigest()
 
 
 def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:

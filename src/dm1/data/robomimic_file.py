@@ -271,7 +271,7 @@ class RobomimicFile:
         self, group: h5py.Group, key: str, kind: str, ndims: tuple[int, ...], length: int | None = None
     ) -> np.ndarray:
         """``group[key]`` as an array of dtype kind ``kind`` ('f' float, 'u' unsigned) with ``ndim`` in
-        ``ndims``, ``length`` rows when given, and only finite values when float."""
+        ``ndims``, ``length`` rows when given; float arrays come back as float32 and must be finite in it."""
         ds = self._dataset(group, key)
         where = f"'{ds.name.strip('/')}'"
         if ds.dtype.kind != kind:
@@ -282,6 +282,9 @@ class RobomimicFile:
         if length is not None and ds.shape[0] != length:
             raise self._fail(f"{where} has {ds.shape[0]} steps but the demo has {length} actions")
         array = ds[()]
-        if kind == "f" and not np.isfinite(array).all():
-            raise self._fail(f"{where} contains NaN or infinite values")
+        if kind == "f":
+            with np.errstate(over="ignore"):
+                array = array.astype(np.float32)  # what the dataset keeps: a float64 beyond 3.4e38 is inf
+            if not np.isfinite(array).all():
+                raise self._fail(f"{where} contains NaN or infinite values (as float32)")
         return array

@@ -248,3 +248,28 @@ def test_init_from_starts_a_new_configuration_from_old_weights(tiny_checkpoint, 
     with pytest.raises(SystemExit):
         configure(TINY, ["--init-from", str(tmp_path / "none.pt")])
     assert "no checkpoint file" in capsys.readouterr().err
+
+
+def test_a_recipe_trains_on_a_users_own_file(tiny_checkpoint, tmp_path, monkeypatch, capsys):
+    import shutil
+
+    import dm1.recipe
+
+    _, data = tiny_checkpoint
+    mine = shutil.copy(data, tmp_path / "my_lift_demos.hdf5")
+    monkeypatch.setattr(dm1.recipe, "demonstrations", lambda *a: pytest.fail("demonstrations were made"))
+    out = tmp_path / "run"
+    results = dm1.recipe.main(replace(TINY, nfe=(1,), mcap_episodes=0), ["--data", str(mine), "--out", str(out)])
+    assert [r["steps"] for r in results] == [1]
+    assert load_trained_policy(out / "checkpoint.pt").extra["data"] == dm1.recipe.load_dataset(
+        TINY, Path(mine)
+    ).fingerprint()
+    for argv, message in [
+        (["--data", str(tmp_path / "none.hdf5")], "--data: no file"),
+        (["--data", str(mine), "--demos", "5"], "leave out --demos"),
+    ]:
+        with pytest.raises(SystemExit):
+            configure(TINY, argv)
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit, match=r"task 'lift'\), but the recipe's task is 'can' \(to train on them: --task lift\)"):
+        dm1.recipe.main(TINY, ["--data", str(mine), "--task", "can", "--out", str(tmp_path / "can")])

@@ -1,9 +1,10 @@
 """Shared runner behind ``recipes/*.py``: demonstrations -> training -> evaluation per NFE -> MCAP -> table.
 
 A recipe file is a :class:`Recipe` (plain configuration) and ``main(RECIPE)``. ``main`` parses the
-command-line overrides (``--task --alpha --nfe --train-steps --chunk-len --quick --out ...``) and runs:
+command-line overrides (``--task --alpha --nfe --train-steps --chunk-len --quick --data --out ...``) and runs:
 
-1. demonstrations: ``<data-dir>/<task>_<obs>_<demos>.hdf5``, generated with :mod:`dm1.experts` if missing;
+1. demonstrations: ``--data PATH`` (a robomimic HDF5 file of the task), or
+   ``<data-dir>/<task>_<obs>_<demos>.hdf5``, generated with :mod:`dm1.experts` if missing;
 2. training: the recipe's objective on a :class:`~dm1.data.RobomimicDataset` replay buffer with
    :class:`~dm1.train.Trainer` (checkpoints and ``train_log.csv`` under ``--out``; ``--resume``);
 3. evaluation of the EMA policy at each NFE (``eval_nfe<K>.json``), MCAP logs of the first episodes of the
@@ -26,6 +27,7 @@ from pathlib import Path
 import torch
 
 from dm1.cli_types import at_least, task_name, weight
+from dm1.data.errors import DatasetError
 from dm1.losses import (
     Covariance,
     Dispersion,
@@ -265,6 +267,12 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default runs/<name>_<task>)")
     p.add_argument("--data-dir", default="data", help="demonstration cache (default data/)")
     p.add_argument(
+        "--data",
+        default=None,
+        metavar="PATH",
+        help="train on this robomimic HDF5 file (all its demos) instead of generating demonstrations",
+    )
+    p.add_argument(
         "--resume",
         action="store_true",
         help="continue from <out>/checkpoint.pt (an error if it is missing or from another configuration)",
@@ -343,7 +351,7 @@ def load_dataset(recipe: Recipe, path: Path):
     if found != recipe.task:
         raise DatasetError(
             f"{path}: demonstrations of env {dataset.meta['env_name']!r} (task {found!r}), but the recipe's "
-            f"task is {recipe.task!r}"
+            f"task is {recipe.task!r}" + (f" (to train on them: --task {found})" if found else "")
         )
     return dataset
 
@@ -503,19 +511,26 @@ def _same(a, b) -> bool:
 
 
 def run(
-    recipe: Recipe, out: Path, data_dir: Path, resume: bool = False, init_from: Path | None = None
+    recipe: Recipe,
+    out: Path,
+    data_dir: Path,
+    resume: bool = False,
+    init_from: Path | None = None,
+    data: Path | None = None,
 ) -> list[dict]:
     """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE).
 
     ``resume``: continue from ``out``'s checkpoint, which must exist and match (:func:`check_resume`).
-    ``init_from``: start from another checkpoint's weights (:func:`train`).
+    ``init_from``: start from another checkpoint's weights (:func:`train`). ``data``: a robomimic HDF5
+    file of the recipe's task to train on (every demo, or its ``recipe.split`` mask), instead of the
+    scripted demonstrations cached in ``data_dir``.
     """
     from dm1.eval import evaluate
 
     if resume:
         check_resume(recipe, out)
     out.mkdir(parents=True, exist_ok=True)
-    dataset = load_dataset(recipe, demonstrations(recipe, data_dir))
+    dataset = load_dataset(recipe, data if data is not None else demonstrations(recipe, data_dir))
     tic = time.perf_counter()
     trainer, spec = train(recipe, dataset, out, resume=resume, init_from=init_from)
     print(
@@ -599,6 +614,11 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
         parser.error("--resume continues a run, --init-from starts one from other weights: give one")
     if args.init_from and not Path(args.init_from).is_file():
         parser.error(f"--init-from: no checkpoint file {args.init_from}")
+    if args.data is not None:
+        if not Path(args.data).is_file():
+            parser.error(f"--data: no file {args.data}")
+        if args.demos is not None:
+            parser.error("--data trains on every demo of the file: leave out --demos")
     try:
         return _apply_overrides(recipe, args), args
     except ValueError as err:
@@ -611,7 +631,8 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
     torch.set_num_threads(1)
     out = Path(args.out) if args.out else Path("runs") / f"{recipe.name}_{recipe.task}"
     init_from = Path(args.init_from) if args.init_from else None
+    data = Path(args.data) if args.data else None
     try:
-        return run(recipe, out, Path(args.data_dir), resume=args.resume, init_from=init_from)
-    except RecipeError as err:
+        return run(recipe, out, Path(args.data_dir), resume=args.resume, init_from=init_from, data=data)
+    except (RecipeError, DatasetError) as err:
         raise SystemExit(f"error: {err}") from None

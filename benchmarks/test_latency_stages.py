@@ -12,8 +12,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.nn import SAMPLERS, PolicySpec, build_policy
+from dm1.nn import PolicySpec, build_policy
 from dm1.normalize import MinMaxNormalizer
+from dm1.samplers import SAMPLERS
 from timing import interleaved_medians, write_result
 
 CONFIGS = {

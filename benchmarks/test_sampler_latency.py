@@ -12,11 +12,10 @@ import torch
 from tensordict import TensorDict
 
 from dm1.nn import FlowPolicy, FlowVelocityNet, MLPObsEncoder
-from dm1.samplers import EulerSampler, MeanFlowSampler, ShortCutSampler
+from dm1.samplers import SAMPLERS
 from timing import interleaved_medians, write_result
 
 STEPS = [1, 2, 4, 5, 8, 16, 32, 64, 128]
-SAMPLERS = {"meanflow": MeanFlowSampler, "euler": EulerSampler, "shortcut": ShortCutSampler}
 
 
 def make_policy(sampler_cls, steps):
@@ -37,7 +36,7 @@ def test_sampler_latency(benchmark, sampler, steps):
 
 
 def test_latency_ratios(threads):
-    policies = {k: make_policy(MeanFlowSampler, k) for k in STEPS}
+    policies = {k: make_policy(SAMPLERS["meanflow"], k) for k in STEPS}
     med = interleaved_medians(
         {f"K={k}": (lambda p=p: p(OBS.clone())) for k, p in policies.items()}, rounds=15
     )

@@ -29,12 +29,13 @@ from pathlib import Path
 import torch
 
 from dm1.atomic import atomic_path
+from dm1.losses import objective_options
 from dm1.recipe import Recipe, eval_paths, run_or_collect
 from sweep import load_recipe
 
 #: the learner of dm1 before issue 8 (what ``Recipe`` defaulted to)
 FORMER_DEFAULTS = {
-    "adaptive_p": 1.0,
+    "objective_kwargs": {"adaptive_p": 1.0},
     "interval": "start",
     "time_dim": 16,
     "time_hidden": 32,
@@ -51,7 +52,7 @@ FORMER_DEFAULTS = {
 
 #: (row name, what it switches) in cumulative order; together they give the plain learner
 FACTORS: list[tuple[str, dict]] = [
-    ("plain_mse", {"adaptive_p": 0.0}),
+    ("plain_mse", {"objective_kwargs": {"adaptive_p": 0.0}}),
     ("time_t_gap_64", {"interval": "length", "time_dim": 64, "time_hidden": None}),
     ("preln_silu_trunk", {"activation": "silu", "layer_norm": True}),
     ("flat_obs", {"cond_hidden": None}),
@@ -95,6 +96,14 @@ def rows(kinds: list[str]) -> list[tuple[str, dict]]:
     if "variants" in kinds:
         out += [(name, plain() | change) for name, change in VARIANTS]
     return out
+
+
+def with_row(base: Recipe, overrides: dict) -> Recipe:
+    """``base`` with a row's overrides; objective options the base's objective does not take (MeanFlow's
+    ``adaptive_p`` on a ReFlow recipe) are left out, so every row runs for every ``--recipe``."""
+    options = objective_options(base.method)
+    kept = {k: v for k, v in overrides.get("objective_kwargs", {}).items() if k in options}
+    return replace(base, **(overrides | {"objective_kwargs": base.objective_kwargs | kept}))
 
 
 def _cell(result: dict | None) -> str:
@@ -161,7 +170,7 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(args.out)
     found: dict[str, tuple[list[dict], float | None]] = {}
     for i, (name, overrides) in enumerate(rows(args.rows)):
-        recipe = replace(base, **overrides)
+        recipe = with_row(base, overrides)
         run_dir = out / f"{args.recipe}_{name}"
         mine = i % shards == shard and (args.only is None or name in args.only)
         if mine and not args.collect:

@@ -18,7 +18,7 @@ RECIPE = Recipe(
     obs="image",
     cameras=("robot0_eye_in_hand",),
     image_size=84,
-    jvp="fused",
+    objective_kwargs={"jvp": "fused"},
     quick=QUICK_IMAGE,
 )
 

@@ -8,13 +8,17 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 import learner_ablation
+from dm1.losses import objective_options
 from dm1.recipe import Recipe
 
 
 def test_default_row_is_the_recipe_defaults_and_former_row_differs_in_every_factor():
     recipe = Recipe("x")
     rows = dict(learner_ablation.rows(["single", "cumulative", "variants"]))
-    assert all(getattr(recipe, key) == value for key, value in rows["default"].items())
+    default = learner_ablation.with_row(recipe, rows["default"])
+    assert dataclasses.replace(default, objective_kwargs={}) == recipe
+    options = objective_options("mf")
+    assert options | default.objective_kwargs == options  # the objective's own defaults
     fields = {f.name for f in dataclasses.fields(Recipe)}
     former = learner_ablation.FORMER_DEFAULTS
     assert set(former) <= fields
@@ -24,3 +28,10 @@ def test_default_row_is_the_recipe_defaults_and_former_row_differs_in_every_fact
     assert rows["plain"] == former | {k: v for _, c in learner_ablation.FACTORS for k, v in c.items()}
     assert "upto_1_plain_mse" not in rows  # the same run as the first single row
     assert dict(learner_ablation.rows(["cumulative"]))["upto_1_plain_mse"] == rows["plain_mse"]
+
+
+def test_rows_run_for_a_recipe_whose_objective_lacks_an_option():
+    rf = Recipe("rf", method="rf")
+    former = dict(learner_ablation.rows(["single"]))["former"]
+    assert learner_ablation.with_row(rf, former).objective_kwargs == {}  # adaptive_p is MeanFlow's
+    assert learner_ablation.with_row(Recipe("mf"), former).objective_kwargs == {"adaptive_p": 1.0}

@@ -241,3 +241,15 @@ def test_adaptive_weight_changes_the_loss_but_not_the_target():
     adaptive = MeanFlowLoss(small_net(), adaptive_p=1.0)(td)
     torch.testing.assert_close(plain["mse"], adaptive["mse"])
     assert not torch.allclose(plain["loss_meanflow"], adaptive["loss_meanflow"])
+
+
+def test_each_objective_names_its_sampler_and_options():
+    from dm1.losses import OBJECTIVES, objective_options
+    from dm1.samplers import SAMPLERS, EulerSampler, MeanFlowSampler, ShortCutSampler
+
+    expected = {"mf": MeanFlowSampler, "sc": ShortCutSampler, "rf": EulerSampler}
+    assert {m: SAMPLERS[cls.default_sampler] for m, cls in OBJECTIVES.items()} == expected
+    assert objective_options("mf")["adaptive_p"] == 0.0 and "jvp" in objective_options("mf")
+    assert "dispersion" not in objective_options("sc") and "bootstrap_fraction" in objective_options("sc")
+    with pytest.raises(ValueError, match="unknown method 'ddpm'"):
+        objective_options("ddpm")

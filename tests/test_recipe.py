@@ -69,6 +69,10 @@ def test_recipe_validation_and_foreign_checkpoint(tmp_path):
         replace(TINY, method="ddpm")
     with pytest.raises(ValueError, match="unknown dispersion"):
         replace(TINY, dispersion="l1")
+    with pytest.raises(ValueError, match=r"ReFlowLoss \(method 'rf'\) takes no option\(s\) \['jvp'\]"):
+        replace(TINY, method="rf", objective_kwargs={"jvp": "fused"})
+    with pytest.raises(ValueError, match=r"objective_kwargs\['time_sampler'\] must be a plain value"):
+        replace(TINY, objective_kwargs={"time_sampler": object()})
     with pytest.raises(ValueError, match=r"unknown task 'sqare' \(did you mean 'square'\?\)"):
         replace(TINY, task="sqare")
     for field, value in [
@@ -259,11 +263,14 @@ def test_a_recipe_trains_on_a_users_own_file(tiny_checkpoint, tmp_path, monkeypa
     mine = shutil.copy(data, tmp_path / "my_lift_demos.hdf5")
     monkeypatch.setattr(dm1.recipe, "demonstrations", lambda *a: pytest.fail("demonstrations were made"))
     out = tmp_path / "run"
-    results = dm1.recipe.main(replace(TINY, nfe=(1,), mcap_episodes=0), ["--data", str(mine), "--out", str(out)])
+    results = dm1.recipe.main(
+        replace(TINY, nfe=(1,), mcap_episodes=0), ["--data", str(mine), "--out", str(out)]
+    )
     assert [r["steps"] for r in results] == [1]
-    assert load_trained_policy(out / "checkpoint.pt").extra["data"] == dm1.recipe.load_dataset(
-        TINY, Path(mine)
-    ).fingerprint()
+    assert (
+        load_trained_policy(out / "checkpoint.pt").extra["data"]
+        == dm1.recipe.load_dataset(TINY, Path(mine)).fingerprint()
+    )
     for argv, message in [
         (["--data", str(tmp_path / "none.hdf5")], "--data: no file"),
         (["--data", str(mine), "--demos", "5"], "leave out --demos"),
@@ -271,5 +278,7 @@ def test_a_recipe_trains_on_a_users_own_file(tiny_checkpoint, tmp_path, monkeypa
         with pytest.raises(SystemExit):
             configure(TINY, argv)
         assert message in capsys.readouterr().err
-    with pytest.raises(SystemExit, match=r"task 'lift'\), but the recipe's task is 'can' \(to train on them: --task lift\)"):
+    with pytest.raises(
+        SystemExit, match=r"task 'lift'\), but the recipe's task is 'can' \(to train on them: --task lift\)"
+    ):
         dm1.recipe.main(TINY, ["--data", str(mine), "--task", "can", "--out", str(tmp_path / "can")])

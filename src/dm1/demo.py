@@ -12,27 +12,27 @@ import time
 
 import torch
 
-from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss, ReFlowLoss, ShortCutLoss
+from dm1.losses import OBJECTIVES, Dispersion, InfoNCEL2
 from dm1.nn import FlowPolicy, FlowVelocityNet, MLPObsEncoder
-from dm1.samplers import EulerSampler, MeanFlowSampler, ShortCutSampler
+from dm1.samplers import SAMPLERS
 from dm1.toy import ReferencePolicy, ToyMixture, evaluate_toy
 from dm1.train import TrainConfig, train
 
 __all__ = ["METHODS", "train_toy_policy"]
 
-METHODS = ("mf_disp", "mf", "reflow", "shortcut")
+#: toy method name -> (objective, key of :data:`dm1.losses.OBJECTIVES`; with dispersion)
+METHODS = {"mf_disp": ("mf", True), "mf": ("mf", False), "reflow": ("rf", False), "shortcut": ("sc", False)}
 _DISPERSED_LAYERS = ["time_embed", "interval_embed", "cond_embed"]
 
 
 def _objective(method: str, net: FlowVelocityNet, alpha: float):
-    dispersion = Dispersion(net, _DISPERSED_LAYERS, InfoNCEL2(0.5), alpha) if method == "mf_disp" else None
-    if method in ("mf", "mf_disp"):
-        return MeanFlowLoss(net, dispersion=dispersion), MeanFlowSampler()
-    if method == "reflow":
-        return ReFlowLoss(net), EulerSampler()
-    if method == "shortcut":
-        return ShortCutLoss(net), ShortCutSampler()
-    raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
+    """The objective of toy ``method`` over ``net`` and the sampler it names."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose from {list(METHODS)}")
+    name, dispersed = METHODS[method]
+    dispersion = Dispersion(net, _DISPERSED_LAYERS, InfoNCEL2(0.5), alpha) if dispersed else None
+    objective = OBJECTIVES[name](net, dispersion=dispersion)
+    return objective, SAMPLERS[objective.default_sampler]()
 
 
 def train_toy_policy(
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--train-steps", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--methods", nargs="+", default=["mf_disp", "mf", "reflow"], choices=METHODS)
+    parser.add_argument("--methods", nargs="+", default=["mf_disp", "mf", "reflow"], choices=list(METHODS))
     parser.add_argument("--nfe", nargs="+", type=int, default=[1, 128])
     args = parser.parse_args(argv)
     torch.set_num_threads(1)

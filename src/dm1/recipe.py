@@ -28,24 +28,13 @@ import torch
 
 from dm1.cli_types import at_least, task_name, weight
 from dm1.data.errors import DatasetError
-from dm1.losses import (
-    Covariance,
-    Dispersion,
-    Hinge,
-    InfoNCECosine,
-    InfoNCEL2,
-    MeanFlowLoss,
-    ReFlowLoss,
-    ShortCutLoss,
-)
+from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion, check_objective_options
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.tasks import get_task
 from dm1.train import TrainConfig, Trainer
 from dm1.train.trainer import CHECKPOINT_NAME
 
 __all__ = [
-    "DISPERSIVE_LOSSES",
-    "METHODS",
     "QUICK_IMAGE",
     "QUICK_LOW_DIM",
     "RESUMABLE_CHANGES",
@@ -64,15 +53,6 @@ __all__ = [
     "train_config",
 ]
 
-#: dispersive regularizer name -> class
-DISPERSIVE_LOSSES = {
-    "infonce_l2": InfoNCEL2,
-    "infonce_cos": InfoNCECosine,
-    "hinge": Hinge,
-    "covariance": Covariance,
-}
-#: method -> (objective class, sampler name)
-METHODS = {"mf": (MeanFlowLoss, "meanflow"), "sc": (ShortCutLoss, "shortcut"), "rf": (ReFlowLoss, "euler")}
 #: ``--quick`` for low-dim recipes: a 2-core CPU budget of a few minutes
 QUICK_LOW_DIM = {"demos": 100, "train_steps": 3000, "eval_episodes": 50, "nfe": (1,)}
 #: ``--quick`` for image recipes: tiny, to show the pipeline end to end on CPU
@@ -92,8 +72,11 @@ class Recipe:
 
     Attributes:
         name: label used in results (e.g. ``"mf_disp"``).
-        task, method (``"mf"``, ``"sc"``, ``"rf"``), dispersion (a key of :data:`DISPERSIVE_LOSSES` or
-            ``None``), alpha (its weight), dispersion_kwargs, layers (hooked layer names).
+        task, method (a key of :data:`dm1.losses.OBJECTIVES`: ``"mf"``, ``"sc"``, ``"rf"``; its objective
+            names the policy's sampler), objective_kwargs (options of that objective, e.g.
+            ``{"jvp": "fused"}`` for MeanFlow; :func:`dm1.losses.objective_options` lists them with their
+            defaults), dispersion (a key of :data:`dm1.losses.REGULARIZERS` or ``None``), alpha (its
+            weight), dispersion_kwargs, layers (hooked layer names).
         obs (``"low_dim"``/``"image"``), cameras, image_size.
         demos: number of demonstrations; split: the file's mask trained on (``"train"``) or ``None``
             for every demo. horizon, act_steps (``None``: the whole chunk), obs_horizon.
@@ -102,9 +85,6 @@ class Recipe:
         train_steps, batch_size, lr, weight_decay, warmup_steps, min_lr_ratio (``1.0``: constant after
             warmup), grad_clip, ema_decay: optimisation (:class:`~dm1.train.TrainConfig`); keep_every: keep
             a checkpoint every this many steps under ``<out>/snapshots/`` (``None``: only the latest).
-        jvp, flow_ratio, adaptive_p: :class:`~dm1.losses.MeanFlowLoss` options (MeanFlow only). The
-            adaptive weight is off (plain MSE, as in DM1's configs): on the Can ablation it cost 1-NFE
-            success (``docs/results.md``, learner ablation).
         nfe: step counts to evaluate. eval_episodes, max_episode_steps (episode limit in control steps;
             ``None``: the task's robomimic horizon), num_envs, mcap_episodes.
         seed: training seed (weights, batches, noise). demo_seed: seed of the scripted demonstrations
@@ -117,6 +97,7 @@ class Recipe:
     name: str
     task: str = "lift"
     method: str = "mf"
+    objective_kwargs: dict = field(default_factory=dict)
     dispersion: str | None = None
     alpha: float = 0.5
     dispersion_kwargs: dict = field(default_factory=dict)
@@ -146,9 +127,6 @@ class Recipe:
     cond_hidden: int | None = 128
     ema_decay: float = 0.999
     keep_every: int | None = None
-    jvp: str = "split"
-    flow_ratio: float = 0.5
-    adaptive_p: float = 0.0
     nfe: tuple[int, ...] = (1, 2, 5)
     eval_episodes: int = 50
     max_episode_steps: int | None = None
@@ -161,12 +139,15 @@ class Recipe:
 
     def __post_init__(self) -> None:
         """Every field checked here, so that a bad configuration fails before any work is done."""
-        if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; choose from {sorted(METHODS)}")
-        if self.dispersion is not None and self.dispersion not in DISPERSIVE_LOSSES:
-            raise ValueError(
-                f"unknown dispersion {self.dispersion!r}; choose from {sorted(DISPERSIVE_LOSSES)}"
-            )
+        check_objective_options(self.method, self.objective_kwargs)  # also: an unknown method
+        for name, value in self.objective_kwargs.items():
+            if not isinstance(value, (str, int, float, bool, type(None), list, tuple)):
+                raise ValueError(
+                    f"objective_kwargs[{name!r}] must be a plain value (stored in the checkpoint), "
+                    f"got {type(value).__name__}"
+                )
+        if self.dispersion is not None and self.dispersion not in REGULARIZERS:
+            raise ValueError(f"unknown dispersion {self.dispersion!r}; choose from {sorted(REGULARIZERS)}")
         try:
             get_task(self.task)
         except KeyError as err:
@@ -321,17 +302,11 @@ def demonstrations(recipe: Recipe, data_dir: Path) -> Path:
 
 def objective(recipe: Recipe, net):
     """The recipe's loss module (with its dispersion, if any) over ``net``."""
-    loss_cls, _ = METHODS[recipe.method]
     dispersion = None
     if recipe.dispersion is not None:
-        regularizer = DISPERSIVE_LOSSES[recipe.dispersion](**recipe.dispersion_kwargs)
+        regularizer = REGULARIZERS[recipe.dispersion](**recipe.dispersion_kwargs)
         dispersion = Dispersion(net, list(recipe.layers), regularizer, recipe.alpha)
-    kwargs = (
-        {"jvp": recipe.jvp, "flow_ratio": recipe.flow_ratio, "adaptive_p": recipe.adaptive_p}
-        if recipe.method == "mf"
-        else {}
-    )
-    return loss_cls(net, dispersion=dispersion, **kwargs)
+    return OBJECTIVES[recipe.method](net, dispersion=dispersion, **recipe.objective_kwargs)
 
 
 def load_dataset(recipe: Recipe, path: Path):
@@ -363,7 +338,7 @@ def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
         action_dim=meta["action_dim"],
         obs_dim=meta["obs_dim"],
         obs_horizon=recipe.obs_horizon,
-        sampler=METHODS[recipe.method][1],
+        sampler=OBJECTIVES[recipe.method].default_sampler,
         steps=recipe.nfe[0],
         width=recipe.width,
         depth=recipe.depth,

@@ -9,10 +9,13 @@ from dm1.losses.dispersive import Covariance, DispersiveLoss, Hinge, InfoNCECosi
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.meanflow import MeanFlowLoss, meanflow_target
 from dm1.losses.reflow import ReFlowLoss
+from dm1.losses.registry import OBJECTIVES, REGULARIZERS, check_objective_options, objective_options
 from dm1.losses.shortcut import ShortCutLoss, shortcut_target
 from dm1.losses.time_sampling import LogitNormal, TimeSampler, Uniform, sample_interval
 
 __all__ = [
+    "OBJECTIVES",
+    "REGULARIZERS",
     "Covariance",
     "Dispersion",
     "DispersiveLoss",
@@ -27,7 +30,9 @@ __all__ = [
     "ShortCutLoss",
     "TimeSampler",
     "Uniform",
+    "check_objective_options",
     "meanflow_target",
+    "objective_options",
     "sample_interval",
     "shortcut_target",
 ]

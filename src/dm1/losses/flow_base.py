@@ -73,6 +73,8 @@ class FlowLoss(LossModule):
     default_keys = _AcceptedKeys
     #: suffix of the main loss key, ``loss_<loss_name>``
     loss_name: str = "flow"
+    #: the sampler (key of :data:`dm1.samplers.SAMPLERS`) that integrates what this objective trains
+    default_sampler: str
 
     def __init__(
         self,

@@ -104,6 +104,7 @@ class MeanFlowLoss(FlowLoss):
     """
 
     loss_name = "meanflow"
+    default_sampler = "meanflow"
 
     def __init__(
         self,

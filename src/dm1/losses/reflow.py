@@ -44,6 +44,7 @@ class ReFlowLoss(FlowLoss):
     """
 
     loss_name = "reflow"
+    default_sampler = "euler"
 
     def __init__(
         self,

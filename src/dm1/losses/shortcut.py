@@ -55,6 +55,7 @@ class ShortCutLoss(FlowLoss):
     """
 
     loss_name = "shortcut"
+    default_sampler = "shortcut"
 
     def __init__(
         self,

@@ -4,7 +4,7 @@ Every embedding is a named submodule (``time_embed``, ``interval_embed``, ``cond
 :class:`~dm1.losses.Dispersion` can hook it.
 """
 
-from dm1.nn.builder import SAMPLERS, PolicySpec, build_policy, build_velocity_net
+from dm1.nn.builder import PolicySpec, build_policy, build_velocity_net
 from dm1.nn.embeddings import SinusoidalEmbedding, TimeEmbedding
 from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.mlp import ResidualMLP
@@ -14,7 +14,6 @@ from dm1.nn.velocity import FlowVelocityNet
 from dm1.nn.vit import RandomShift, ViTEncoder
 
 __all__ = [
-    "SAMPLERS",
     "FlatObsEncoder",
     "FlowPolicy",
     "FlowVelocityNet",

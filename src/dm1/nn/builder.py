@@ -12,16 +12,9 @@ from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
 from dm1.nn.policy import FlowPolicy
 from dm1.nn.velocity import FlowVelocityNet
-from dm1.samplers import EulerSampler, FlowSampler, MeanFlowSampler, ShortCutSampler
+from dm1.samplers import SAMPLERS
 
-__all__ = ["SAMPLERS", "PolicySpec", "build_policy", "build_velocity_net"]
-
-#: sampler name -> class
-SAMPLERS: dict[str, type[FlowSampler]] = {
-    "meanflow": MeanFlowSampler,
-    "shortcut": ShortCutSampler,
-    "euler": EulerSampler,
-}
+__all__ = ["PolicySpec", "build_policy", "build_velocity_net"]
 
 
 @dataclass

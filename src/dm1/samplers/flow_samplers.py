@@ -131,3 +131,12 @@ class MeanFlowSampler(FlowSampler):
 class ShortCutSampler(FlowSampler):
     """K-step ShortCut sampling, ``x <- x - d s(x, t, d)`` with ``d = 1/K``; ShortCut was trained on
     dyadic ``d``, so powers of two up to its ``max_steps`` are the step counts it has seen."""
+
+
+#: sampler name (as stored in :class:`~dm1.nn.PolicySpec` and named by each objective's
+#: ``default_sampler``) -> class
+SAMPLERS: dict[str, type[FlowSampler]] = {
+    "meanflow": MeanFlowSampler,
+    "shortcut": ShortCutSampler,
+    "euler": EulerSampler,
+}

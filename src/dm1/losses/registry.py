@@ -1,0 +1,51 @@
+"""The named objectives and dispersive regularizers, and the options each objective accepts.
+
+One table for recipes, the sweep and the toy: a method name (``"mf"``, ``"sc"``, ``"rf"``) selects an
+objective class, which names its own sampler (``default_sampler``) and takes its own options as keyword
+arguments (``MeanFlowLoss(net, adaptive_p=..., jvp=...)``); :func:`objective_options` lists them, so a
+configuration can be checked before anything is built.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping
+
+from dm1.losses.dispersive import Covariance, DispersiveLoss, Hinge, InfoNCECosine, InfoNCEL2
+from dm1.losses.flow_base import FlowLoss
+from dm1.losses.meanflow import MeanFlowLoss
+from dm1.losses.reflow import ReFlowLoss
+from dm1.losses.shortcut import ShortCutLoss
+
+__all__ = ["OBJECTIVES", "REGULARIZERS", "check_objective_options", "objective_options"]
+
+#: method name -> objective class
+OBJECTIVES: dict[str, type[FlowLoss]] = {"mf": MeanFlowLoss, "sc": ShortCutLoss, "rf": ReFlowLoss}
+#: regularizer name -> dispersive loss class
+REGULARIZERS: dict[str, type[DispersiveLoss]] = {
+    "infonce_l2": InfoNCEL2,
+    "infonce_cos": InfoNCECosine,
+    "hinge": Hinge,
+    "covariance": Covariance,
+}
+#: constructor arguments every objective takes that are wiring, not options of the objective
+_WIRING = frozenset({"dispersion"})
+
+
+def objective_options(method: str) -> dict[str, object]:
+    """The keyword options of method ``method``'s objective with their defaults (``dispersion`` excluded)."""
+    if method not in OBJECTIVES:
+        raise ValueError(f"unknown method {method!r}; choose from {sorted(OBJECTIVES)}")
+    params = inspect.signature(OBJECTIVES[method]).parameters.values()
+    return {p.name: p.default for p in params if p.kind is p.KEYWORD_ONLY and p.name not in _WIRING}
+
+
+def check_objective_options(method: str, options: Mapping[str, object]) -> None:
+    """``ValueError`` naming every key of ``options`` that ``method``'s objective does not take."""
+    known = objective_options(method)
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise ValueError(
+            f"{OBJECTIVES[method].__name__} (method {method!r}) takes no option(s) {unknown}; "
+            f"its options: {sorted(known)}"
+        )

@@ -53,7 +53,9 @@ def _policy() -> TensorDictModule:
 
 def _evaluate(policy: TensorDictModule, num_envs: int) -> EvalResult:
     """One episode of HORIZON steps per env (the random MLP does not succeed, so none ends early)."""
-    return evaluate(policy, "lift", episodes=num_envs, num_envs=num_envs, horizon=HORIZON, act_steps=CHUNK)
+    return evaluate(
+        policy, "lift", episodes=num_envs, num_envs=num_envs, max_episode_steps=HORIZON, act_steps=CHUNK
+    )
 
 
 def _median(values: list[float]) -> float:

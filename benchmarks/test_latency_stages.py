@@ -39,7 +39,7 @@ def _raw_observation(setup: dict) -> TensorDict:
 def _stages(setup_name: str) -> dict[str, float]:
     setup = SETUPS[setup_name]
     torch.manual_seed(0)
-    spec = PolicySpec(horizon=4, action_dim=7, **setup)
+    spec = PolicySpec(chunk_len=4, action_dim=7, **setup)
     policy = build_policy(spec).eval()
     net = policy.velocity_net
     normalizer = MinMaxNormalizer(
@@ -60,7 +60,7 @@ def _stages(setup_name: str) -> dict[str, float]:
     for name, (kind, k) in CONFIGS.items():
         fns[f"sampler {name}"] = sampler_fn(kind, k)
         total_policy = build_policy(
-            PolicySpec(horizon=4, action_dim=7, sampler=kind, steps=k, **setup), net
+            PolicySpec(chunk_len=4, action_dim=7, sampler=kind, nfe=k, **setup), net
         ).eval()
         fns[f"total {name}"] = lambda p=total_policy: p(normalizer.normalize(raw.clone()))
     with torch.no_grad():

@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 from dataclasses import replace
 from pathlib import Path
 
 import torch
 
 from dm1.atomic import atomic_path
+from dm1.eval import read_result
 from dm1.losses import objective_options
 from dm1.recipe import Recipe, eval_paths, run_or_collect
 from sweep import load_recipe
@@ -130,7 +130,7 @@ def _table(recipe: Recipe, found: dict[str, tuple[list[dict], float | None]]) ->
     lines = [head, "|" + "---|" * (3 + len(recipe.nfe))]
     changes = dict(FACTORS) | dict(VARIANTS)
     for name, (results, mse) in found.items():
-        by_nfe = {r["steps"]: r for r in results}
+        by_nfe = {r["nfe"]: r for r in results}
         switched = ", ".join(f"{k}={v}" for k, v in changes.get(name, {}).items()) or "-"
         cells = " | ".join(_cell(by_nfe.get(k)) for k in recipe.nfe)
         lines.append(f"| {name} | {switched} | {cells} | {'-' if mse is None else f'{mse:.4f}'} |")
@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> None:
         if mine and not args.collect:
             results = run_or_collect(recipe, run_dir, Path(args.data_dir), resume=args.resume)
         else:
-            results = [json.loads(f.read_text()) for f in eval_paths(recipe, run_dir) if f.exists()]
+            results = [read_result(f) for f in eval_paths(recipe, run_dir) if f.exists()]
         found[name] = (results, final_mse(run_dir))
     table = _table(base, found)
     print(table)

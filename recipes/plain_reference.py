@@ -122,17 +122,17 @@ def sample(net: Net, o: torch.Tensor, steps: int, method: str) -> torch.Tensor:
 
 
 class Policy(TensorDictModuleBase):
-    """``observation [*B, 1, D]`` -> ``action [*B, H, A]`` with ``steps`` network evaluations."""
+    """``observation [*B, 1, D]`` -> ``action [*B, H, A]`` with ``nfe`` network evaluations."""
 
     in_keys, out_keys = ["observation"], ["action"]
 
-    def __init__(self, net: Net, steps: int, method: str):
+    def __init__(self, net: Net, nfe: int, method: str):
         super().__init__()
-        self.net, self.steps, self.method = net, steps, method
+        self.net, self.nfe, self.method = net, nfe, method
 
     def forward(self, td):
         o = td["observation"]
-        a = sample(self.net, o.reshape(-1, o.shape[-1]), self.steps, self.method)
+        a = sample(self.net, o.reshape(-1, o.shape[-1]), self.nfe, self.method)
         td["action"] = a.reshape(*o.shape[:-2], *a.shape[1:])
         return td
 
@@ -172,11 +172,11 @@ def main() -> None:
     norm = MinMaxNormalizer(
         {k: (torch.from_numpy(lo), torch.from_numpy(hi)) for k, (lo, hi) in stats.items()}
     )
-    for steps in args.nfe:
-        policy = Policy(ema, steps, args.method)
+    for nfe in args.nfe:
+        policy = Policy(ema, nfe, args.method)
         r = evaluate(policy, args.task, episodes=args.episodes, seed=args.eval_seed, normalizer=norm)
-        results[f"nfe{steps}"] = {"success_rate": r.success_rate, "success_ci95": list(r.success_ci95)}
-        print(f"NFE {steps}: success {r.success_rate:.2f} {r.success_ci95}", flush=True)
+        results[f"nfe{nfe}"] = {"success_rate": r.success_rate, "success_ci95": list(r.success_ci95)}
+        print(f"NFE {nfe}: success {r.success_rate:.2f} {r.success_ci95}", flush=True)
     with atomic_path(args.out) as tmp:
         tmp.write_text(json.dumps(results, indent=1))
 

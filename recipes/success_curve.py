@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 from pathlib import Path
 
 import torch
 
 from dm1.atomic import atomic_path
-from dm1.eval import load_policy
+from dm1.eval import load_policy, read_result
 from dm1.train.trainer import SNAPSHOT_DIR
 
 
@@ -54,22 +53,22 @@ def main(argv: list[str] | None = None) -> None:
     if not snapshots:
         raise SystemExit(f"{run / SNAPSHOT_DIR}: no kept checkpoints (train with --keep-every N)")
     seconds = training_seconds(run)
-    lines = ["| steps | NFE | success | 95% CI | training s |", "|---|---|---|---|---|"]
+    lines = ["| training steps | NFE | success | 95% CI | training s |", "|---|---|---|---|---|"]
     for snapshot in snapshots:
         step = int(snapshot.stem.split("_")[1])
         for nfe in args.nfe:
             out = run / "curve" / f"{snapshot.stem}_nfe{nfe}.json"
             if out.exists():
-                result = json.loads(out.read_text())
+                result = read_result(out)
             else:
                 result = (
                     load_policy(str(snapshot))
                     .evaluate(
                         episodes=args.episodes,
                         num_envs=args.num_envs,
-                        steps=nfe,
+                        nfe=nfe,
                         seed=args.seed,
-                        horizon=args.max_episode_steps,
+                        max_episode_steps=args.max_episode_steps,
                         out=str(out),
                         progress=True,
                     )

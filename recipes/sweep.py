@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 from dm1.cli_types import at_least, weight
+from dm1.eval import read_result
 from dm1.recipe import Recipe, eval_paths, run_or_collect
 from dm1.tasks import TASKS
 
@@ -49,7 +50,7 @@ def _row(result: dict) -> str:
     lo, hi = result["success_ci95"]
     alpha = "-" if result["alpha"] is None else f"{result['alpha']:g}"
     return (
-        f"| {result['task']} | {result['method']} | {alpha} | {result['steps']} "
+        f"| {result['task']} | {result['method']} | {alpha} | {result['nfe']} "
         f"| {result['success_rate']:.3f} | [{lo:.3f}, {hi:.3f}] | {result['episodes']} "
         f"| {result['mean_return']:.2f} | {result['latency_ms']:.2f} |"
     )
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
                 run_dir = out / (f"{name}_{task}" + ("" if alpha == base.alpha else f"_alpha{alpha:g}"))
                 if args.collect:
                     done = eval_paths(recipe, run_dir)
-                    found = [json.loads(f.read_text()) for f in done if f.exists()]
+                    found = [read_result(f) for f in done if f.exists()]
                     if len(found) < len(done):
                         print(f"unfinished: {run_dir} ({len(found)}/{len(done)} NFE evaluated)")
                 else:

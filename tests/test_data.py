@@ -39,7 +39,7 @@ def raw_action(written: dict, demo: str) -> torch.Tensor:
 
 
 def test_chunk_indices_exact():
-    chunks = chunk_indices(torch.tensor([3, 2]), horizon=3, obs_horizon=2)
+    chunks = chunk_indices(torch.tensor([3, 2]), chunk_len=3, obs_horizon=2)
     assert chunks.batch_size == torch.Size([5])
     assert chunks["obs_index"].tolist() == [[0, 0], [0, 1], [1, 2], [3, 3], [3, 4]]
     assert chunks["action_index"].tolist() == [[0, 1, 2], [1, 2, 2], [2, 2, 2], [3, 4, 4], [4, 4, 4]]
@@ -58,7 +58,7 @@ def test_chunk_indices_exact():
 
 def test_batch_keys_shapes_dtypes(lift_file):
     path, _ = lift_file
-    ds = RobomimicDataset(path, horizon=4, obs_horizon=2)
+    ds = RobomimicDataset(path, chunk_len=4, obs_horizon=2)
     assert len(ds) == 12
     batch = ds.replay_buffer(batch_size=6, seed=0).sample()
     assert batch.batch_size == torch.Size([6])
@@ -128,7 +128,7 @@ def test_an_outlier_is_refused_unless_normalization_is_robust(tmp_path):
 
 def test_end_of_episode_chunks_are_padded_and_masked(lift_file):
     path, written = lift_file
-    ds = RobomimicDataset(path, horizon=4)
+    ds = RobomimicDataset(path, chunk_len=4)
     # demo_1 (3 steps) occupies steps 5..7; its last step starts a chunk of one real action
     last = ds[7]
     expected = ds.normalizer.normalize_tensor("action", raw_action(written, "demo_1")[[2, 2, 2, 2]])
@@ -215,7 +215,7 @@ def test_passed_normalizer_is_used_and_checked(lift_file):
 
 def test_meta_and_normalizer_survive_a_checkpoint(lift_file, tmp_path):
     path, _ = lift_file
-    ds = RobomimicDataset(path, horizon=2)
+    ds = RobomimicDataset(path, chunk_len=2)
     torch.save({"meta": ds.meta, "normalizer": ds.normalizer.state()}, tmp_path / "ckpt.pt")
     loaded = torch.load(tmp_path / "ckpt.pt", weights_only=True)
     assert loaded["meta"] == ds.meta
@@ -322,8 +322,8 @@ def test_unreadable_file_raises_dataset_error(lift_file, case, content):
 
 def test_bad_arguments_raise_value_error(lift_file):
     path, _ = lift_file
-    with pytest.raises(ValueError, match="horizon"):
-        RobomimicDataset(path, horizon=0)
+    with pytest.raises(ValueError, match="chunk_len"):
+        RobomimicDataset(path, chunk_len=0)
     with pytest.raises(ValueError, match="more than once"):
         RobomimicDataset(path, obs_keys=["object", "object-state"])
 
@@ -425,7 +425,7 @@ def test_mutated_file_loads_or_raises_dataset_error(kind, pick, fraction):
         _mutate(path, kind, pick, fraction)
         try:
             ds = RobomimicDataset(
-                path, image_keys=["agentview_image"], horizon=3, obs_horizon=2, split="train"
+                path, image_keys=["agentview_image"], chunk_len=3, obs_horizon=2, split="train"
             )
         except DatasetError as err:
             assert str(path) in str(err)

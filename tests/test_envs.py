@@ -21,22 +21,22 @@ ACTION_DIM = 7
 class ChunkPolicy(nn.Module):
     """Random chunks ``[*B, H, 7]`` in [-1, 1]; counts its calls."""
 
-    def __init__(self, horizon: int = 4) -> None:
+    def __init__(self, chunk_len: int = 4) -> None:
         super().__init__()
-        self.horizon, self.calls = horizon, 0
+        self.chunk_len, self.calls = chunk_len, 0
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         self.calls += 1
-        return torch.rand(*observation.shape[:-2], self.horizon, ACTION_DIM) * 2 - 1
+        return torch.rand(*observation.shape[:-2], self.chunk_len, ACTION_DIM) * 2 - 1
 
 
-def chunk_policy(horizon: int = 4) -> TensorDictModule:
-    return TensorDictModule(ChunkPolicy(horizon), in_keys=["observation"], out_keys=["action"])
+def chunk_policy(chunk_len: int = 4) -> TensorDictModule:
+    return TensorDictModule(ChunkPolicy(chunk_len), in_keys=["observation"], out_keys=["action"])
 
 
 @pytest.fixture(scope="module")
 def lift_env():
-    env = make_env("lift", horizon=10, seed=3)
+    env = make_env("lift", max_episode_steps=10, seed=3)
     yield env
     env.close()
 
@@ -51,7 +51,7 @@ def test_specs_and_low_dim_observation(lift_env):
 
 
 def test_observation_is_low_dim_keys_in_order():
-    env = make_env("lift", horizon=5, seed=11)
+    env = make_env("lift", max_episode_steps=5, seed=11)
     obs = env.reset()["observation"][0]
     raw = env.base_env._env.robosuite_env._get_observations(force_update=True)
     expected = np.concatenate([raw[k] for k in get_task("lift").low_dim_keys]).astype(np.float32)
@@ -61,7 +61,7 @@ def test_observation_is_low_dim_keys_in_order():
 
 def test_reset_observation_has_relative_entries():
     """robosuite's raw reset observation zeroes Can_pos etc.; ours is recomputed."""
-    env = make_env("can", horizon=5, seed=0)
+    env = make_env("can", max_episode_steps=5, seed=0)
     obs = env.reset()["observation"][0]
     assert obs[9:12].abs().sum() > 0  # object-state starts with Can_pos
     env.close()
@@ -72,7 +72,10 @@ def test_normalizer_maps_observation_and_action():
     norm = MinMaxNormalizer(
         {"observation": (low, high), "action": (-0.5 * torch.ones(7), 0.5 * torch.ones(7))}
     )
-    raw_env, env = make_env("lift", horizon=5, seed=4), make_env("lift", horizon=5, seed=4, normalizer=norm)
+    raw_env, env = (
+        make_env("lift", max_episode_steps=5, seed=4),
+        make_env("lift", max_episode_steps=5, seed=4, normalizer=norm),
+    )
     raw, normed = raw_env.reset()["observation"], env.reset()["observation"]
     torch.testing.assert_close(normed, raw / 2)
     check_env_specs(env)
@@ -85,7 +88,7 @@ def test_normalizer_maps_observation_and_action():
 
 
 def test_obs_history_repeats_first_frame():
-    env = make_env("lift", horizon=6, seed=5, obs_horizon=3)
+    env = make_env("lift", max_episode_steps=6, seed=5, obs_horizon=3)
     check_env_specs(env)
     td = env.rollout(3, break_when_any_done=False)
     first = td[0]["observation"]
@@ -97,7 +100,7 @@ def test_obs_history_repeats_first_frame():
 
 
 def test_image_observation_upright_and_matches_render():
-    env = make_env("lift", obs="image", cameras=["agentview"], image_size=32, horizon=4, seed=6)
+    env = make_env("lift", obs="image", cameras=["agentview"], image_size=32, max_episode_steps=4, seed=6)
     check_env_specs(env)
     td = env.reset()
     image = td["agentview_image"]
@@ -126,9 +129,9 @@ def test_success_terminates_and_horizon_truncates(lift_env):
 
 @pytest.mark.parametrize("act_steps", [4, 3, 1])
 def test_chunks_execute_act_steps_per_plan(lift_env, act_steps):
-    policy = chunk_policy(horizon=4)
+    policy = chunk_policy(chunk_len=4)
     run = execute_chunks(policy, lift_env, act_steps)
-    assert (run.chunk_horizon, run.act_steps) == (4, act_steps)
+    assert (run.chunk_len, run.act_steps) == (4, act_steps)
     policy.module.calls = 0
     td = run.env.rollout(25, run.actor, break_when_any_done=False)
     # episodes of 10 steps: re-plan at steps 0, a, 2a, ... of each episode
@@ -168,10 +171,10 @@ def test_chunk_errors(lift_env):
 
 def test_seeds_distinct_and_reproducible():
     assert env_seeds(7, 3) == [7, 8, 9]
-    first = [make_env("lift", horizon=5, seed=s).reset()["observation"] for s in (1, 1, 2)]
+    first = [make_env("lift", max_episode_steps=5, seed=s).reset()["observation"] for s in (1, 1, 2)]
     torch.testing.assert_close(first[0], first[1])
     assert not torch.allclose(first[0], first[2])
-    env = make_env("lift", horizon=5, seed=1)
+    env = make_env("lift", max_episode_steps=5, seed=1)
     again = [env.reset()["observation"] for _ in range(2)]
     assert not torch.allclose(again[0], again[1])  # the scene changes between episodes
     torch.testing.assert_close(env.reset(seed=1)["observation"], first[0])  # reset(seed) restarts
@@ -179,12 +182,12 @@ def test_seeds_distinct_and_reproducible():
 
 
 def test_parallel_env_two_workers_matches_single_envs():
-    env = make_env("lift", num_envs=2, horizon=10, seed=20)
+    env = make_env("lift", num_envs=2, max_episode_steps=10, seed=20)
     try:
         starts = env.reset()["observation"]
         check_env_specs(env)
         assert env.batch_size == (2,)
-        policy = chunk_policy(horizon=4)
+        policy = chunk_policy(chunk_len=4)
         run = execute_chunks(policy, env, act_steps=2)
         policy.module.calls = 0
         td = run.env.rollout(12, run.actor, break_when_any_done=False)
@@ -195,7 +198,7 @@ def test_parallel_env_two_workers_matches_single_envs():
     finally:
         env.close()
     for i, seed in enumerate(env_seeds(20, 2)):
-        single = make_env("lift", horizon=10, seed=seed)
+        single = make_env("lift", max_episode_steps=10, seed=seed)
         torch.testing.assert_close(single.reset()["observation"], starts[i])
         single.close()
 

@@ -30,12 +30,13 @@ from dm1.eval import (
 )
 from dm1.eval.cli import main
 from dm1.eval.rollout import EnvConfig, roll_out_env
+from dm1.nn import PolicySpec
 from dm1.train import CheckpointError
 
 REQUIRED_FIELDS = {
     "task",
     "method",
-    "steps",
+    "nfe",
     "episodes",
     "success_rate",
     "success_ci95",
@@ -93,12 +94,12 @@ def test_eval_seed_rejects_negative():
 class ToyChunkPolicy(nn.Module):
     """Deterministic chunks [*B, H, 7] (a slow downward push) with a settable NFE attribute."""
 
-    def __init__(self, horizon: int = 4) -> None:
+    def __init__(self, chunk_len: int = 4) -> None:
         super().__init__()
-        self.horizon, self.steps = horizon, 1
+        self.chunk_len, self.nfe = chunk_len, 1
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        chunk = torch.zeros(*observation.shape[:-2], self.horizon, 7)
+        chunk = torch.zeros(*observation.shape[:-2], self.chunk_len, 7)
         chunk[..., 2] = -0.2
         return chunk
 
@@ -112,27 +113,27 @@ class NoisyChunkPolicy(ToyChunkPolicy):
 
 
 class ToyModule(TensorDictModule):
-    """TensorDictModule exposing ``steps`` like dm1's policies."""
+    """TensorDictModule exposing ``nfe`` like dm1's policies."""
 
     def __init__(self, noisy: bool = False) -> None:
         policy = NoisyChunkPolicy() if noisy else ToyChunkPolicy()
         super().__init__(policy, in_keys=["observation"], out_keys=["action"])
 
     @property
-    def steps(self) -> int:
-        return self.module.steps
+    def nfe(self) -> int:
+        return self.module.nfe
 
-    @steps.setter
-    def steps(self, value: int) -> None:
-        self.module.steps = value
+    @nfe.setter
+    def nfe(self, value: int) -> None:
+        self.module.nfe = value
 
 
 def toy_factory() -> LoadedPolicy:
-    return LoadedPolicy(ToyModule(), method="toy", act_steps=2)
+    return LoadedPolicy(ToyModule(), PolicySpec(4, 7, 19, method="toy", act_steps=2))
 
 
 def lift_factory() -> LoadedPolicy:
-    return LoadedPolicy(ToyModule(), method="toy", task="lift")
+    return LoadedPolicy(ToyModule(), PolicySpec(4, 7, 19, method="toy", task="lift"))
 
 
 def test_evaluate_counts_episodes_and_writes_json(tmp_path):
@@ -144,14 +145,14 @@ def test_evaluate_counts_episodes_and_writes_json(tmp_path):
         "lift",
         episodes=3,
         num_envs=2,
-        steps=3,
+        nfe=3,
         seed=1,
-        horizon=8,
+        max_episode_steps=8,
         method="toy",
         out=out,
         episode_callback=seen.append,
     )
-    assert policy.steps == 3 and result.steps == 3
+    assert policy.nfe == 3 and result.nfe == 3
     assert result.episodes == 3 and len(seen) == 3
     # env 0 owns 2 episodes, env 1 one; each runs to the horizon (no success with this policy)
     assert sorted((e.env_index, e.index) for e in seen) == [(0, 0), (0, 1), (1, 0)]
@@ -159,7 +160,7 @@ def test_evaluate_counts_episodes_and_writes_json(tmp_path):
     assert result.episode_length == [8, 8, 8] and result.mean_length == 8
     assert result.success_rate == 0.0 and result.success_ci95 == pytest.approx(wilson_interval(0, 3))
     assert result.env_seeds == [EVAL_SEED_OFFSET + 1000, EVAL_SEED_OFFSET + 1001]
-    assert result.act_steps == result.chunk_horizon == 4
+    assert result.act_steps == result.chunk_len == 4
     assert result.policy_calls >= 4 and result.latency_ms > 0 and result.env_steps_per_s > 0
     data = json.loads(out.read_text())
     assert REQUIRED_FIELDS <= set(data)
@@ -169,7 +170,9 @@ def test_evaluate_counts_episodes_and_writes_json(tmp_path):
 
 @pytest.mark.parametrize("num_envs", [1, 2])
 def test_progress_bar_counts_episodes_and_successes(num_envs, capsys):
-    evaluate(ToyModule(), "lift", episodes=3, num_envs=num_envs, horizon=6, method="toy", progress=True)
+    evaluate(
+        ToyModule(), "lift", episodes=3, num_envs=num_envs, max_episode_steps=6, method="toy", progress=True
+    )
     err = capsys.readouterr().err
     assert "eval lift toy nfe=1" in err and "3/3" in err and "success=0/3" in err and "steps_s=" in err
 
@@ -184,12 +187,12 @@ def test_workers_match_single_env_rollouts():
         episodes=3,
         num_envs=2,
         seed=2,
-        horizon=6,
+        max_episode_steps=6,
         act_steps=2,
         episode_callback=seen.append,
     )
     assert [(e.env_index, e.index) for e in seen] == [(0, 0), (0, 1), (1, 0)]
-    config = EnvConfig("lift", horizon=6, act_steps=2)
+    config = EnvConfig("lift", max_episode_steps=6, act_steps=2)
     alone = [
         e
         for i, (env_seed, quota) in enumerate(zip(result.env_seeds, [2, 1], strict=True))
@@ -204,7 +207,7 @@ def test_workers_match_single_env_rollouts():
     # the seeds matter: the two envs start from different scenes
     assert not torch.equal(seen[0].trajectory["observation"][0], seen[2].trajectory["observation"][0])
     # env 0 of a 2-env evaluation is env 0 of a 1-env evaluation with the same seed
-    one = evaluate(ToyModule(), "lift", episodes=2, num_envs=1, seed=2, horizon=6, act_steps=2)
+    one = evaluate(ToyModule(), "lift", episodes=2, num_envs=1, seed=2, max_episode_steps=6, act_steps=2)
     assert one.episode_return == result.episode_return[:2] and one.env_seeds == result.env_seeds[:1]
 
 
@@ -214,7 +217,12 @@ def test_the_same_evaluation_gives_the_same_episodes():
     def actions(seed):
         seen = []
         evaluate(
-            ToyModule(noisy=True), "lift", episodes=2, seed=seed, horizon=5, episode_callback=seen.append
+            ToyModule(noisy=True),
+            "lift",
+            episodes=2,
+            seed=seed,
+            max_episode_steps=5,
+            episode_callback=seen.append,
         )
         return torch.cat([e.trajectory["action"] for e in seen])
 
@@ -260,7 +268,15 @@ def test_a_stopped_or_killed_worker_ends_the_evaluation_with_an_error(sig, messa
     thread = _signal_worker_later(sig, env_index=1, delay_s=10)
     tic = time.monotonic()
     with pytest.raises(EvaluationWorkerError, match=message):
-        evaluate(ToyModule(), "lift", episodes=40, num_envs=2, seed=1, horizon=200, heartbeat_timeout_s=20)
+        evaluate(
+            ToyModule(),
+            "lift",
+            episodes=40,
+            num_envs=2,
+            seed=1,
+            max_episode_steps=200,
+            heartbeat_timeout_s=20,
+        )
     assert time.monotonic() - tic < 120
     thread.join()
     assert not [p for p in mp.active_children() if p.name.startswith("dm1-eval-env")]
@@ -268,14 +284,14 @@ def test_a_stopped_or_killed_worker_ends_the_evaluation_with_an_error(sig, messa
 
 def test_deadline_ends_an_in_process_evaluation():
     with pytest.raises(TimeoutError, match=r"env 0 \(seed 1001000\) counted 0 of 5 episodes"):
-        evaluate(ToyModule(), "lift", episodes=5, seed=1, horizon=400, deadline_s=0.5)
+        evaluate(ToyModule(), "lift", episodes=5, seed=1, max_episode_steps=400, deadline_s=0.5)
 
 
 def test_workers_reject_unpicklable_policy():
     policy = ToyModule()
     policy.module.hook = lambda x: x
     with pytest.raises(TypeError, match="must be picklable"):
-        evaluate(policy, "lift", episodes=2, num_envs=2, horizon=4)
+        evaluate(policy, "lift", episodes=2, num_envs=2, max_episode_steps=4)
 
 
 def test_evaluate_reports_success(monkeypatch):
@@ -296,17 +312,17 @@ def test_evaluate_reports_success(monkeypatch):
         )
 
     monkeypatch.setattr(robosuite_gym.RobosuiteGymEnv, "step", step_with_success)
-    result = evaluate(ToyModule(), "lift", episodes=2, num_envs=1, horizon=8, act_steps=1)
+    result = evaluate(ToyModule(), "lift", episodes=2, num_envs=1, max_episode_steps=8, act_steps=1)
     assert result.success_rate == 1.0 and result.mean_return == 1.0 and result.episode_length == [3, 3]
     # act_steps=1: one call per step; the collector runs whole batches of min(horizon, 50) = 8 steps
     assert result.policy_calls == 8
 
 
-def test_evaluate_rejects_steps_without_attribute():
+def test_evaluate_rejects_nfe_without_attribute():
     plain = TensorDictModule(ToyChunkPolicy(), in_keys=["observation"], out_keys=["action"])
-    del plain.module.steps
-    with pytest.raises(ValueError, match="has no 'steps' attribute"):
-        evaluate(plain, "lift", episodes=1, steps=2, horizon=4)
+    del plain.module.nfe
+    with pytest.raises(ValueError, match="has no 'nfe' attribute"):
+        evaluate(plain, "lift", episodes=1, nfe=2, max_episode_steps=4)
 
 
 def test_write_json_is_atomic_replace(tmp_path):
@@ -322,7 +338,7 @@ def test_cli_with_policy_factory(tmp_path, capsys):
     args = ["--policy", f"{__name__}:toy_factory", "--task", "lift", "--episodes", "1", "--nfe", "2"]
     data = main([*args, "--max-episode-steps", "4", "--out", str(out)])
     assert json.loads(out.read_text()) == json.loads(json.dumps(data))
-    assert data["method"] == "toy" and data["steps"] == 2 and data["act_steps"] == 2
+    assert data["method"] == "toy" and data["nfe"] == 2 and data["act_steps"] == 2
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 1
 
 

@@ -53,7 +53,7 @@ def _roll(envs, task: str, seed: int, config: ExpertConfig | None = None):
 def test_expert_succeeds(envs, task, episode):
     result = _roll(envs, task, demo_seed(7, episode))
     assert result.success
-    assert result.num_samples < get_task(task).horizon
+    assert result.num_samples < get_task(task).max_episode_steps
     assert np.all(np.abs(result.actions) <= 1.0)
 
 

@@ -27,7 +27,7 @@ class RandomChunkPolicy(TensorDictModuleBase):
 
     def __init__(self) -> None:
         super().__init__()
-        self.steps = 1
+        self.nfe = 1
 
     def forward(self, tensordict):
         batch = tensordict["observation"].shape[:-2]
@@ -71,9 +71,9 @@ def recorded(tmp_path_factory):
         "lift",
         episodes=3,
         num_envs=1,
-        steps=NFE,
+        nfe=NFE,
         normalizer=norm,
-        horizon=HORIZON,
+        max_episode_steps=HORIZON,
         method="random",
         episode_callback=callback,
     )
@@ -160,7 +160,7 @@ def test_camera_frames(tmp_path):
         obs="image",
         cameras=["agentview"],
         image_size=32,
-        horizon=4,
+        max_episode_steps=4,
         episode_callback=lambda e: (episodes.append(e), recorder(e)),
     )
     (path,) = recorder.paths

@@ -125,9 +125,9 @@ def test_flow_policy_batch_shapes_and_steps(batch_shape):
     assert policy.in_keys == ["observation"] and policy.out_keys == ["action"]
     calls = []
     net.register_forward_hook(lambda *a: calls.append(1))
-    policy.steps = 5
+    policy.nfe = 5
     policy(td)
-    assert len(calls) == 5 and policy.sampler.steps == 5
+    assert len(calls) == 5 and policy.sampler.nfe == 5
 
 
 def test_flow_policy_missing_key():

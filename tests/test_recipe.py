@@ -37,11 +37,11 @@ TINY = Recipe(
 def test_recipe_runs_end_to_end(tmp_path):
     out = tmp_path / "run"
     results = run(TINY, out, tmp_path / "data")
-    assert [r["steps"] for r in results] == [1, 2]
+    assert [r["nfe"] for r in results] == [1, 2]
     assert (tmp_path / "data" / "lift_low_dim_3.hdf5").exists()
     for nfe in (1, 2):
         data = json.loads((out / f"eval_nfe{nfe}.json").read_text())
-        assert data["episodes"] == 2 and data["method"] == "mf_disp" and data["steps"] == nfe
+        assert data["episodes"] == 2 and data["method"] == "mf_disp" and data["nfe"] == nfe
         assert 0.0 <= data["success_ci95"][0] <= data["success_rate"] <= data["success_ci95"][1] <= 1.0
     assert len(list((out / "mcap").glob("*.mcap"))) == 1
     assert (out / "train_log.csv").read_text().count("\n") > 1
@@ -266,7 +266,7 @@ def test_a_recipe_trains_on_a_users_own_file(tiny_checkpoint, tmp_path, monkeypa
     results = dm1.recipe.main(
         replace(TINY, nfe=(1,), mcap_episodes=0), ["--data", str(mine), "--out", str(out)]
     )
-    assert [r["steps"] for r in results] == [1]
+    assert [r["nfe"] for r in results] == [1]
     assert (
         load_trained_policy(out / "checkpoint.pt").extra["data"]
         == dm1.recipe.load_dataset(TINY, Path(mine)).fingerprint()
@@ -282,3 +282,48 @@ def test_a_recipe_trains_on_a_users_own_file(tiny_checkpoint, tmp_path, monkeypa
         SystemExit, match=r"task 'lift'\), but the recipe's task is 'can' \(to train on them: --task lift\)"
     ):
         dm1.recipe.main(TINY, ["--data", str(mine), "--task", "can", "--out", str(tmp_path / "can")])
+
+
+def test_the_checkpoint_carries_the_policy_contract_once(tiny_checkpoint, tmp_path, monkeypatch):
+    import dm1.envs.chunking
+    from dm1.eval import load_policy
+
+    out, _ = tiny_checkpoint
+    extra = load_trained_policy(out / "checkpoint.pt").extra
+    spec = extra["policy_spec"]
+    assert (spec["task"], spec["method"], spec["chunk_len"], spec["act_steps"], spec["nfe"]) == (
+        "lift",
+        "mf_disp",
+        4,
+        None,
+        1,
+    )
+    assert spec["obs_keys"] == ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
+    assert "meta" not in extra  # the dataset's description is not stored beside it a second time
+    loaded = load_policy(str(out / "checkpoint.pt"))
+    # evaluation is built from the spec: the chunk length is not recovered by calling the policy
+    monkeypatch.setattr(dm1.envs.chunking, "probe_chunk_len", lambda *a: pytest.fail("probed"))
+    result = loaded.evaluate(episodes=1, max_episode_steps=5, act_steps=2)
+    assert (result.task, result.method, result.chunk_len, result.act_steps) == ("lift", "mf_disp", 4, 2)
+    reordered = replace(loaded, spec=replace(loaded.spec, obs_keys=loaded.spec.obs_keys[::-1]))
+    with pytest.raises(ValueError, match=r"reads observation keys \['object', .*but the 'lift' env gives"):
+        reordered.evaluate(episodes=1)
+
+
+def test_checkpoints_and_results_of_the_former_names_still_load(tiny_checkpoint, tmp_path):
+    from dm1.eval import load_policy, read_result
+
+    out, _ = tiny_checkpoint
+    path = out / "checkpoint.pt"
+    today = load_policy(str(path)).spec
+
+    def former(state):  # the layout written before the spec carried the contract
+        spec = state["extra"]["policy_spec"]
+        spec["horizon"], spec["steps"] = spec.pop("chunk_len"), spec.pop("nfe")
+        for key in ("task", "method", "act_steps", "obs_keys"):
+            spec.pop(key)
+        state["extra"]["meta"] = {"task": "lift", "obs_keys": list(today.obs_keys)}
+
+    assert load_policy(str(rewritten(path, tmp_path / "former.pt", former))).spec == today
+    (tmp_path / "r.json").write_text(json.dumps({"steps": 5, "chunk_horizon": 4, "horizon": 400}))
+    assert read_result(tmp_path / "r.json") == {"nfe": 5, "chunk_len": 4, "max_episode_steps": 400}

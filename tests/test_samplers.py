@@ -80,11 +80,11 @@ def test_nfe_equals_steps():
 
 def test_step_validation_and_errors():
     for bad in (0, -1, 2.5, True):
-        with pytest.raises(ValueError, match="steps"):
+        with pytest.raises(ValueError, match="nfe"):
             MeanFlowSampler(bad)
     sampler = MeanFlowSampler(2)
-    sampler.steps = 64
-    assert sampler.steps == 64
+    sampler.nfe = 64
+    assert sampler.nfe == 64
     net, td = gaussian_batch(3, 4)
     with pytest.raises(ValueError, match="noise"):
         sampler(td.exclude("action"), net)

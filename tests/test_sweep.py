@@ -41,7 +41,7 @@ def _fake_result(task, method, nfe, success):
     return {
         "task": task,
         "method": method,
-        "steps": nfe,
+        "nfe": nfe,
         "success_rate": success,
         "success_ci95": [success / 2, (1 + success) / 2],
         "episodes": 50,
@@ -77,7 +77,7 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
         ]
     )
     rows = json.loads((tmp_path / "summary.json").read_text())
-    assert [(r["alpha"], r["steps"], r["success_rate"]) for r in rows] == [
+    assert [(r["alpha"], r["nfe"], r["success_rate"]) for r in rows] == [
         (0.1, 1, 0.6),
         (0.1, 2, 0.6),
         (0.1, 5, 0.6),
@@ -102,6 +102,6 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
         ]
     )
     rows = json.loads((tmp_path / "summary.json").read_text())
-    assert [(r["alpha"], r["steps"]) for r in rows] == [(0.1, 1), (0.1, 2)]  # mf: nothing run, nothing found
+    assert [(r["alpha"], r["nfe"]) for r in rows] == [(0.1, 1), (0.1, 2)]  # mf: nothing run, nothing found
     assert "| square | mf_disp | 0.1 | 1 | 0.600 | [0.300, 0.800] | 50 |" in table
     assert not list(tmp_path.glob(".*.tmp"))

@@ -23,6 +23,6 @@ def test_metrics_detect_collapse_and_dropped_modes():
 def test_one_step_meanflow_reaches_every_mode():
     toy = ToyMixture()
     policy = train_toy_policy("mf", toy, train_steps=1500, seed=0)
-    metrics = evaluate_toy(policy, toy, steps=1, conditions=6, samples=400)
+    metrics = evaluate_toy(policy, toy, nfe=1, conditions=6, samples=400)
     assert metrics["mode_coverage"] == 1.0, metrics
     assert metrics["precision"] > 0.3, metrics

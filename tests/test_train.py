@@ -74,7 +74,9 @@ def _batch(gen):
 def test_training_lowers_the_loss():
     gen = torch.Generator().manual_seed(0)
     result = train(
-        _objective(), lambda: _batch(gen), TrainConfig(steps=300, lr=3e-3, warmup_steps=10, log_every=50)
+        _objective(),
+        lambda: _batch(gen),
+        TrainConfig(train_steps=300, lr=3e-3, warmup_steps=10, log_every=50),
     )
     losses = [row["loss_reflow"] for row in result.history]
     assert losses[-1] < 0.5 * losses[0]
@@ -98,7 +100,7 @@ def _batches_with_nan(key: str, at_call: int):
 
 def test_non_finite_loss_names_step_and_term():
     with pytest.raises(NonFiniteLossError, match=r"step 3: loss term 'loss_reflow'"):
-        train(_objective(), _batches_with_nan("observation", 4), TrainConfig(steps=10, warmup_steps=1))
+        train(_objective(), _batches_with_nan("observation", 4), TrainConfig(train_steps=10, warmup_steps=1))
 
 
 def test_normalizer_round_trip_and_state():
@@ -131,7 +133,7 @@ def _run(out_dir, steps=40, kill_at=None, resume=False, dispersion=False, **conf
     objective = MeanFlowLoss(net, dispersion=disp)
     gen = torch.Generator().manual_seed(1)
     config = TrainConfig(
-        steps=steps, lr=3e-3, warmup_steps=5, log_every=1, checkpoint_every=10, **config_kwargs
+        train_steps=steps, lr=3e-3, warmup_steps=5, log_every=1, checkpoint_every=10, **config_kwargs
     )
     trainer = Trainer(
         objective,
@@ -181,7 +183,7 @@ def test_kept_checkpoints(tmp_path):
     assert trainer.snapshot_path(20).exists()
     assert load_checkpoint(trainer.snapshot_path(20), required=("step",))["step"] == 20
     with pytest.raises(ValueError, match="keep_every"):
-        TrainConfig(steps=3, keep_every=0)
+        TrainConfig(train_steps=3, keep_every=0)
 
 
 def _tensorboard_events(run_dir):
@@ -230,7 +232,7 @@ def test_corrupt_and_mismatched_checkpoints(tmp_path):
     other = Trainer(
         ReFlowLoss(FlowVelocityNet((2, 2), MLPObsEncoder(2), width=64, depth=1)),
         lambda: None,
-        TrainConfig(steps=10),
+        TrainConfig(train_steps=10),
     )
     with pytest.raises(CheckpointError, match="does not match"):
         other.load(path)
@@ -244,7 +246,7 @@ def test_nan_keeps_the_last_good_checkpoint(tmp_path):
         FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1), action_bounds=None
     )
     trainer = Trainer(
-        objective, batches, TrainConfig(steps=30, warmup_steps=1, checkpoint_every=10), out_dir=tmp_path
+        objective, batches, TrainConfig(train_steps=30, warmup_steps=1, checkpoint_every=10), out_dir=tmp_path
     )
     with pytest.raises(NonFiniteLossError, match=r"step 14: loss term 'loss_reflow'"):
         trainer.run()
@@ -295,13 +297,15 @@ def test_resume_refuses_non_finite_weights_and_a_step_outside_the_run(tmp_path):
 def test_load_weights_starts_a_fresh_run_from_other_weights(tmp_path):
     source = _run(tmp_path / "a", steps=10)
     net = FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1)
-    fresh = Trainer(MeanFlowLoss(net), None, TrainConfig(steps=10))
+    fresh = Trainer(MeanFlowLoss(net), None, TrainConfig(train_steps=10))
     fresh.load_weights(tmp_path / "a" / "checkpoint.pt")
     assert fresh.step == 0
     for name, value in source.net.state_dict().items():
         torch.testing.assert_close(fresh.net.state_dict()[name], value)
     wider = Trainer(
-        ReFlowLoss(FlowVelocityNet((2, 2), MLPObsEncoder(2), width=64, depth=1)), None, TrainConfig(steps=1)
+        ReFlowLoss(FlowVelocityNet((2, 2), MLPObsEncoder(2), width=64, depth=1)),
+        None,
+        TrainConfig(train_steps=1),
     )
     with pytest.raises(CheckpointError, match="do not fit this network"):
         wider.load_weights(tmp_path / "a" / "checkpoint.pt")

@@ -42,7 +42,7 @@ def demo_batch(trained, path, split: str | None = None, max_samples: int = 2048)
 
     dataset = RobomimicDataset(
         path,
-        horizon=trained.spec.horizon,
+        chunk_len=trained.spec.chunk_len,
         obs_horizon=trained.spec.obs_horizon,
         split=split,
         normalizer=trained.normalizer,
@@ -77,11 +77,11 @@ def meanflow_residual(net, batch: TensorDictBase, r: float, t: float, seed: int 
 
 
 @torch.no_grad()
-def sample_error(policy, batch: TensorDictBase, steps: int = 1, seed: int = 0) -> float:
-    """Mean squared distance (per action entry, normalised units) between ``policy``'s chunks at ``steps``
+def sample_error(policy, batch: TensorDictBase, nfe: int = 1, seed: int = 0) -> float:
+    """Mean squared distance (per action entry, normalised units) between ``policy``'s chunks at ``nfe``
     NFE and the demonstrated ``action`` chunks of the same observations in ``batch`` (padded steps,
     ``action_mask`` False, excluded). For multimodal data even the data distribution scores above 0."""
-    policy.steps = steps
+    policy.nfe = nfe
     policy.generator = torch.Generator().manual_seed(seed)
     was_training = policy.training
     try:

@@ -49,7 +49,12 @@ def train_toy_policy(
     objective, sampler = _objective(method, net, alpha)
     gen = torch.Generator().manual_seed(seed)
     config = TrainConfig(
-        steps=train_steps, lr=2e-3, warmup_steps=100, grad_clip=None, ema_decay=0.99, log_every=train_steps
+        train_steps=train_steps,
+        lr=2e-3,
+        warmup_steps=100,
+        grad_clip=None,
+        ema_decay=0.99,
+        log_every=train_steps,
     )
     result = train(objective, lambda: toy.sample(batch, gen), config)
     for dispersion in objective.dispersions:

@@ -79,7 +79,7 @@ class Recipe:
             weight), dispersion_kwargs, layers (hooked layer names).
         obs (``"low_dim"``/``"image"``), cameras, image_size.
         demos: number of demonstrations; split: the file's mask trained on (``"train"``) or ``None``
-            for every demo. horizon, act_steps (``None``: the whole chunk), obs_horizon.
+            for every demo. chunk_len (actions per chunk), act_steps (``None``: the whole chunk), obs_horizon.
         width, depth, activation, layer_norm, interval, time_dim, time_hidden, cond_hidden: the velocity
             network (:class:`~dm1.nn.PolicySpec`).
         train_steps, batch_size, lr, weight_decay, warmup_steps, min_lr_ratio (``1.0``: constant after
@@ -318,7 +318,7 @@ def load_dataset(recipe: Recipe, path: Path):
     dataset = RobomimicDataset(
         path,
         image_keys=image_keys,
-        horizon=recipe.chunk_len,
+        chunk_len=recipe.chunk_len,
         obs_horizon=recipe.obs_horizon,
         split=recipe.split,
     )
@@ -332,14 +332,21 @@ def load_dataset(recipe: Recipe, path: Path):
 
 
 def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
-    """The recipe's network and sampler for a dataset with ``meta`` (``obs_dim``, ``action_dim``)."""
+    """The recipe's policy contract, network and sampler for a dataset with ``meta`` (``obs_dim``,
+    ``action_dim`` and, when given, ``obs_keys``)."""
     return PolicySpec(
-        horizon=recipe.chunk_len,
+        chunk_len=recipe.chunk_len,
         action_dim=meta["action_dim"],
         obs_dim=meta["obs_dim"],
         obs_horizon=recipe.obs_horizon,
+        obs_keys=tuple(meta.get("obs_keys", ())),
+        cameras=tuple(recipe.cameras) if recipe.obs == "image" else (),
+        image_size=recipe.image_size,
+        act_steps=recipe.act_steps,
+        task=recipe.task,
+        method=recipe.name,
         sampler=OBJECTIVES[recipe.method].default_sampler,
-        steps=recipe.nfe[0],
+        nfe=recipe.nfe[0],
         width=recipe.width,
         depth=recipe.depth,
         activation=recipe.activation,
@@ -348,15 +355,13 @@ def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
         time_dim=recipe.time_dim,
         time_hidden=recipe.time_hidden,
         cond_hidden=recipe.cond_hidden,
-        cameras=list(recipe.cameras) if recipe.obs == "image" else [],
-        image_size=recipe.image_size,
     )
 
 
 def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
     """The recipe's optimisation settings (logs 100 rows, checkpoints every 10% of the run)."""
     return TrainConfig(
-        steps=recipe.train_steps,
+        train_steps=recipe.train_steps,
         lr=recipe.lr,
         weight_decay=recipe.weight_decay,
         warmup_steps=recipe.warmup_steps,
@@ -398,7 +403,6 @@ def train(
     extra = {
         "policy_spec": spec.to_dict(),
         "normalizer": dataset.normalizer.state(),
-        "meta": dataset.meta,
         "recipe": json.loads(json.dumps(dataclasses.asdict(recipe))),
         "data": dataset.fingerprint(),
         "init_from": str(init_from) if init_from is not None else None,
@@ -446,7 +450,7 @@ def check_resume(recipe: Recipe, out: Path) -> None:
 
 def _check_same_run(checkpoint: Path, extra: dict) -> None:
     """:class:`RecipeError` unless ``checkpoint`` was trained on the same data (fingerprint) and stores the
-    same policy spec, normaliser and dataset meta as this run computes afresh, so that a damaged entry
+    same policy spec and normaliser as this run computes afresh, so that a damaged entry
     is refused rather than copied into every later checkpoint."""
     from dm1.train import load_checkpoint
 
@@ -462,8 +466,8 @@ def _check_same_run(checkpoint: Path, extra: dict) -> None:
 
     def comparable(entries: dict) -> dict:  # the default NFE may change on resume (RESUMABLE_CHANGES)
         spec = entries.get("policy_spec")
-        spec = {k: v for k, v in spec.items() if k != "steps"} if isinstance(spec, dict) else spec
-        return {"policy_spec": spec, "normalizer": entries.get("normalizer"), "meta": entries.get("meta")}
+        spec = {k: v for k, v in spec.items() if k != "nfe"} if isinstance(spec, dict) else spec
+        return {"policy_spec": spec, "normalizer": entries.get("normalizer")}
 
     now, then = comparable(extra), comparable(stored)
     differ = [key for key in now if not _same(then[key], now[key])]
@@ -500,7 +504,7 @@ def run(
     file of the recipe's task to train on (every demo, or its ``recipe.split`` mask), instead of the
     scripted demonstrations cached in ``data_dir``.
     """
-    from dm1.eval import evaluate
+    from dm1.eval import LoadedPolicy
 
     if resume:
         check_resume(recipe, out)
@@ -511,27 +515,18 @@ def run(
     print(
         f"trained {recipe.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
     )
-    policy = build_policy(spec, trainer.ema.module)
+    loaded = LoadedPolicy(build_policy(spec, trainer.ema.module), spec, dataset.normalizer)
     results = []
     for i, nfe in enumerate(recipe.nfe):
         recorder = (
             _mcap_recorder(recipe, out, nfe, dataset.normalizer) if i == 0 and recipe.mcap_episodes else None
         )
-        result = evaluate(
-            policy,
-            recipe.task,
+        result = loaded.evaluate(
             episodes=recipe.eval_episodes,
             num_envs=recipe.num_envs,
-            steps=nfe,
+            nfe=nfe,
             seed=recipe.eval_seed,
-            normalizer=dataset.normalizer,
-            obs=recipe.obs,
-            cameras=list(recipe.cameras) or None,
-            image_size=recipe.image_size,
-            obs_horizon=recipe.obs_horizon,
-            act_steps=recipe.act_steps,
-            horizon=recipe.max_episode_steps,
-            method=recipe.name,
+            max_episode_steps=recipe.max_episode_steps,
             out=str(out / f"eval_nfe{nfe}.json"),
             episode_callback=recorder,
             progress=True,
@@ -562,9 +557,11 @@ def eval_paths(recipe: Recipe, out: Path) -> list[Path]:
 
 def run_or_collect(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list[dict]:
     """:func:`run`, unless ``out`` already holds an evaluation for every NFE: then those results."""
+    from dm1.eval import read_result
+
     paths = eval_paths(recipe, out)
     if all(path.exists() for path in paths):
-        return [json.loads(path.read_text()) for path in paths]
+        return [read_result(path) for path in paths]
     return run(recipe, out, data_dir, resume=resume)
 
 
@@ -574,7 +571,7 @@ def print_table(recipe: Recipe, results: Sequence[dict]) -> None:
     for r in results:
         lo, hi = r["success_ci95"]
         print(
-            f"{r['steps']:>5} {r['success_rate']:>8.3f} {f'[{lo:.3f}, {hi:.3f}]':>15} {r['mean_return']:>8.2f}"
+            f"{r['nfe']:>5} {r['success_rate']:>8.3f} {f'[{lo:.3f}, {hi:.3f}]':>15} {r['mean_return']:>8.2f}"
             f" {r['mean_length']:>8.1f} {r['latency_ms']:>11.2f}"
         )
 

@@ -21,7 +21,7 @@ class TaskSpec:
         name: dm1's name (``"lift"``...).
         env_name: robosuite environment class name.
         robots: robosuite robot names, one per arm.
-        horizon: robomimic's rollout horizon in control steps.
+        max_episode_steps: episode limit: robomimic's rollout horizon in control steps.
         low_dim_keys: robosuite observation keys concatenated (in this order) into ``observation``.
         cameras: cameras robosuite offers for this task; the first is the default.
         env_kwargs: extra keyword arguments for ``robosuite.make``.
@@ -30,7 +30,7 @@ class TaskSpec:
     name: str
     env_name: str
     robots: tuple[str, ...]
-    horizon: int
+    max_episode_steps: int
     low_dim_keys: tuple[str, ...]
     cameras: tuple[str, ...]
     env_kwargs: tuple[tuple[str, object], ...] = ()

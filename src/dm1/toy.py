@@ -1,7 +1,7 @@
 """Synthetic conditional mixtures for checking one-step generation, and their sample metrics.
 
 :class:`ToyMixture`, the 2-D picture: condition ``c ~ U(-1, 1)`` (``observation [N, 1, 1]``); action
-chunk ``[N, 1, 2]`` (horizon 1) from ``n_modes`` equally weighted isotropic Gaussians of std ``std`` at
+chunk ``[N, 1, 2]`` (chunk length 1) from ``n_modes`` equally weighted isotropic Gaussians of std ``std`` at
 radius ``radius``, rotated by the angle ``pi * c / 2``. A collapsed policy (the mean) or one that drops
 modes is caught by :func:`mode_coverage`.
 
@@ -60,11 +60,11 @@ class ToyMixture:
 @dataclass(frozen=True)
 class ChunkMixture:
     """Observation ``o ~ U(-1, 1)^obs_dim``; chunk ``a = 0.8 tanh(W_k o + b_k) + std * noise`` for a mode
-    ``k`` drawn uniformly from ``n_modes``, reshaped to ``[horizon, action_dim]``. ``W_k``, ``b_k`` are
+    ``k`` drawn uniformly from ``n_modes``, reshaped to ``[chunk_len, action_dim]``. ``W_k``, ``b_k`` are
     fixed by ``seed`` (the task), separate from the sampling generator (the data)."""
 
     obs_dim: int = 23
-    horizon: int = 4
+    chunk_len: int = 4
     action_dim: int = 7
     n_modes: int = 2
     std: float = 0.02
@@ -72,19 +72,19 @@ class ChunkMixture:
 
     def _maps(self) -> tuple[Tensor, Tensor]:
         g = torch.Generator().manual_seed(self.seed)
-        out = self.horizon * self.action_dim
+        out = self.chunk_len * self.action_dim
         weight = torch.randn(self.n_modes, self.obs_dim, out, generator=g) * (1.5 / math.sqrt(self.obs_dim))
         bias = torch.randn(self.n_modes, out, generator=g)
         return weight, bias
 
     def modes(self, observation: Tensor) -> Tensor:
-        """Mode centres ``[N, n_modes, horizon, action_dim]`` for observations ``[N, obs_dim]``."""
+        """Mode centres ``[N, n_modes, chunk_len, action_dim]`` for observations ``[N, obs_dim]``."""
         weight, bias = self._maps()
         centres = 0.8 * torch.tanh(torch.einsum("nd,kdo->nko", observation, weight) + bias)
-        return centres.reshape(observation.shape[0], self.n_modes, self.horizon, self.action_dim)
+        return centres.reshape(observation.shape[0], self.n_modes, self.chunk_len, self.action_dim)
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> TensorDict:
-        """``observation [n, 1, obs_dim]`` and ``action [n, horizon, action_dim]``."""
+        """``observation [n, 1, obs_dim]`` and ``action [n, chunk_len, action_dim]``."""
         obs = torch.rand(n, self.obs_dim, generator=generator) * 2 - 1
         which = torch.randint(0, self.n_modes, (n,), generator=generator)
         centre = self.modes(obs)[torch.arange(n), which]
@@ -137,7 +137,7 @@ class ReferencePolicy:
 
     def __init__(self, toy: ToyMixture) -> None:
         self.toy = toy
-        self.steps = 0
+        self.nfe = 0
         self.generator: torch.Generator | None = None
 
     def __call__(self, td: TensorDict) -> TensorDict:
@@ -147,11 +147,11 @@ class ReferencePolicy:
 
 @torch.no_grad()
 def evaluate_toy(
-    policy, toy: ToyMixture, steps: int, conditions: int = 8, samples: int = 512, seed: int = 0
+    policy, toy: ToyMixture, nfe: int, conditions: int = 8, samples: int = 512, seed: int = 0
 ) -> dict[str, float]:
-    """Mean sliced W2, mode coverage and precision of ``policy`` at ``steps`` NFE over a grid of conditions."""
+    """Mean sliced W2, mode coverage and precision of ``policy`` at ``nfe`` NFE over a grid of conditions."""
     gen = torch.Generator().manual_seed(seed)
-    policy.steps = steps
+    policy.nfe = nfe
     policy.generator = gen
     rows = []
     for c in torch.linspace(-0.9, 0.9, conditions):
@@ -162,4 +162,4 @@ def evaluate_toy(
         coverage, precision = mode_coverage(generated, toy.modes(c.view(1))[0], toy.std)
         rows.append((sliced_wasserstein(generated, reference, generator=gen), coverage, precision))
     w2, coverage, precision = (sum(col) / len(rows) for col in zip(*rows, strict=True))
-    return {"steps": steps, "sliced_w2": w2, "mode_coverage": coverage, "precision": precision}
+    return {"nfe": nfe, "sliced_w2": w2, "mode_coverage": coverage, "precision": precision}

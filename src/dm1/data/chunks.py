@@ -5,9 +5,9 @@ Steps of all demos are concatenated into one ``frames`` TensorDict of batch size
 
 - ``obs_index`` int64 ``[obs_horizon]``: the steps ``t - obs_horizon + 1 ... t``, clamped to the demo's
   first step (history before the start repeats the first frame);
-- ``action_index`` int64 ``[horizon]``: the steps ``t ... t + horizon - 1``, clamped to the demo's last step
+- ``action_index`` int64 ``[chunk_len]``: the steps ``t ... t + chunk_len - 1``, clamped to the demo's last step
   (the padding repeats the last action);
-- ``action_mask`` bool ``[horizon]``: True where the step is inside the demo, False for padding;
+- ``action_mask`` bool ``[chunk_len]``: True where the step is inside the demo, False for padding;
 - ``episode`` int64: the demo's position in the dataset.
 
 Sampling a batch is then two gathers per key (:class:`GatherChunks`), with no per-sample Python loop.
@@ -23,17 +23,17 @@ from torchrl.envs.transforms import Transform
 __all__ = ["GatherChunks", "chunk_indices"]
 
 
-def chunk_indices(episode_lengths: Tensor, horizon: int, obs_horizon: int) -> TensorDict:
+def chunk_indices(episode_lengths: Tensor, chunk_len: int, obs_horizon: int) -> TensorDict:
     """Index records of the chunk starting at every step.
 
     Args:
         episode_lengths: int64 ``[num_episodes]``, each >= 1; episodes are stored back to back.
-        horizon: action chunk length (>= 1).
+        chunk_len: action chunk length (>= 1).
         obs_horizon: observation history length (>= 1).
 
     Returns:
         TensorDict of batch size ``[num_steps]`` with ``obs_index`` ``[num_steps, obs_horizon]``,
-        ``action_index`` and ``action_mask`` ``[num_steps, horizon]`` and ``episode`` ``[num_steps]``.
+        ``action_index`` and ``action_mask`` ``[num_steps, chunk_len]`` and ``episode`` ``[num_steps]``.
     """
     episode_lengths = torch.as_tensor(episode_lengths, dtype=torch.int64)
     episode = torch.repeat_interleave(torch.arange(len(episode_lengths)), episode_lengths)
@@ -41,7 +41,7 @@ def chunk_indices(episode_lengths: Tensor, horizon: int, obs_horizon: int) -> Te
     last = first + episode_lengths[episode, None] - 1
     step = torch.arange(len(episode))[:, None]
     history = step + torch.arange(1 - obs_horizon, 1)
-    future = step + torch.arange(horizon)
+    future = step + torch.arange(chunk_len)
     return TensorDict(
         {
             "obs_index": torch.maximum(history, first),
@@ -61,8 +61,8 @@ class GatherChunks(Transform):
             float32 ``[num_steps, action_dim]`` and any image keys uint8 ``[num_steps, 3, H, W]``.
 
     The output has the records' batch size ``[B]`` and holds ``observation`` ``[B, obs_horizon, obs_dim]``,
-    each image key ``[B, obs_horizon, 3, H, W]``, ``action`` ``[B, horizon, action_dim]``, ``action_mask``
-    ``[B, horizon]`` and ``episode`` ``[B]``, on the frames' device.
+    each image key ``[B, obs_horizon, 3, H, W]``, ``action`` ``[B, chunk_len, action_dim]``, ``action_mask``
+    ``[B, chunk_len]`` and ``episode`` ``[B]``, on the frames' device.
     """
 
     def __init__(self, frames: TensorDictBase) -> None:

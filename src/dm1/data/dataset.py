@@ -5,9 +5,9 @@ A batch (from ``dataset.replay_buffer(...).sample()`` or ``dataset[index]``) is 
 - ``observation`` float32 ``[B, obs_horizon, obs_dim]``: the low-dim keys concatenated in order, min-max
   normalised to ``[-1, 1]``; history before a demo's start repeats its first frame;
 - ``<camera>_image`` uint8 ``[B, obs_horizon, 3, H, W]`` for each requested image key (channel-first);
-- ``action`` float32 ``[B, horizon, action_dim]`` normalised to ``[-1, 1]``, starting at the current step;
+- ``action`` float32 ``[B, chunk_len, action_dim]`` normalised to ``[-1, 1]``, starting at the current step;
   past the demo's end the last action is repeated;
-- ``action_mask`` bool ``[B, horizon]``: True for real steps, False for that padding;
+- ``action_mask`` bool ``[B, chunk_len]``: True for real steps, False for that padding;
 - ``episode`` int64 ``[B]``: index into :attr:`RobomimicDataset.demo_names`;
 - ``index`` int64 ``[B]`` (replay buffer only): the chunk's start step in the concatenated demos.
 """
@@ -62,7 +62,7 @@ class RobomimicDataset:
             without ``env_args``, or of another environment, needs them named (the order decides what
             the policy sees, so it is never guessed).
         image_keys: image observation keys (``"agentview_image"``...) to return as uint8 ``[3, H, W]``.
-        horizon: action chunk length (>= 1).
+        chunk_len: action chunk length (>= 1).
         obs_horizon: observation history length (>= 1).
         split: ``None`` for all demos, or the name of a mask in the file (``"train"``, ``"valid"``...).
         normalizer: a :class:`~dm1.normalize.MinMaxNormalizer` with ``observation`` and ``action`` statistics
@@ -76,7 +76,7 @@ class RobomimicDataset:
     Attributes:
         normalizer: the :class:`~dm1.normalize.MinMaxNormalizer` (keys ``observation``, ``action``).
         meta: plain dict for checkpoints: ``obs_keys``, ``obs_key_dims``, ``image_keys``, ``image_shapes``
-            (``{key: [3, H, W]}``), ``obs_dim``, ``action_dim``, ``horizon``, ``obs_horizon``, ``task``,
+            (``{key: [3, H, W]}``), ``obs_dim``, ``action_dim``, ``chunk_len``, ``obs_horizon``, ``task``,
             ``env_name``, ``split``.
         env_args: the file's parsed ``env_args`` (``None`` if absent).
         demo_names: the loaded demos, in order; ``episode`` indexes this list.
@@ -86,7 +86,7 @@ class RobomimicDataset:
 
     Raises:
         DatasetError: the file is missing, unreadable or malformed, or lacks a requested key or split.
-        ValueError: invalid arguments (horizons < 1, duplicate keys, normalizer of the wrong shape).
+        ValueError: invalid arguments (chunk_len or obs_horizon < 1, duplicate keys, normalizer of the wrong shape).
     """
 
     def __init__(
@@ -94,14 +94,14 @@ class RobomimicDataset:
         path: str | Path,
         obs_keys: Sequence[str] | None = None,
         image_keys: Sequence[str] = (),
-        horizon: int = 4,
+        chunk_len: int = 4,
         obs_horizon: int = 1,
         split: str | None = None,
         normalizer: MinMaxNormalizer | None = None,
         normalization: str = "minmax",
     ) -> None:
-        if horizon < 1 or obs_horizon < 1:
-            raise ValueError(f"horizon and obs_horizon must be >= 1, got {horizon} and {obs_horizon}")
+        if chunk_len < 1 or obs_horizon < 1:
+            raise ValueError(f"chunk_len and obs_horizon must be >= 1, got {chunk_len} and {obs_horizon}")
         if normalization not in NORMALIZATIONS:
             raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
         image_keys = list(image_keys)
@@ -125,7 +125,7 @@ class RobomimicDataset:
             "image_shapes": {key: [shapes[key][2], *shapes[key][:2]] for key in image_keys},
             "obs_dim": sum(shapes[key][0] for key in low_dim_keys),
             "action_dim": shapes["actions"][0],
-            "horizon": horizon,
+            "chunk_len": chunk_len,
             "obs_horizon": obs_horizon,
             "task": task,
             "env_name": file.env_name,
@@ -134,7 +134,7 @@ class RobomimicDataset:
         normalizer.check_shapes(observation=(self.meta["obs_dim"],), action=(self.meta["action_dim"],))
         self.normalizer = normalizer
         self.frames = _frames(demos, low_dim_keys, image_keys, normalizer)
-        self.chunks = chunk_indices(torch.tensor([len(d) for d in demos]), horizon, obs_horizon)
+        self.chunks = chunk_indices(torch.tensor([len(d) for d in demos]), chunk_len, obs_horizon)
         self._gather = GatherChunks(self.frames)
 
     def fingerprint(self) -> dict:

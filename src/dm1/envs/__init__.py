@@ -5,7 +5,7 @@
   (module :mod:`dm1.envs.chunking`).
 """
 
-from dm1.envs.chunking import ChunkExecution, chunk_horizon, execute_chunks
+from dm1.envs.chunking import ChunkExecution, execute_chunks, probe_chunk_len
 from dm1.envs.factory import OBS_TYPES, env_seeds, make_env
 from dm1.envs.normalization import MinMaxTransform
 from dm1.envs.robosuite_gym import CONTROL_FREQ, RobosuiteGymEnv, image_key
@@ -16,9 +16,9 @@ __all__ = [
     "ChunkExecution",
     "MinMaxTransform",
     "RobosuiteGymEnv",
-    "chunk_horizon",
     "env_seeds",
     "execute_chunks",
     "image_key",
     "make_env",
+    "probe_chunk_len",
 ]

@@ -30,7 +30,7 @@ from torchrl.data import Unbounded
 from torchrl.envs import EnvBase, TensorDictPrimer, TransformedEnv
 from torchrl.modules import MultiStepActorWrapper
 
-__all__ = ["CHUNK_CACHE_KEY", "ChunkExecution", "chunk_horizon", "execute_chunks"]
+__all__ = ["CHUNK_CACHE_KEY", "ChunkExecution", "execute_chunks", "probe_chunk_len"]
 
 CHUNK_CACHE_KEY = "action_orig"
 """Where :class:`~torchrl.modules.MultiStepActorWrapper` caches the chunk when it is read from and
@@ -44,7 +44,7 @@ class ChunkExecution(NamedTuple):
     """Writes one ``"action"`` ``[*B, action_dim]`` per step, calling the policy every ``act_steps``."""
     env: TransformedEnv
     """The given env plus the primer carrying the actor's state (module docstring)."""
-    chunk_horizon: int
+    chunk_len: int
     """``H``, the policy's chunk length."""
     act_steps: int
     """Actions executed per chunk."""
@@ -62,7 +62,7 @@ class _BatchOfOne(TensorDictModuleBase):
         return self.module(tensordict.unsqueeze(0)).squeeze(0)
 
 
-def chunk_horizon(policy: TensorDictModuleBase, env: EnvBase) -> int:
+def probe_chunk_len(policy: TensorDictModuleBase, env: EnvBase) -> int:
     """The chunk length ``H`` of ``policy``, from one call on ``env``'s zero-filled fake tensordict.
 
     Raises ``ValueError`` when ``"action"`` is not ``[*env.batch_size, H, action_dim]``.
@@ -79,7 +79,10 @@ def chunk_horizon(policy: TensorDictModuleBase, env: EnvBase) -> int:
 
 
 def execute_chunks(
-    policy: TensorDictModuleBase, env: EnvBase, act_steps: int | None = None
+    policy: TensorDictModuleBase,
+    env: EnvBase,
+    act_steps: int | None = None,
+    chunk_len: int | None = None,
 ) -> ChunkExecution:
     """``policy`` wrapped to execute ``act_steps`` actions of each chunk before re-planning.
 
@@ -87,15 +90,23 @@ def execute_chunks(
         policy: reads the env's observation keys, writes ``"action"`` ``[*B, H, action_dim]``.
         env: the env it will act in (a :func:`~dm1.envs.make_env` env; it is not modified).
         act_steps: actions executed per chunk, in ``[1, H]``; default ``H`` (open loop over the chunk).
+        chunk_len: ``H``, as the policy's spec states it (``PolicySpec.chunk_len``, or the
+            ``chunk_len`` attribute of a :class:`~dm1.nn.FlowPolicy`); ``None`` asks the policy once
+            (:func:`probe_chunk_len`), for modules that do not state it.
 
     Returns:
         A :class:`ChunkExecution`; roll its ``actor`` out in its ``env``.
     """
-    horizon = chunk_horizon(policy, env)
-    act_steps = horizon if act_steps is None else act_steps
-    if not 1 <= act_steps <= horizon:
-        raise ValueError(f"act_steps must be in [1, {horizon}] (the policy's chunk length), got {act_steps}")
-    actor = MultiStepActorWrapper(policy, n_steps=horizon, action_keys=["action"], replan_interval=act_steps)
+    if chunk_len is None:
+        chunk_len = getattr(policy, "chunk_len", None) or probe_chunk_len(policy, env)
+    act_steps = chunk_len if act_steps is None else act_steps
+    if not 1 <= act_steps <= chunk_len:
+        raise ValueError(
+            f"act_steps must be in [1, {chunk_len}] (the policy's chunk length), got {act_steps}"
+        )
+    actor = MultiStepActorWrapper(
+        policy, n_steps=chunk_len, action_keys=["action"], replan_interval=act_steps
+    )
     if CHUNK_CACHE_KEY not in actor.out_keys:
         raise RuntimeError(
             f"MultiStepActorWrapper caches chunks under {actor.out_keys}, not {CHUNK_CACHE_KEY!r}"
@@ -103,7 +114,7 @@ def execute_chunks(
     action_spec = env.action_spec
     primer = TensorDictPrimer(
         {
-            CHUNK_CACHE_KEY: Unbounded((horizon, action_spec.shape[-1]), dtype=action_spec.dtype),
+            CHUNK_CACHE_KEY: Unbounded((chunk_len, action_spec.shape[-1]), dtype=action_spec.dtype),
             actor.counter_key: Unbounded((1,), dtype=torch.int32),
         },
         # NaN, not 0, for the cache: at start-up torchrl's Collector keeps a policy output only if it
@@ -115,6 +126,6 @@ def execute_chunks(
     return ChunkExecution(
         actor if env.batch_size else _BatchOfOne(actor),
         TransformedEnv(env, primer, auto_unwrap=False),
-        horizon,
+        chunk_len,
         act_steps,
     )

@@ -4,7 +4,7 @@ Pipeline of one environment (all of it runs inside the worker when ``num_envs > 
 
     robosuite.make (Panda, BASIC controller, 20 Hz)
       -> RobosuiteGymEnv    float32 "observation" [obs_dim], uint8 "<camera>_image" [3, H, W] upright,
-                            terminated at success, truncated at the horizon, info["success"]
+                            terminated at success, truncated at the episode limit, info["success"]
       -> torchrl GymWrapper  + info reader: "success" bool [1]
       -> MinMaxTransform     (only with a normalizer) "observation" to [-1, 1], "action" from [-1, 1]
       -> UnsqueezeTransform + CatFrames(obs_horizon)   history axis T_obs (first frame repeated at reset)
@@ -82,14 +82,16 @@ def _single_env(
     task: TaskSpec,
     cameras: tuple[str, ...],
     image_size: int,
-    horizon: int,
+    max_episode_steps: int,
     seed: int,
     normalizer: MinMaxNormalizer | None,
     obs_horizon: int,
     device: str,
 ) -> TransformedEnv:
     """One environment with the whole transform pipeline (module docstring)."""
-    gym_env = RobosuiteGymEnv(task, cameras=cameras, image_size=image_size, horizon=horizon, seed=seed)
+    gym_env = RobosuiteGymEnv(
+        task, cameras=cameras, image_size=image_size, max_episode_steps=max_episode_steps, seed=seed
+    )
     base = GymWrapper(gym_env, device=device)
     base.set_info_dict_reader(
         default_info_dict_reader(["success"], spec=[Binary(n=1, shape=(1,), dtype=torch.bool)])
@@ -114,7 +116,7 @@ def make_env(
     seed: int = 0,
     normalizer: MinMaxNormalizer | None = None,
     obs_horizon: int = 1,
-    horizon: int | None = None,
+    max_episode_steps: int | None = None,
     device: str = "cpu",
 ) -> EnvBase:
     """A dm1 task as a torchrl environment (pipeline and keys: module docstring).
@@ -131,19 +133,21 @@ def make_env(
         normalizer: statistics for ``"observation"`` and ``"action"``; observations reach the policy
             normalised and the policy's actions are denormalised before robosuite sees them.
         obs_horizon: history length ``T_obs`` of the observation keys.
-        horizon: episode limit in control steps (default: the task's robomimic horizon).
+        max_episode_steps: episode limit in control steps (default: the task's robomimic rollout horizon).
         device: torchrl device of the env's tensors.
     """
     spec = get_task(task)
     resolved = _resolve_cameras(spec, obs, cameras)
-    horizon = spec.horizon if horizon is None else horizon
-    _check_positive(image_size=image_size, num_envs=num_envs, obs_horizon=obs_horizon, horizon=horizon)
+    max_episode_steps = spec.max_episode_steps if max_episode_steps is None else max_episode_steps
+    _check_positive(
+        image_size=image_size, num_envs=num_envs, obs_horizon=obs_horizon, max_episode_steps=max_episode_steps
+    )
     build = functools.partial(
         _single_env,
         spec,
         resolved,
         image_size,
-        horizon,
+        max_episode_steps,
         normalizer=normalizer,
         obs_horizon=obs_horizon,
         device=device,

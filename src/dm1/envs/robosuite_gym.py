@@ -7,7 +7,7 @@ down, and reports neither success nor truncation. :class:`RobosuiteGymEnv` fixes
 - observation ``"observation"``: float32 ``[obs_dim]``, the task's ``low_dim_keys`` concatenated in order;
 - observation ``"<camera>_image"``: uint8 ``[3, H, W]`` (channels first), flipped upright;
 - ``terminated`` is ``True`` at success (robomimic's evaluation stops there), ``truncated`` at the
-  horizon; ``info["success"]`` is a numpy bool from ``env._check_success()``;
+  episode limit; ``info["success"]`` is a numpy bool from ``env._check_success()``;
 - ``reset(seed=s)`` reseeds robosuite's generator in place, so the episode sequence after it is a
   function of ``s`` only; the construction seed applies to the first reset.
 """
@@ -37,7 +37,7 @@ class RobosuiteGymEnv(gym.Env):
         task: the task to build.
         cameras: cameras rendered into ``"<camera>_image"``; empty for low-dim observations only.
         image_size: image height and width in pixels.
-        horizon: episode length limit in control steps.
+        max_episode_steps: episode length limit in control steps.
         seed: seed of the first reset: the episodes after construction are those after
             ``reset(seed=seed)``.
     """
@@ -49,7 +49,7 @@ class RobosuiteGymEnv(gym.Env):
         task: TaskSpec,
         cameras: Sequence[str] = (),
         image_size: int = 84,
-        horizon: int = 400,
+        max_episode_steps: int = 400,
         seed: int = 0,
     ) -> None:
         robosuite = import_robosuite()
@@ -57,7 +57,7 @@ class RobosuiteGymEnv(gym.Env):
         self.cameras = tuple(cameras)
         self._env = robosuite.make(
             task.env_name,
-            **robosuite_kwargs(task, self.cameras, image_size, horizon),
+            **robosuite_kwargs(task, self.cameras, image_size, max_episode_steps),
             hard_reset=False,
             seed=seed,
         )

@@ -9,7 +9,7 @@
 
 from dm1.eval.evaluate import Episode, EpisodeCallback, evaluate
 from dm1.eval.policy_loading import LoadedPolicy, load_factory, load_policy
-from dm1.eval.results import EvalResult, write_json
+from dm1.eval.results import EvalResult, read_result, write_json
 from dm1.eval.seeds import EVAL_SEED_OFFSET, EVAL_SEED_STRIDE, eval_base_seed
 from dm1.eval.stats import wilson_interval
 from dm1.eval.workers import EvaluationWorkerError
@@ -26,6 +26,7 @@ __all__ = [
     "evaluate",
     "load_factory",
     "load_policy",
+    "read_result",
     "wilson_interval",
     "write_json",
 ]

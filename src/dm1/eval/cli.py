@@ -61,7 +61,7 @@ def _mcap_recorder(args: argparse.Namespace, loaded, task: str):
         task=task,
         normalizer=loaded.normalizer,
         method=args.method or loaded.method,
-        nfe=args.nfe if args.nfe is not None else getattr(loaded.policy, "steps", None),
+        nfe=args.nfe if args.nfe is not None else getattr(loaded.policy, "nfe", None),
         max_episodes=args.mcap,
         overwrite=True,
     )
@@ -82,14 +82,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
         method=args.method,
         episodes=args.episodes,
         num_envs=args.num_envs,
-        steps=args.nfe,
+        nfe=args.nfe,
         seed=args.seed,
-        horizon=args.max_episode_steps,
+        max_episode_steps=args.max_episode_steps,
         out=args.out,
         progress=not args.quiet,
         episode_callback=recorder,
     )
     data = result.to_dict()
-    summary = {k: data[k] for k in ("task", "method", "steps", "episodes", "success_rate", "success_ci95")}
+    summary = {k: data[k] for k in ("task", "method", "nfe", "episodes", "success_rate", "success_ci95")}
     print(json.dumps(summary))
     return data

@@ -11,7 +11,7 @@ first ``episodes % n`` envs, and only its first ``quota`` finished episodes are 
 discarded. Every env's episode sequence is fixed by its seed, so the counted set does not depend on the
 outcomes (taking the first ``episodes`` to finish would favour short, i.e. successful, episodes) nor on
 timing: env ``i`` gives the same episodes as a one-env evaluation with that env's seed.
-An episode ends at success (``terminated``) or at the horizon (``truncated``).
+An episode ends at success (``terminated``) or at the episode limit (``truncated``).
 """
 
 from __future__ import annotations
@@ -40,12 +40,12 @@ def _quotas(episodes: int, num_envs: int) -> list[int]:
     return [episodes // num_envs + (i < episodes % num_envs) for i in range(num_envs)]
 
 
-def _set_steps(policy: TensorDictModuleBase, steps: int | None) -> int | None:
-    if steps is not None:
-        if not hasattr(policy, "steps"):
-            raise ValueError(f"steps={steps} given but {type(policy).__name__} has no 'steps' attribute")
-        policy.steps = steps
-    return getattr(policy, "steps", None)
+def _set_nfe(policy: TensorDictModuleBase, nfe: int | None) -> int | None:
+    if nfe is not None:
+        if not hasattr(policy, "nfe"):
+            raise ValueError(f"nfe={nfe} given but {type(policy).__name__} has no 'nfe' attribute")
+        policy.nfe = nfe
+    return getattr(policy, "nfe", None)
 
 
 def _throughput(rollouts: Sequence[EnvRollout]) -> tuple[float, float]:
@@ -61,7 +61,7 @@ def evaluate(
     task: str,
     episodes: int = 50,
     num_envs: int = 1,
-    steps: int | None = None,
+    nfe: int | None = None,
     seed: int = 0,
     normalizer: MinMaxNormalizer | None = None,
     obs: str = "low_dim",
@@ -69,7 +69,8 @@ def evaluate(
     image_size: int = 84,
     obs_horizon: int = 1,
     act_steps: int | None = None,
-    horizon: int | None = None,
+    chunk_len: int | None = None,
+    max_episode_steps: int | None = None,
     method: str = "unknown",
     out: str | None = None,
     episode_callback: EpisodeCallback | None = None,
@@ -82,15 +83,17 @@ def evaluate(
     Args:
         policy: TensorDict module reading the env's observation keys (``"observation"``
             ``[*B, T_obs, obs_dim]``, images) and writing ``"action"`` ``[*B, H, action_dim]`` in ``[-1, 1]``.
-            It is put in eval mode; with ``steps`` given, ``policy.steps`` is set to it (NFE).
+            It is put in eval mode; with ``nfe`` given, ``policy.nfe`` is set to it.
         task: a name from :data:`dm1.tasks.TASKS`.
         episodes: episodes to count (module docstring).
         num_envs: envs, each with its own worker process and copy of the policy when > 1 (the policy
             must then be picklable); capped at ``episodes``.
-        steps: number of function evaluations to set on the policy, or ``None`` to leave it.
+        nfe: number of function evaluations to set on the policy, or ``None`` to leave it.
         seed: evaluation seed (>= 0); env seeds follow :mod:`dm1.eval.seeds`.
-        normalizer, obs, cameras, image_size, obs_horizon, horizon: passed to :func:`dm1.envs.make_env`.
+        normalizer, obs, cameras, image_size, obs_horizon, max_episode_steps: passed to :func:`dm1.envs.make_env`.
         act_steps: actions executed per chunk (default: the chunk length).
+        chunk_len: the policy's chunk length ``H`` (default: its ``chunk_len`` attribute, as a
+            :class:`~dm1.nn.FlowPolicy` states it; a module without one is asked once on a fake input).
         method: label stored in the result.
         out: if given, the result's JSON is written there (atomically).
         episode_callback: called in the calling process with each counted :class:`Episode`, including
@@ -107,17 +110,20 @@ def evaluate(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     num_envs = min(num_envs, episodes)
     seeds = env_seeds(eval_base_seed(seed, num_envs), num_envs)
-    nfe = _set_steps(policy, steps)
+    nfe = _set_nfe(policy, nfe)
     policy.eval()
     config = EnvConfig(
         task=task,
-        horizon=get_task(task).horizon if horizon is None else horizon,
+        max_episode_steps=get_task(task).max_episode_steps
+        if max_episode_steps is None
+        else max_episode_steps,
         obs=obs,
         cameras=cameras,
         image_size=image_size,
         normalizer=normalizer,
         obs_horizon=obs_horizon,
         act_steps=act_steps,
+        chunk_len=chunk_len if chunk_len is not None else getattr(policy, "chunk_len", None),
     )
     quotas, keep = _quotas(episodes, num_envs), episode_callback is not None
     bar = ProgressBar(episodes, desc=f"eval {task} {method} nfe={nfe}") if progress else None
@@ -149,7 +155,7 @@ def evaluate(
     result = EvalResult(
         task=task,
         method=method,
-        steps=nfe,
+        nfe=nfe,
         episodes=len(counted),
         success_rate=sum(successes) / len(counted),
         success_ci95=wilson_interval(sum(successes), len(counted)),
@@ -162,9 +168,9 @@ def evaluate(
         num_envs=num_envs,
         seed=seed,
         env_seeds=seeds,
-        chunk_horizon=rollouts[0].chunk_horizon,
+        chunk_len=rollouts[0].chunk_len,
         act_steps=rollouts[0].act_steps,
-        horizon=config.horizon,
+        max_episode_steps=config.max_episode_steps,
         obs=obs,
         episode_success=successes,
         episode_return=[e.return_ for e in counted],

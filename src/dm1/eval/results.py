@@ -5,10 +5,14 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from dm1.atomic import atomic_path
 
-__all__ = ["EvalResult", "write_json"]
+__all__ = ["EvalResult", "read_result", "write_json"]
+
+#: keys of result files written before the names were settled (2026-12-16) -> today's
+LEGACY_KEYS = {"steps": "nfe", "chunk_horizon": "chunk_len", "horizon": "max_episode_steps"}
 
 
 @dataclass(frozen=True)
@@ -17,7 +21,7 @@ class EvalResult:
 
     Attributes:
         task, method: what was evaluated.
-        steps: the policy's number of function evaluations (its ``steps`` attribute), ``None`` if it has none.
+        nfe: the policy's number of function evaluations (its ``nfe`` attribute), ``None`` if it has none.
         episodes: episodes counted.
         success_rate: fraction of counted episodes that reached success.
         success_ci95: Wilson 95% interval ``[lo, hi]`` of the success rate.
@@ -26,14 +30,15 @@ class EvalResult:
         policy_calls: number of policy forward calls.
         policy_time_fraction: policy time / rollout wall time.
         env_steps_per_s: control steps of all envs (counted or not) per second of rollout wall time.
-        num_envs, seed, env_seeds, chunk_horizon, act_steps, horizon, obs: the setup (``env_seeds``: seed
-            of each env; ``chunk_horizon``: the policy's chunk length; ``horizon``: episode limit).
+        num_envs, seed, env_seeds, chunk_len, act_steps, max_episode_steps, obs: the setup
+            (``env_seeds``: seed of each env; ``chunk_len``: the policy's chunk length;
+            ``max_episode_steps``: the episode limit in control steps).
         episode_success, episode_return, episode_length: per counted episode, ordered by (env, episode).
     """
 
     task: str
     method: str
-    steps: int | None
+    nfe: int | None
     episodes: int
     success_rate: float
     success_ci95: tuple[float, float]
@@ -46,9 +51,9 @@ class EvalResult:
     num_envs: int
     seed: int
     env_seeds: list[int]
-    chunk_horizon: int
+    chunk_len: int
     act_steps: int
-    horizon: int
+    max_episode_steps: int
     obs: str
     episode_success: list[bool]
     episode_return: list[float]
@@ -65,3 +70,10 @@ def write_json(data: dict, path: str | os.PathLike) -> None:
     ``os.replace``), so a reader never sees a partial file."""
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def read_result(path: str | os.PathLike) -> dict:
+    """The evaluation result JSON at ``path`` (:meth:`EvalResult.to_dict`), with the keys of older files
+    (:data:`LEGACY_KEYS`) under today's names, so that tables can mix runs of both."""
+    data = json.loads(Path(path).read_text())
+    return {LEGACY_KEYS.get(key, key): value for key, value in data.items()}

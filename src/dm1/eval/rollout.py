@@ -5,7 +5,7 @@ and once per worker process for several (:mod:`dm1.eval.workers`). It builds a s
 :func:`dm1.envs.make_env` env with the given seed, wraps the policy with
 :func:`dm1.envs.execute_chunks`, and steps a torchrl :class:`~torchrl.collectors.Collector` until the
 env has finished ``quota`` episodes. Only the first ``quota`` finished episodes are counted; the rest of
-the last batch is discarded. An episode ends at success (``terminated``) or at the horizon
+the last batch is discarded. An episode ends at success (``terminated``) or at the episode limit
 (``truncated``).
 """
 
@@ -28,7 +28,7 @@ from dm1.normalize import MinMaxNormalizer
 __all__ = ["EnvConfig", "EnvRollout", "Episode", "roll_out_env"]
 
 MAX_BATCH_STEPS = 50
-"""Collector batches hold ``min(horizon, MAX_BATCH_STEPS)`` control steps."""
+"""Collector batches hold ``min(max_episode_steps, MAX_BATCH_STEPS)`` control steps."""
 
 
 @dataclass(frozen=True)
@@ -49,13 +49,14 @@ class EnvConfig:
     """Everything but the seed that :func:`roll_out_env` needs to build its env and actor."""
 
     task: str
-    horizon: int
+    max_episode_steps: int
     obs: str = "low_dim"
     cameras: Sequence[str] | None = None
     image_size: int = 84
     normalizer: MinMaxNormalizer | None = None
     obs_horizon: int = 1
     act_steps: int | None = None
+    chunk_len: int | None = None
 
 
 @dataclass
@@ -72,7 +73,7 @@ class EnvRollout:
     """``time.monotonic()`` when collection started (comparable across processes on one machine)."""
     end: float = 0.0
     """``time.monotonic()`` when the quota was complete."""
-    chunk_horizon: int = 0
+    chunk_len: int = 0
     act_steps: int = 0
 
 
@@ -153,13 +154,13 @@ def roll_out_env(
             seed=seed,
             normalizer=config.normalizer,
             obs_horizon=config.obs_horizon,
-            horizon=config.horizon,
+            max_episode_steps=config.max_episode_steps,
         )
         timed = TimedPolicy(policy)
         book = _EpisodeBook(env_index, quota, keep_trajectories)
         try:
-            actor, env, chunk_horizon, act_steps = execute_chunks(timed, env, config.act_steps)
-            frames_per_batch = min(config.horizon, MAX_BATCH_STEPS)
+            actor, env, chunk_len, act_steps = execute_chunks(timed, env, config.act_steps, config.chunk_len)
+            frames_per_batch = min(config.max_episode_steps, MAX_BATCH_STEPS)
             collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=-1)
             if before_collection is not None:
                 before_collection()
@@ -182,4 +183,4 @@ def roll_out_env(
         finally:
             if not env.is_closed:
                 env.close()
-        return EnvRollout(book.episodes, list(timed.durations), frames, start, end, chunk_horizon, act_steps)
+        return EnvRollout(book.episodes, list(timed.durations), frames, start, end, chunk_len, act_steps)

@@ -54,7 +54,7 @@ def env_args(
             f"obs='image' needs at least one camera; valid for {task.name!r}: {list(task.cameras)}"
         )
     validate_cameras(task, cameras)
-    kwargs = robosuite_kwargs(task, tuple(cameras) if images else (), image_size, task.horizon)
+    kwargs = robosuite_kwargs(task, tuple(cameras) if images else (), image_size, task.max_episode_steps)
     return {"env_name": task.env_name, "type": 1, "env_kwargs": kwargs}
 
 

@@ -1,12 +1,13 @@
 """``PolicySpec``: the plain-data description of a dm1 policy network, and builders from it.
 
 A spec is stored in every training checkpoint (``extra_state["policy_spec"]``) so that a saved policy
-can be rebuilt without the training code or the dataset: ``build_policy(PolicySpec.from_dict(d))``.
+can be rebuilt, and evaluated in the setup it was trained for, without the training code or the
+dataset: ``build_policy(PolicySpec.from_dict(d))``.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 
 from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
@@ -17,29 +18,45 @@ from dm1.samplers import SAMPLERS
 __all__ = ["PolicySpec", "build_policy", "build_velocity_net"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class PolicySpec:
-    """Architecture and sampler of a policy (every field a plain value).
+    """A policy's contract (what it reads, writes and was trained for) and its architecture, as plain
+    values: stored once in every training checkpoint, and what the dataset, the env and evaluation are
+    built from.
 
-    Attributes:
-        horizon, action_dim: action chunk shape.
-        obs_dim: low-dim features per observation step; obs_horizon: history length.
-        sampler: ``"meanflow"``, ``"shortcut"`` or ``"euler"`` (how the network was trained).
-        steps: default NFE.
+    Contract:
+        chunk_len, action_dim: the action chunk ``[chunk_len, action_dim]`` (normalised to ``[-1, 1]``).
+        obs_dim: low-dim features per observation step, the ``obs_keys`` concatenated in order (empty:
+            not stated); obs_horizon: observation history length.
+        cameras, image_size: image observations ``"<camera>_image"`` ``[obs_horizon, 3, size, size]``
+            (no cameras: a low-dim policy).
+        act_steps: actions executed per chunk before re-planning (``None``: the whole chunk).
+        task: the dm1 task it was trained on (``None``: not stated); method: its label in results
+            (e.g. ``"mf_disp"``).
+        sampler: ``"meanflow"``, ``"shortcut"`` or ``"euler"`` (:data:`dm1.samplers.SAMPLERS`; how the
+            network was trained); nfe: default number of function evaluations.
+
+    Architecture:
         width, depth, activation, layer_norm: residual trunk (:class:`~dm1.nn.ResidualMLP`).
         interval, time_dim, time_hidden: time conditioning (:class:`~dm1.nn.FlowVelocityNet`).
         cond_hidden, cond_dim: low-dim condition encoder (``MLPObsEncoder``) sizes; ``cond_hidden=None``
             feeds the flattened observation to the trunk (``FlatObsEncoder``, no parameters).
-        cameras: camera names; non-empty selects ``ImageObsEncoder`` (with ``image_size``, ``vit_embed``,
-            ``vit_depth``, ``vit_heads``, ``shift_pad``; ``cond_dim`` is its output size).
+        vit_embed, vit_depth, vit_heads, shift_pad: the image encoder (``ImageObsEncoder``, with
+            ``cameras``; ``cond_dim`` is its output size).
     """
 
-    horizon: int
+    chunk_len: int
     action_dim: int
     obs_dim: int
     obs_horizon: int = 1
+    obs_keys: tuple[str, ...] = ()
+    cameras: tuple[str, ...] = ()
+    image_size: int = 84
+    act_steps: int | None = None
+    task: str | None = None
+    method: str | None = None
     sampler: str = "meanflow"
-    steps: int = 1
+    nfe: int = 1
     width: int = 256
     depth: int = 3
     activation: str = "silu"
@@ -49,8 +66,6 @@ class PolicySpec:
     time_hidden: int | None = 128
     cond_hidden: int | None = 128
     cond_dim: int = 64
-    cameras: list[str] = field(default_factory=list)
-    image_size: int = 84
     vit_embed: int = 128
     vit_depth: int = 1
     vit_heads: int = 4
@@ -59,10 +74,23 @@ class PolicySpec:
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose from {sorted(SAMPLERS)}")
-        self.cameras = list(self.cameras)
+        for name in ("chunk_len", "action_dim", "obs_dim", "obs_horizon", "nfe", "image_size"):
+            value, least = getattr(self, name), 0 if name == "obs_dim" and self.cameras else 1
+            if not isinstance(value, int) or isinstance(value, bool) or value < least:
+                raise ValueError(f"PolicySpec.{name} must be an integer >= {least}, got {value!r}")
+        if self.act_steps is not None and not 1 <= self.act_steps <= self.chunk_len:
+            raise ValueError(f"act_steps must be in [1, chunk_len={self.chunk_len}], got {self.act_steps}")
+        object.__setattr__(self, "obs_keys", tuple(self.obs_keys))
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+
+    @property
+    def obs(self) -> str:
+        """``"image"`` with cameras, else ``"low_dim"`` (:func:`dm1.envs.make_env`'s ``obs``)."""
+        return "image" if self.cameras else "low_dim"
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Plain values (tuples as lists), for a checkpoint."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, data: dict) -> PolicySpec:
@@ -92,7 +120,7 @@ def build_velocity_net(spec: PolicySpec) -> FlowVelocityNet:
     else:
         encoder = MLPObsEncoder(spec.obs_dim, spec.obs_horizon, spec.cond_hidden, spec.cond_dim)
     return FlowVelocityNet(
-        (spec.horizon, spec.action_dim),
+        (spec.chunk_len, spec.action_dim),
         encoder,
         interval=spec.interval,
         time_dim=spec.time_dim,
@@ -106,6 +134,4 @@ def build_velocity_net(spec: PolicySpec) -> FlowVelocityNet:
 
 def build_policy(spec: PolicySpec, net: FlowVelocityNet | None = None) -> FlowPolicy:
     """A ``FlowPolicy`` over ``net`` (default: a fresh ``build_velocity_net(spec)``) with ``spec``'s sampler."""
-    return FlowPolicy(
-        net if net is not None else build_velocity_net(spec), SAMPLERS[spec.sampler](spec.steps)
-    )
+    return FlowPolicy(net if net is not None else build_velocity_net(spec), SAMPLERS[spec.sampler](spec.nfe))

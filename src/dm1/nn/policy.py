@@ -16,7 +16,7 @@ class FlowPolicy(TensorDictModuleBase):
     """Observation keys in, ``action`` chunk ``[*batch, horizon, action_dim]`` out.
 
     Works on any batch shape a torchrl env or collector hands it (``[]`` for one env, ``[N]`` for
-    ``ParallelEnv``, ...). The number of network evaluations is ``policy.steps`` (the sampler's), settable
+    ``ParallelEnv``, ...). The number of network evaluations is ``policy.nfe`` (the sampler's), settable
     at inference time; a network with an ``encode`` method (:class:`~dm1.nn.FlowVelocityNet`) encodes the
     observation once per chunk. Runs without gradient; call ``policy.eval()`` to switch off training-time
     augmentation.
@@ -55,13 +55,18 @@ class FlowPolicy(TensorDictModuleBase):
         self.generator = generator
 
     @property
-    def steps(self) -> int:
-        """Network evaluations per action chunk (NFE)."""
-        return self.sampler.steps
+    def chunk_len(self) -> int:
+        """``H``: actions per chunk (the first dimension of ``action_shape``)."""
+        return self.action_shape[0]
 
-    @steps.setter
-    def steps(self, value: int) -> None:
-        self.sampler.steps = value
+    @property
+    def nfe(self) -> int:
+        """Network function evaluations per action chunk (NFE)."""
+        return self.sampler.nfe
+
+    @nfe.setter
+    def nfe(self, value: int) -> None:
+        self.sampler.nfe = value
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -29,7 +29,7 @@ class FlowSampler(nn.Module):
     """Base sampler; subclasses set :attr:`uses_average_velocity`.
 
     Args:
-        steps: number of network evaluations ``K >= 1``. Settable later (``sampler.steps = 5``).
+        nfe: number of network function evaluations ``K >= 1``. Settable later (``sampler.nfe = 5``).
         action_bounds: ``(low, high)`` clamp of the final sample; ``None`` disables. Defaults to
             ``(-1.0, 1.0)``.
 
@@ -53,21 +53,21 @@ class FlowSampler(nn.Module):
         time: NestedKey = "t"
         velocity: NestedKey = "velocity"
 
-    def __init__(self, steps: int = 1, action_bounds: tuple[float, float] | None = (-1.0, 1.0)) -> None:
+    def __init__(self, nfe: int = 1, action_bounds: tuple[float, float] | None = (-1.0, 1.0)) -> None:
         super().__init__()
-        self.steps = steps
+        self.nfe = nfe
         self.action_bounds = action_bounds
         self.tensor_keys = self._AcceptedKeys()
 
     @property
-    def steps(self) -> int:
-        return self._steps
+    def nfe(self) -> int:
+        return self._nfe
 
-    @steps.setter
-    def steps(self, value: int) -> None:
+    @nfe.setter
+    def nfe(self, value: int) -> None:
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ValueError(f"steps must be an integer >= 1, got {value!r}")
-        self._steps = value
+            raise ValueError(f"nfe must be an integer >= 1, got {value!r}")
+        self._nfe = value
 
     def set_keys(self, **kwargs: NestedKey) -> None:
         for name, key in kwargs.items():
@@ -79,7 +79,7 @@ class FlowSampler(nn.Module):
 
     def time_grid(self, device=None, dtype=torch.float32) -> Tensor:
         """``[K + 1]`` times from 1 down to 0."""
-        return torch.linspace(1.0, 0.0, self.steps + 1, device=device, dtype=dtype)
+        return torch.linspace(1.0, 0.0, self.nfe + 1, device=device, dtype=dtype)
 
     @torch.no_grad()
     def forward(
@@ -115,7 +115,7 @@ class FlowSampler(nn.Module):
         return tensordict
 
     def extra_repr(self) -> str:
-        return f"steps={self.steps}, action_bounds={self.action_bounds}"
+        return f"nfe={self.nfe}, action_bounds={self.action_bounds}"
 
 
 class EulerSampler(FlowSampler):

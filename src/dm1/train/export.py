@@ -8,7 +8,10 @@ from dm1.nn import FlowPolicy, PolicySpec, build_policy, build_velocity_net
 from dm1.normalize import MinMaxNormalizer
 from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint
 
-__all__ = ["TrainedPolicy", "load_trained_policy"]
+__all__ = ["TrainedPolicy", "load_trained_policy", "stored_spec"]
+
+#: :class:`~dm1.nn.PolicySpec` fields under their names of checkpoints written before 2026-12-16
+_LEGACY_SPEC_NAMES = {"horizon": "chunk_len", "steps": "nfe"}
 
 
 class TrainedPolicy:
@@ -21,6 +24,25 @@ class TrainedPolicy:
         self.spec = spec
         self.normalizer = normalizer
         self.extra = extra
+
+
+def stored_spec(extra: dict) -> dict:
+    """The policy spec a checkpoint's extra state stores, as :meth:`PolicySpec.from_dict` reads it.
+
+    Checkpoints written before the spec carried the whole contract (2026-12-16) name ``chunk_len`` and
+    ``nfe`` ``horizon`` and ``steps``, and keep the task, label and executed steps in the recipe entry
+    and the observation keys in the dataset's ``meta``: those are moved into the spec here.
+    """
+    spec = dict(extra["policy_spec"])
+    if not any(old in spec for old in _LEGACY_SPEC_NAMES):
+        return spec
+    spec = {_LEGACY_SPEC_NAMES.get(k, k): v for k, v in spec.items()}
+    recipe, meta = extra.get("recipe") or {}, extra.get("meta") or {}
+    spec.setdefault("task", recipe.get("task", meta.get("task")))
+    spec.setdefault("method", recipe.get("name"))
+    spec.setdefault("act_steps", recipe.get("act_steps"))
+    spec.setdefault("obs_keys", meta.get("obs_keys", []))
+    return spec
 
 
 def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> TrainedPolicy:
@@ -46,7 +68,7 @@ def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> Traine
     weights = state["ema"] if use_ema else state["model"]
     check_finite(weights, path, "ema" if use_ema else "model")
     try:
-        spec = PolicySpec.from_dict(extra["policy_spec"])
+        spec = PolicySpec.from_dict(stored_spec(extra))
         normalizer = MinMaxNormalizer.from_state(extra["normalizer"])
         normalizer.check_shapes(observation=(spec.obs_dim,), action=(spec.action_dim,))
         net = build_velocity_net(spec)

@@ -36,7 +36,7 @@ class TrainConfig:
     grad_clip=1.0, ema_decay=0.995``.
 
     Attributes:
-        steps: gradient steps.
+        train_steps: gradient steps.
         lr: AdamW learning rate. Defaults to ``3e-4``.
         weight_decay: Defaults to ``0.01``.
         warmup_steps: linear warmup. Defaults to ``0``.
@@ -56,7 +56,7 @@ class TrainConfig:
             (``ImportError`` without it); ``False``: never. Defaults to ``None``.
     """
 
-    steps: int
+    train_steps: int
     lr: float = 3e-4
     weight_decay: float = 0.01
     warmup_steps: int = 0
@@ -74,7 +74,7 @@ class TrainConfig:
         bad = {
             k: v
             for k, v in asdict(self).items()
-            if (k in ("steps", "log_every", "ema_every", "checkpoint_every") and v < 1)
+            if (k in ("train_steps", "log_every", "ema_every", "checkpoint_every") and v < 1)
             or (k == "keep_every" and v is not None and v < 1)
         }
         if bad or self.lr <= 0:
@@ -147,7 +147,9 @@ class Trainer:
         self.net = objective.velocity_net
         self.params = [p for p in objective.parameters() if p.requires_grad]
         self.optimizer = torch.optim.AdamW(self.params, lr=config.lr, weight_decay=config.weight_decay)
-        self.scheduler = warmup_cosine(self.optimizer, config.steps, config.warmup_steps, config.min_lr_ratio)
+        self.scheduler = warmup_cosine(
+            self.optimizer, config.train_steps, config.warmup_steps, config.min_lr_ratio
+        )
         self.ema = EMA(self.net, config.ema_decay) if config.ema_decay is not None else None
         self.step = 0
         if resume and self.checkpoint_path is not None and self.checkpoint_path.exists():
@@ -180,9 +182,9 @@ class Trainer:
             path, required=("step", "model", "optimizer", "scheduler", "rng", "ema", "ema_updates")
         )
         step = state["step"]
-        if not isinstance(step, int) or not 0 <= step <= self.config.steps:
+        if not isinstance(step, int) or not 0 <= step <= self.config.train_steps:
             raise CheckpointError(
-                f"{path}: step {step!r} is not in [0, {self.config.steps}] (the run's steps)"
+                f"{path}: step {step!r} is not in [0, {self.config.train_steps}] (the run's train_steps)"
             )
         check_finite(state["model"], path, "model")
         if state["ema"] is not None:
@@ -251,11 +253,13 @@ class Trainer:
     # -- loop ----------------------------------------------------------------------------------------
 
     def run(self, on_log: Callable[[dict], None] | None = None) -> TrainResult:
-        """Train from the current step to ``config.steps``; returns the EMA and the rows logged now."""
+        """Train from the current step to ``config.train_steps``; returns the EMA and the rows logged now."""
         result = TrainResult(self.ema)
         self.objective.train()
         logs = self._open_logs()
-        bar = tqdm(total=self.config.steps, initial=self.step, disable=not self.config.progress, desc="train")
+        bar = tqdm(
+            total=self.config.train_steps, initial=self.step, disable=not self.config.progress, desc="train"
+        )
         try:
             self._loop(result, logs, bar, on_log)
         finally:
@@ -273,7 +277,7 @@ class Trainer:
     ) -> None:
         config = self.config
         start, tic = self.step, time.perf_counter()
-        while self.step < config.steps:
+        while self.step < config.train_steps:
             losses = self.objective(self.next_batch())
             _check_finite(losses, self.step)
             self.optimizer.zero_grad(set_to_none=True)
@@ -286,7 +290,7 @@ class Trainer:
             if self.ema is not None and self.step % config.ema_every == 0:
                 self.ema.update(self.net)
             bar.update(1)
-            if self.step % config.log_every == 0 or self.step == config.steps:
+            if self.step % config.log_every == 0 or self.step == config.train_steps:
                 rate = (self.step - start) / max(time.perf_counter() - tic, 1e-9)
                 row = {"step": self.step, "lr": self.scheduler.get_last_lr()[0], "steps_per_s": rate}
                 row.update({k: float(v.detach()) for k, v in losses.items() if v.numel() == 1})
@@ -297,7 +301,7 @@ class Trainer:
                 if on_log is not None:
                     on_log(row)
             keep = config.keep_every is not None and self.step % config.keep_every == 0
-            if keep or self.step % config.checkpoint_every == 0 or self.step == config.steps:
+            if keep or self.step % config.checkpoint_every == 0 or self.step == config.train_steps:
                 self.save()
 
     @staticmethod

@@ -30,8 +30,8 @@ import torch
 from dm1.atomic import atomic_path
 from dm1.eval import read_result
 from dm1.losses import objective_options
+from dm1.presets import preset
 from dm1.recipe import Recipe, eval_paths, run_or_collect
-from sweep import load_recipe
 
 #: the learner of dm1 before issue 8 (what ``Recipe`` defaulted to)
 FORMER_DEFAULTS = {
@@ -140,7 +140,7 @@ def _table(recipe: Recipe, found: dict[str, tuple[list[dict], float | None]]) ->
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rows", nargs="+", choices=ROW_KINDS, default=list(ROW_KINDS))
-    p.add_argument("--recipe", default="mf", help="recipe name (recipes/<name>_<task>.py); default mf")
+    p.add_argument("--recipe", default="mf", help="preset (dm1.presets); default mf")
     p.add_argument("--task", default="can")
     p.add_argument("--nfe", type=int, nargs="+", default=[1, 5])
     p.add_argument("--train-steps", type=int, default=10_000)
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> None:
     shard, shards = (int(x) for x in args.shard.split("/"))
     torch.set_num_threads(1)
     base = replace(
-        load_recipe(args.recipe, args.task),
+        preset(args.recipe, args.task),
         train_steps=args.train_steps,
         demos=args.demos,
         nfe=tuple(args.nfe),

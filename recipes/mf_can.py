@@ -1,8 +1,9 @@
 """MeanFlow without dispersion on low-dim Can."""
 
-from dm1.recipe import QUICK_LOW_DIM, Recipe, main
+from dm1.presets import preset
+from dm1.recipe import main
 
-RECIPE = Recipe(name="mf", task="can", method="mf", quick=QUICK_LOW_DIM)
+RECIPE = preset("mf", task="can")
 
 if __name__ == "__main__":
     main(RECIPE)

@@ -3,11 +3,10 @@
 InfoNCE-L2 without positive pairs is unbounded below and can be lowered by inflating the embedding;
 cosine only sees directions (docs/conventions.md). The image recipe uses it for that reason."""
 
-from dm1.recipe import QUICK_LOW_DIM, Recipe, main
+from dm1.presets import preset
+from dm1.recipe import main
 
-RECIPE = Recipe(
-    name="mf_cos", task="square", method="mf", dispersion="infonce_cos", alpha=0.5, quick=QUICK_LOW_DIM
-)
+RECIPE = preset("mf_cos", task="square")
 
 if __name__ == "__main__":
     main(RECIPE)

@@ -6,11 +6,10 @@ map off its target (Can, 10 000 steps, 1 NFE: 0.98 without dispersion, 0.46 at a
 0.98 at 0.02; docs/results.md, "Dispersion"); at 0.02 it still raises the condition embedding's
 effective rank from 16 to 26."""
 
-from dm1.recipe import QUICK_LOW_DIM, Recipe, main
+from dm1.presets import preset
+from dm1.recipe import main
 
-RECIPE = Recipe(
-    name="mf_disp", task="can", method="mf", dispersion="infonce_l2", alpha=0.02, quick=QUICK_LOW_DIM
-)
+RECIPE = preset("mf_disp", task="can")
 
 if __name__ == "__main__":
     main(RECIPE)

@@ -7,20 +7,10 @@ below, and on the ViT condition the encoder minimises it by inflating its output
 dispersion after 400 steps) while the flow loss stalls; cosine is scale-invariant (docs/results.md, image
 pipeline)."""
 
-from dm1.recipe import QUICK_IMAGE, Recipe, main
+from dm1.presets import preset
+from dm1.recipe import main
 
-RECIPE = Recipe(
-    name="mf_disp_image",
-    task="lift",
-    method="mf",
-    dispersion="infonce_cos",
-    alpha=0.5,
-    obs="image",
-    cameras=("robot0_eye_in_hand",),
-    image_size=84,
-    objective_kwargs={"jvp": "fused"},
-    quick=QUICK_IMAGE,
-)
+RECIPE = preset("mf_disp_image", task="lift")
 
 if __name__ == "__main__":
     main(RECIPE)

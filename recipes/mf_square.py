@@ -1,8 +1,9 @@
 """MeanFlow without dispersion on low-dim Square."""
 
-from dm1.recipe import QUICK_LOW_DIM, Recipe, main
+from dm1.presets import preset
+from dm1.recipe import main
 
-RECIPE = Recipe(name="mf", task="square", method="mf", quick=QUICK_LOW_DIM)
+RECIPE = preset("mf", task="square")
 
 if __name__ == "__main__":
     main(RECIPE)

@@ -1,8 +1,9 @@
 """ReFlow (K-step Euler) on low-dim Lift (evaluated at 1, 2, 5 and 128 steps)."""
 
-from dm1.recipe import QUICK_LOW_DIM, Recipe, main
+from dm1.presets import preset
+from dm1.recipe import main
 
-RECIPE = Recipe(name="rf", task="lift", method="rf", nfe=(1, 2, 5, 128), quick=QUICK_LOW_DIM)
+RECIPE = preset("rf", task="lift")
 
 if __name__ == "__main__":
     main(RECIPE)

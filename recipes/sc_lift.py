@@ -1,8 +1,9 @@
 """ShortCut flow on low-dim Lift (evaluated at 1, 2, 5 and 32 steps)."""
 
-from dm1.recipe import QUICK_LOW_DIM, Recipe, main
+from dm1.presets import preset
+from dm1.recipe import main
 
-RECIPE = Recipe(name="sc", task="lift", method="sc", nfe=(1, 2, 5, 32), quick=QUICK_LOW_DIM)
+RECIPE = preset("sc", task="lift")
 
 if __name__ == "__main__":
     main(RECIPE)

@@ -1,40 +1,38 @@
-"""``recipes/sweep.py``: recipes come from the recipe files, finished runs are collected, not rerun."""
+"""``python -m dm1.sweep``: recipes come from the presets, finished runs are collected, not rerun."""
 
 from __future__ import annotations
 
 import json
 import runpy
-import sys
 from pathlib import Path
 
 import pytest
 
 import dm1.recipe
+from dm1 import sweep
+from dm1.presets import PRESETS, preset
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
-sys.path.insert(0, str(RECIPES))
-import sweep  # noqa: E402
 
 
-def test_every_recipe_file_is_a_sweep_recipe_named_after_it():
-    names = sweep.recipe_names()
-    assert {"rf", "sc", "mf", "mf_disp", "sc_l2", "sc_cos", "sc_hinge", "sc_cov"} <= set(names)
+def test_every_recipe_file_runs_its_preset():
+    assert {"rf", "sc", "mf", "mf_disp", "sc_l2", "sc_cos", "sc_hinge", "sc_cov"} <= set(PRESETS)
     tasks = ("lift", "can", "square", "transport")
     recipe_files = [p for p in RECIPES.glob("*.py") if p.stem.endswith(tasks)]
     assert len(recipe_files) >= 17
     for path in recipe_files:
         recipe = runpy.run_path(str(path))["RECIPE"]
         assert path.stem == f"{recipe.name}_{recipe.task}", path
+        assert recipe == preset(recipe.name, recipe.task), path
 
 
-def test_load_recipe_moves_a_recipe_to_another_task():
-    square = runpy.run_path(str(RECIPES / "sc_hinge_square.py"))["RECIPE"]
-    can = sweep.load_recipe("sc_hinge", "can")
-    assert can.task == "can"
+def test_a_preset_moves_to_another_task():
+    square, can = preset("sc_hinge"), preset("sc_hinge", "can")
+    assert (square.task, can.task) == ("square", "can")
     assert can.dispersion_kwargs == square.dispersion_kwargs == {"margin": 2.0}
     assert (can.nfe, can.alpha, can.dispersion) == (square.nfe, square.alpha, square.dispersion)
-    with pytest.raises(FileNotFoundError, match=r"no recipe file ddpm_<task>\.py"):
-        sweep.load_recipe("ddpm", "lift")
+    with pytest.raises(ValueError, match=r"unknown preset 'sc_hing' \(did you mean 'sc_hinge'"):
+        preset("sc_hing", "lift")
 
 
 def _fake_result(task, method, nfe, success):
@@ -51,7 +49,7 @@ def _fake_result(task, method, nfe, success):
 
 
 def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
-    default_alpha = sweep.load_recipe("mf_disp", "square").alpha  # its runs go to the folder without suffix
+    default_alpha = preset("mf_disp", "square").alpha  # its runs go to the folder without suffix
     assert default_alpha not in (0.1, 0.5)
     for alpha_dir, success in (("mf_disp_square", 0.7), ("mf_disp_square_alpha0.1", 0.6)):
         for nfe in (1, 2, 5):

@@ -1,0 +1,95 @@
+"""The paper's configurations, once: ``preset(name, task)`` is the :class:`~dm1.recipe.Recipe` that
+``recipes/<name>_<task>.py`` runs and that ``python -m dm1.sweep`` sweeps.
+
+A preset fixes the method, its dispersion and the NFE it is evaluated at; the task is a parameter (each
+preset runs on every task). Why the weights are what they are is in ``docs/results.md``:
+
+- ``mf_disp``: InfoNCE-L2 on ``time_embed``, ``interval_embed``, ``cond_embed`` (DM1's layers) at alpha
+  0.02, not the paper's 0.5: against MeanFlow's plain MSE the regularizer at 0.5 pulls the one-step map
+  off its target (Can, 10 000 steps, 1 NFE: 0.98 without dispersion, 0.46 at 0.5, 0.76 at 0.1, 0.98 at
+  0.02); at 0.02 it still raises the condition embedding's effective rank from 16 to 26.
+- ``mf_cos``: the scale-invariant InfoNCE-cosine variant.
+- ``rf`` / ``sc``: the baselines, evaluated up to 128 / 32 NFE; ``sc_*``: ShortCut with each dispersive
+  regularizer at the paper's weights.
+- ``mf_disp_image``: one 84x84 eye-in-hand camera (ViT) plus proprioception; InfoNCE-cosine, because
+  L2 without positive pairs is unbounded below and the ViT condition inflated its output to minimise it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from difflib import get_close_matches
+
+from dm1.recipe import QUICK_IMAGE, QUICK_LOW_DIM, Recipe
+
+__all__ = ["PRESETS", "preset"]
+
+_RF_NFE = (1, 2, 5, 128)
+_SC_NFE = (1, 2, 5, 32)
+
+#: preset name -> recipe (its ``task`` is the default one; :func:`preset` moves it to another)
+PRESETS: dict[str, Recipe] = {
+    recipe.name: recipe
+    for recipe in (
+        Recipe(name="mf", task="square", method="mf", quick=QUICK_LOW_DIM),
+        Recipe(
+            name="mf_disp",
+            task="square",
+            method="mf",
+            dispersion="infonce_l2",
+            alpha=0.02,
+            quick=QUICK_LOW_DIM,
+        ),
+        Recipe(
+            name="mf_cos",
+            task="square",
+            method="mf",
+            dispersion="infonce_cos",
+            alpha=0.5,
+            quick=QUICK_LOW_DIM,
+        ),
+        Recipe(name="rf", task="square", method="rf", nfe=_RF_NFE, quick=QUICK_LOW_DIM),
+        Recipe(name="sc", task="square", method="sc", nfe=_SC_NFE, quick=QUICK_LOW_DIM),
+        *(
+            Recipe(
+                name=name,
+                task="square",
+                method="sc",
+                dispersion=dispersion,
+                alpha=alpha,
+                dispersion_kwargs=kwargs,
+                nfe=_SC_NFE,
+                quick=QUICK_LOW_DIM,
+            )
+            for name, dispersion, alpha, kwargs in (
+                ("sc_l2", "infonce_l2", 0.5, {}),
+                ("sc_cos", "infonce_cos", 0.5, {}),
+                ("sc_hinge", "hinge", 0.5, {"margin": 2.0}),
+                ("sc_cov", "covariance", 0.1, {}),
+            )
+        ),
+        Recipe(
+            name="mf_disp_image",
+            task="lift",
+            method="mf",
+            dispersion="infonce_cos",
+            alpha=0.5,
+            obs="image",
+            cameras=("robot0_eye_in_hand",),
+            image_size=84,
+            objective_kwargs={"jvp": "fused"},
+            quick=QUICK_IMAGE,
+        ),
+    )
+}
+
+
+def preset(name: str, task: str | None = None) -> Recipe:
+    """The preset ``name`` on ``task`` (default: the preset's own); ``ValueError`` with the closest names
+    for an unknown one."""
+    if name not in PRESETS:
+        close = get_close_matches(name, PRESETS, n=3)
+        hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+        raise ValueError(f"unknown preset {name!r}{hint}; presets: {sorted(PRESETS)}")
+    recipe = PRESETS[name]
+    return recipe if task is None else replace(recipe, task=task)

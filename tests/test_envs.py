@@ -207,11 +207,11 @@ def test_parallel_env_two_workers_matches_single_envs():
     ("kwargs", "error", "match"),
     [
         ({"task": "stack"}, KeyError, "valid tasks: \\['can', 'lift', 'square', 'transport'\\]"),
-        ({"task": "lift", "obs": "rgb"}, ValueError, "valid types: \\['low_dim', 'image'\\]"),
+        ({"task": "lift", "obs": "rgb"}, ValueError, "valid: \\['low_dim', 'image'\\]"),
         (
             {"task": "lift", "obs": "image", "cameras": ["wrist"]},
             ValueError,
-            "valid cameras: \\['robot0_eye_in_hand'",
+            "valid: \\['robot0_eye_in_hand'",
         ),
         ({"task": "lift", "cameras": ["agentview"]}, ValueError, "need obs='image'"),
         ({"task": "lift", "obs_horizon": 0}, ValueError, "obs_horizon must be >= 1"),

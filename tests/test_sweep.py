@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import runpy
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -103,3 +104,17 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
     assert [(r["alpha"], r["nfe"]) for r in rows] == [(0.1, 1), (0.1, 2)]  # mf: nothing run, nothing found
     assert "| square | mf_disp | 0.1 | 1 | 0.600 | [0.300, 0.800] | 50 |" in table
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_a_preset_runs_from_the_package(monkeypatch, tmp_path, capsys):
+    from dm1.run import main as run_main
+
+    seen = []
+    monkeypatch.setattr(dm1.recipe, "run", lambda recipe, out, *a, **k: seen.append((recipe, out)) or [])
+    run_main(["sc_hinge", "--task", "can", "--train-steps", "7", "--out", str(tmp_path / "o")])
+    ((recipe, out),) = seen
+    assert recipe == replace(preset("sc_hinge", "can"), train_steps=7) and out == tmp_path / "o"
+    with pytest.raises(SystemExit, match=r"unknown preset 'mf_dips' \(did you mean 'mf_disp'"):
+        run_main(["mf_dips"])
+    run_main(["--list"])
+    assert "mf_disp (mf on square)" in capsys.readouterr().out

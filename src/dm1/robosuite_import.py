@@ -1,6 +1,8 @@
-"""robosuite the way dm1 uses it: ``import_robosuite()`` (offscreen GL, quiet logs) and
-``robosuite_kwargs()``, the one set of ``robosuite.make`` arguments shared by the experts (and the
-``env_args`` they write into datasets) and the evaluation environments.
+"""robosuite the way dm1 uses it, one wing for the experts and the evaluation envs: ``import_robosuite()``
+(offscreen GL, quiet logs), ``resolve_cameras()`` (the one observation-mode and camera check),
+``robosuite_kwargs()`` (the one set of ``robosuite.make`` arguments, also the ``env_args`` the experts write
+into datasets), ``make_robosuite()`` (the one constructor) and ``reseed()`` (the one way a scene is drawn
+from a seed).
 
 robosuite logs several warnings per environment it builds (controller parts a Panda does not have) and
 an INFO line per controller config; with parallel workers and many episodes they bury the output. dm1
@@ -15,9 +17,22 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from dm1.tasks import TaskSpec
 
-__all__ = ["CONTROL_FREQ", "import_robosuite", "robosuite_kwargs"]
+__all__ = [
+    "CONTROL_FREQ",
+    "OBS_MODES",
+    "import_robosuite",
+    "make_robosuite",
+    "reseed",
+    "resolve_cameras",
+    "robosuite_kwargs",
+]
+
+OBS_MODES = ("low_dim", "image")
+"""``"low_dim"``: the task's ``low_dim_keys``; ``"image"``: those plus ``<camera>_image`` per camera."""
 
 CONTROL_FREQ = 20
 """Control steps per second (robomimic's setting)."""
@@ -64,3 +79,63 @@ def robosuite_kwargs(task: TaskSpec, cameras: Sequence[str], image_size: int, ho
         "camera_widths": image_size,
         **dict(task.env_kwargs),
     }
+
+
+def resolve_cameras(task: TaskSpec, obs: str, cameras: Sequence[str] | None = None) -> tuple[str, ...]:
+    """The cameras to render for observation mode ``obs``: none for ``"low_dim"`` (asking for some is an
+    error), ``cameras`` or the task's first camera for ``"image"``. ``ValueError`` naming the valid modes
+    or cameras otherwise."""
+    if obs not in OBS_MODES:
+        raise ValueError(f"unknown observation mode {obs!r}; valid: {list(OBS_MODES)}")
+    if obs == "low_dim":
+        if cameras:
+            raise ValueError(f"cameras {list(cameras)} need obs='image' (got obs='low_dim')")
+        return ()
+    cameras = tuple(cameras) if cameras else task.cameras[:1]
+    unknown = [c for c in cameras if c not in task.cameras]
+    if unknown:
+        raise ValueError(f"unknown camera(s) {unknown} for task {task.name!r}; valid: {list(task.cameras)}")
+    return cameras
+
+
+def make_robosuite(
+    task: TaskSpec,
+    cameras: Sequence[str] = (),
+    image_size: int = 84,
+    max_episode_steps: int | None = None,
+    *,
+    hard_reset: bool,
+    seed: int | None = None,
+):
+    """``robosuite.make`` of ``task`` with :func:`robosuite_kwargs` (episode limit: the task's by default).
+
+    ``hard_reset``: reload the model at every reset (robosuite's default, which the experts keep: it
+    redraws model-level randomness such as Lift's cube size per demonstration) or keep the first one (the
+    evaluation envs: faster; Lift's cube size is then drawn once, at construction, from ``seed``).
+    """
+    limit = task.max_episode_steps if max_episode_steps is None else max_episode_steps
+    return import_robosuite().make(
+        task.env_name,
+        **robosuite_kwargs(task, tuple(cameras), image_size, limit),
+        hard_reset=hard_reset,
+        seed=seed,
+    )
+
+
+def _point_samplers_at(sampler, rng: np.random.Generator) -> None:
+    sampler.rng = rng
+    for child in getattr(sampler, "samplers", {}).values():
+        _point_samplers_at(child, rng)
+
+
+def reseed(env, seed: int) -> None:
+    """Make the scene of ``env``'s next ``reset()`` a function of ``seed`` alone.
+
+    robosuite draws the scene (placement, joint noise, and with ``hard_reset`` model-level randomness) from
+    ``env.rng``; some tasks (PickPlace, NutAssembly) keep their placement sampler, and the generator it
+    holds, from the first model load. ``env.rng`` is set to the state of ``np.random.default_rng(seed)``
+    in place and every placement sampler is pointed at it.
+    """
+    env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+    if getattr(env, "placement_initializer", None) is not None:
+        _point_samplers_at(env.placement_initializer, env.rng)

@@ -6,13 +6,14 @@
 """
 
 from dm1.envs.chunking import ChunkExecution, execute_chunks, probe_chunk_len
-from dm1.envs.factory import OBS_TYPES, env_seeds, make_env
+from dm1.envs.factory import env_seeds, make_env
 from dm1.envs.normalization import MinMaxTransform
 from dm1.envs.robosuite_gym import CONTROL_FREQ, RobosuiteGymEnv, image_key
+from dm1.robosuite_import import OBS_MODES
 
 __all__ = [
     "CONTROL_FREQ",
-    "OBS_TYPES",
+    "OBS_MODES",
     "ChunkExecution",
     "MinMaxTransform",
     "RobosuiteGymEnv",

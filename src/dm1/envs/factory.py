@@ -43,33 +43,15 @@ from torchrl.envs.gym_like import default_info_dict_reader
 from dm1.envs.normalization import MinMaxTransform
 from dm1.envs.robosuite_gym import RobosuiteGymEnv, image_key
 from dm1.normalize import MinMaxNormalizer
+from dm1.robosuite_import import resolve_cameras
 from dm1.tasks import TaskSpec, get_task
 
-__all__ = ["OBS_TYPES", "env_seeds", "make_env"]
-
-OBS_TYPES = ("low_dim", "image")
-"""``"low_dim"``: ``"observation"`` only; ``"image"``: ``"observation"`` plus camera images."""
+__all__ = ["env_seeds", "make_env"]
 
 
 def env_seeds(seed: int, num_envs: int) -> list[int]:
     """The seed of each environment of a batch: env ``i`` gets ``seed + i``."""
     return [seed + i for i in range(num_envs)]
-
-
-def _resolve_cameras(task: TaskSpec, obs: str, cameras: Sequence[str] | None) -> tuple[str, ...]:
-    if obs not in OBS_TYPES:
-        raise ValueError(f"unknown observation type {obs!r}; valid types: {list(OBS_TYPES)}")
-    if obs == "low_dim":
-        if cameras:
-            raise ValueError(f"cameras {list(cameras)} need obs='image' (got obs='low_dim')")
-        return ()
-    cameras = tuple(cameras) if cameras else task.cameras[:1]
-    unknown = [c for c in cameras if c not in task.cameras]
-    if unknown:
-        raise ValueError(
-            f"unknown camera(s) {unknown} for task {task.name!r}; valid cameras: {list(task.cameras)}"
-        )
-    return cameras
 
 
 def _check_positive(**values: int) -> None:
@@ -123,7 +105,7 @@ def make_env(
 
     Args:
         task: a name from :data:`dm1.tasks.TASKS`.
-        obs: one of :data:`OBS_TYPES`.
+        obs: one of :data:`~dm1.robosuite_import.OBS_MODES` (``"image"`` adds camera images).
         cameras: cameras for ``obs="image"`` (default: the task's first camera).
         image_size: image height and width.
         num_envs: 1 gives a plain env with batch size ``[]``; more gives a ``ParallelEnv`` of worker
@@ -137,7 +119,7 @@ def make_env(
         device: torchrl device of the env's tensors.
     """
     spec = get_task(task)
-    resolved = _resolve_cameras(spec, obs, cameras)
+    resolved = resolve_cameras(spec, obs, cameras)
     max_episode_steps = spec.max_episode_steps if max_episode_steps is None else max_episode_steps
     _check_positive(
         image_size=image_size, num_envs=num_envs, obs_horizon=obs_horizon, max_episode_steps=max_episode_steps

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import gymnasium as gym
 import numpy as np
 
-from dm1.robosuite_import import CONTROL_FREQ, import_robosuite, robosuite_kwargs
+from dm1.robosuite_import import CONTROL_FREQ, make_robosuite, reseed
 from dm1.tasks import TaskSpec
 
 __all__ = ["CONTROL_FREQ", "RobosuiteGymEnv", "image_key"]
@@ -52,14 +52,10 @@ class RobosuiteGymEnv(gym.Env):
         max_episode_steps: int = 400,
         seed: int = 0,
     ) -> None:
-        robosuite = import_robosuite()
         self.task = task
         self.cameras = tuple(cameras)
-        self._env = robosuite.make(
-            task.env_name,
-            **robosuite_kwargs(task, self.cameras, image_size, max_episode_steps),
-            hard_reset=False,
-            seed=seed,
+        self._env = make_robosuite(
+            task, self.cameras, image_size, max_episode_steps, hard_reset=False, seed=seed
         )
         self._pending_seed: int | None = seed
         obs = self._observation(self._env.reset())
@@ -89,8 +85,7 @@ class RobosuiteGymEnv(gym.Env):
         if seed is None:
             seed, self._pending_seed = self._pending_seed, None
         if seed is not None:
-            # The placement samplers hold a reference to this generator: reseed it in place.
-            self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+            reseed(self._env, seed)
         self._env.reset()
         # robosuite's reset observation has its relative entries (e.g. gripper_to_cube_pos) zeroed:
         # recompute every observable from the reset state.

@@ -6,8 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dm1.data.robomimic_file import file_obs_key
 from dm1.experts.base import Expert
-from dm1.experts.envs import dataset_key, reset_with_seed
+from dm1.experts.envs import reset_with_seed
 from dm1.experts.seeds import expert_rng
 
 __all__ = ["Episode", "run_episode"]
@@ -51,7 +52,7 @@ def _select(raw: dict[str, np.ndarray], keys: tuple[str, ...]) -> dict[str, np.n
         value = np.asarray(raw[key])
         if key.endswith("_image"):
             value = value[::-1].copy()  # robosuite renders upside down (OpenGL)
-        out[dataset_key(key)] = value
+        out[file_obs_key(key)] = value
     return out
 
 

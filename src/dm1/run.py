@@ -1,0 +1,30 @@
+"""``python -m dm1.run PRESET [recipe options]``: run a preset of :mod:`dm1.presets` without the recipe
+files, e.g. ``python -m dm1.run mf_disp --task can --quick`` (the same as ``python recipes/mf_disp_can.py
+--quick``). ``python -m dm1.run --list`` prints the presets."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from dm1.presets import PRESETS, preset
+from dm1.recipe import main as run_recipe
+
+__all__ = ["main"]
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict] | None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "--list"):
+        print(__doc__.strip() if argv[:1] != ["--list"] else "")
+        print("presets: " + ", ".join(f"{name} ({r.method} on {r.task})" for name, r in PRESETS.items()))
+        return None
+    try:
+        recipe = preset(argv[0])
+    except ValueError as err:
+        raise SystemExit(f"error: {err}") from None
+    return run_recipe(recipe, argv[1:])
+
+
+if __name__ == "__main__":
+    main()

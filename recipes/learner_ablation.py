@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -35,7 +34,7 @@ from dm1.recipe import Recipe, eval_paths, run_or_collect
 
 #: the learner of dm1 before issue 8 (what ``Recipe`` defaulted to)
 FORMER_DEFAULTS = {
-    "objective_kwargs": {"adaptive_p": 1.0},
+    "options": {"adaptive_p": 1.0},
     "interval": "start",
     "time_dim": 16,
     "time_hidden": 32,
@@ -52,7 +51,7 @@ FORMER_DEFAULTS = {
 
 #: (row name, what it switches) in cumulative order; together they give the plain learner
 FACTORS: list[tuple[str, dict]] = [
-    ("plain_mse", {"objective_kwargs": {"adaptive_p": 0.0}}),
+    ("plain_mse", {"options": {"adaptive_p": 0.0}}),
     ("time_t_gap_64", {"interval": "length", "time_dim": 64, "time_hidden": None}),
     ("preln_silu_trunk", {"activation": "silu", "layer_norm": True}),
     ("flat_obs", {"cond_hidden": None}),
@@ -101,9 +100,9 @@ def rows(kinds: list[str]) -> list[tuple[str, dict]]:
 def with_row(base: Recipe, overrides: dict) -> Recipe:
     """``base`` with a row's overrides; objective options the base's objective does not take (MeanFlow's
     ``adaptive_p`` on a ReFlow recipe) are left out, so every row runs for every ``--recipe``."""
-    options = objective_options(base.method)
-    kept = {k: v for k, v in overrides.get("objective_kwargs", {}).items() if k in options}
-    return replace(base, **(overrides | {"objective_kwargs": base.objective_kwargs | kept}))
+    accepted = objective_options(base.objective.method)
+    kept = {k: v for k, v in overrides.get("options", {}).items() if k in accepted}
+    return base.with_(**(overrides | {"options": base.objective.options | kept}))
 
 
 def _cell(result: dict | None) -> str:
@@ -126,13 +125,17 @@ def final_mse(run_dir: Path, rows: int = 10) -> float | None:
 
 
 def _table(recipe: Recipe, found: dict[str, tuple[list[dict], float | None]]) -> str:
-    head = "| row | switched | " + " | ".join(f"NFE {k}" for k in recipe.nfe) + " | final training mse |"
-    lines = [head, "|" + "---|" * (3 + len(recipe.nfe))]
+    head = (
+        "| row | switched | "
+        + " | ".join(f"NFE {k}" for k in recipe.evaluation.nfe)
+        + " | final training mse |"
+    )
+    lines = [head, "|" + "---|" * (3 + len(recipe.evaluation.nfe))]
     changes = dict(FACTORS) | dict(VARIANTS)
     for name, (results, mse) in found.items():
         by_nfe = {r["nfe"]: r for r in results}
         switched = ", ".join(f"{k}={v}" for k, v in changes.get(name, {}).items()) or "-"
-        cells = " | ".join(_cell(by_nfe.get(k)) for k in recipe.nfe)
+        cells = " | ".join(_cell(by_nfe.get(k)) for k in recipe.evaluation.nfe)
         lines.append(f"| {name} | {switched} | {cells} | {'-' if mse is None else f'{mse:.4f}'} |")
     return "\n".join(lines)
 
@@ -158,8 +161,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     shard, shards = (int(x) for x in args.shard.split("/"))
     torch.set_num_threads(1)
-    base = replace(
-        preset(args.recipe, args.task),
+    base = preset(args.recipe, args.task).with_(
         train_steps=args.train_steps,
         demos=args.demos,
         nfe=tuple(args.nfe),

@@ -23,9 +23,7 @@ from robomimic_fixture import write_robomimic
 
 BIT_FLIPS = 250
 
-RECIPE = Recipe(
-    name="mf",
-    task="lift",
+RECIPE = Recipe(name="mf", task="lift").with_(
     demos=3,
     train_steps=6,
     batch_size=8,

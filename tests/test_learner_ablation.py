@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -16,10 +15,10 @@ def test_default_row_is_the_recipe_defaults_and_former_row_differs_in_every_fact
     recipe = Recipe("x")
     rows = dict(learner_ablation.rows(["single", "cumulative", "variants"]))
     default = learner_ablation.with_row(recipe, rows["default"])
-    assert dataclasses.replace(default, objective_kwargs={}) == recipe
+    assert default.with_(options={}) == recipe
     options = objective_options("mf")
-    assert options | default.objective_kwargs == options  # the objective's own defaults
-    fields = {f.name for f in dataclasses.fields(Recipe)}
+    assert options | default.objective.options == options  # the objective's own defaults
+    fields = set(recipe.flat())
     former = learner_ablation.FORMER_DEFAULTS
     assert set(former) <= fields
     for name, change in learner_ablation.FACTORS:
@@ -31,7 +30,7 @@ def test_default_row_is_the_recipe_defaults_and_former_row_differs_in_every_fact
 
 
 def test_rows_run_for_a_recipe_whose_objective_lacks_an_option():
-    rf = Recipe("rf", method="rf")
+    rf = Recipe("rf").with_(method="rf")
     former = dict(learner_ablation.rows(["single"]))["former"]
-    assert learner_ablation.with_row(rf, former).objective_kwargs == {}  # adaptive_p is MeanFlow's
-    assert learner_ablation.with_row(Recipe("mf"), former).objective_kwargs == {"adaptive_p": 1.0}
+    assert learner_ablation.with_row(rf, former).objective.options == {}  # adaptive_p is MeanFlow's
+    assert learner_ablation.with_row(Recipe("mf"), former).objective.options == {"adaptive_p": 1.0}

@@ -36,8 +36,8 @@ def one_step_error(recipe: Recipe, seed: int = 0) -> float:
     spec = policy_spec(recipe, {"obs_dim": TOY.obs_dim, "action_dim": TOY.action_dim})
     net = build_velocity_net(spec)
     gen = torch.Generator().manual_seed(seed)
-    config = replace(train_config(recipe, progress=False), log_every=recipe.train_steps)
-    result = train(objective(recipe, net), lambda: TOY.sample(recipe.batch_size, gen), config)
+    config = replace(train_config(recipe, progress=False), log_every=recipe.training.train_steps)
+    result = train(objective(recipe, net), lambda: TOY.sample(recipe.training.batch_size, gen), config)
     policy = build_policy(spec, result.ema.module)
     policy.generator = torch.Generator().manual_seed(seed + 1)
     test = TOY.sample(1000, torch.Generator().manual_seed(10_000 + seed))
@@ -46,7 +46,7 @@ def one_step_error(recipe: Recipe, seed: int = 0) -> float:
     return float((chunks - truth).pow(2).flatten(1).mean(1).sqrt().median())
 
 
-DEFAULT = Recipe("guard", task="can", method="mf", train_steps=800)
+DEFAULT = Recipe("guard", task="can").with_(method="mf", train_steps=800)
 
 
 @pytest.mark.slow
@@ -56,5 +56,5 @@ def test_default_learner_fits_the_one_step_map():
 
 @pytest.mark.slow
 def test_former_learner_misses_the_threshold():
-    former = replace(DEFAULT, **(FORMER_DEFAULTS | {"warmup_steps": 80}))  # its warmup, scaled to the run
+    former = DEFAULT.with_(**(FORMER_DEFAULTS | {"warmup_steps": 80}))  # its warmup, scaled to the run
     assert one_step_error(former) > THRESHOLD

@@ -15,9 +15,7 @@ from dm1.train import CheckpointError, load_trained_policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
-TINY = Recipe(
-    name="mf_disp",
-    task="lift",
+TINY = Recipe(name="mf_disp", task="lift").with_(
     method="mf",
     dispersion="infonce_l2",
     demos=3,
@@ -49,7 +47,7 @@ def test_recipe_runs_end_to_end(tmp_path):
     assert trained.spec.sampler == "meanflow" and trained.normalizer is not None
     assert trained.extra["recipe"]["dispersion"] == "infonce_l2"
     rows_before = (out / "train_log.csv").read_text()
-    run(replace(TINY, nfe=(1,)), out, tmp_path / "data")  # a second run into the same folder replaces it
+    run(TINY.with_(nfe=(1,)), out, tmp_path / "data")  # a second run into the same folder replaces it
     assert (out / "train_log.csv").read_text().count("\n") == rows_before.count("\n")
 
 
@@ -57,7 +55,7 @@ def test_kept_checkpoints_give_a_success_curve(tmp_path):
     import success_curve
 
     out = tmp_path / "run"
-    run(replace(TINY, keep_every=10, nfe=(1,), mcap_episodes=0), out, tmp_path / "data")
+    run(TINY.with_(keep_every=10, nfe=(1,), mcap_episodes=0), out, tmp_path / "data")
     success_curve.main(["--run", str(out), "--episodes", "1", "--max-episode-steps", "5"])
     table = (out / "curve" / "curve.md").read_text().splitlines()
     assert [row.split("|")[1].strip() for row in table[2:]] == ["10", "20"]
@@ -66,15 +64,15 @@ def test_kept_checkpoints_give_a_success_curve(tmp_path):
 
 def test_recipe_validation_and_foreign_checkpoint(tmp_path):
     with pytest.raises(ValueError, match="unknown method"):
-        replace(TINY, method="ddpm")
+        TINY.with_(method="ddpm")
     with pytest.raises(ValueError, match="unknown dispersion"):
-        replace(TINY, dispersion="l1")
+        TINY.with_(dispersion="l1")
     with pytest.raises(ValueError, match=r"ReFlowLoss \(method 'rf'\) takes no option\(s\) \['jvp'\]"):
-        replace(TINY, method="rf", objective_kwargs={"jvp": "fused"})
-    with pytest.raises(ValueError, match=r"objective_kwargs\['time_sampler'\] must be a plain value"):
-        replace(TINY, objective_kwargs={"time_sampler": object()})
+        TINY.with_(method="rf", options={"jvp": "fused"})
+    with pytest.raises(ValueError, match=r"options\['time_sampler'\] must be a plain value"):
+        TINY.with_(options={"time_sampler": object()})
     with pytest.raises(ValueError, match=r"unknown task 'sqare' \(did you mean 'square'\?\)"):
-        replace(TINY, task="sqare")
+        TINY.with_(task="sqare")
     for field, value in [
         ("alpha", float("nan")),
         ("alpha", -1.0),
@@ -83,20 +81,30 @@ def test_recipe_validation_and_foreign_checkpoint(tmp_path):
         ("nfe", (1, 0)),
     ]:
         with pytest.raises(ValueError, match=field):
-            replace(TINY, **{field: value})
+            TINY.with_(**{field: value})
     (tmp_path / "x.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match=r"x\.pt"):
         load_trained_policy(tmp_path / "x.pt")
 
 
 def test_command_line_overrides():
-    base = replace(TINY, quick=QUICK_LOW_DIM)
+    base = TINY.with_(quick=QUICK_LOW_DIM)
     recipe, _ = configure(base, ["--quick", "--task", "can", "--alpha", "0.1", "--nfe", "1", "5"])
-    assert (recipe.task, recipe.alpha, recipe.nfe, recipe.train_steps) == ("can", 0.1, (1, 5), 3000)
+    assert (recipe.task, recipe.objective.alpha, recipe.evaluation.nfe, recipe.training.train_steps) == (
+        "can",
+        0.1,
+        (1, 5),
+        3000,
+    )
     recipe, args = configure(
         base, ["--chunk-len", "8", "--act-steps", "6", "--train-steps", "7", "--out", "x"]
     )
-    assert (recipe.chunk_len, recipe.act_steps, recipe.train_steps, args.out) == (8, 6, 7, "x")
+    assert (recipe.data.chunk_len, recipe.policy.act_steps, recipe.training.train_steps, args.out) == (
+        8,
+        6,
+        7,
+        "x",
+    )
 
 
 @pytest.mark.parametrize(
@@ -119,14 +127,16 @@ def test_bad_command_lines_are_usage_errors(argv, message, capsys):
 
 def test_alpha_on_a_recipe_without_dispersion_is_refused(capsys):
     with pytest.raises(SystemExit):
-        configure(replace(TINY, name="mf", dispersion=None), ["--alpha", "0.1"])
+        configure(TINY.with_(name="mf", dispersion=None), ["--alpha", "0.1"])
     assert "recipe 'mf' has no dispersion" in capsys.readouterr().err
 
 
 def test_bad_command_line_fails_before_any_work(tmp_path, monkeypatch, capsys):
     import dm1.recipe
 
-    monkeypatch.setattr(dm1.recipe, "demonstrations", lambda *a: pytest.fail("demonstrations were made"))
+    monkeypatch.setattr(
+        dm1.recipe.runner, "demonstrations", lambda *a: pytest.fail("demonstrations were made")
+    )
     with pytest.raises(SystemExit):
         dm1.recipe.main(TINY, ["--alpha", "nan", "--out", str(tmp_path / "run")])
     assert not (tmp_path / "run").exists()
@@ -147,13 +157,13 @@ def test_resume_refuses_a_missing_checkpoint_or_another_configuration(tiny_check
     out, _ = tiny_checkpoint
     with pytest.raises(RecipeError, match=r"no checkpoint .*leave out --resume"):
         check_resume(TINY, tmp_path / "empty")
-    rf = replace(TINY, name="rf", method="rf", dispersion=None)
+    rf = TINY.with_(name="rf", method="rf", dispersion=None)
     with pytest.raises(RecipeError, match="method: checkpoint 'mf', asked 'rf'") as err:
         check_resume(rf, out)
     assert "dispersion: checkpoint 'infonce_l2', asked None" in str(err.value)
     with pytest.raises(RecipeError, match=r"alpha: checkpoint 0\.5, asked 0\.1"):
-        check_resume(replace(TINY, alpha=0.1), out)
-    check_resume(replace(TINY, nfe=(5,), eval_episodes=9, train_steps=40), out)  # evaluation / longer: fine
+        check_resume(TINY.with_(alpha=0.1), out)
+    check_resume(TINY.with_(nfe=(5,), eval_episodes=9, train_steps=40), out)  # evaluation / longer: fine
 
 
 def test_resume_mismatch_stops_the_command_line(tiny_checkpoint, capsys):
@@ -172,7 +182,7 @@ def test_demonstrations_of_another_task_are_refused(tiny_checkpoint):
     with pytest.raises(
         DatasetError, match=r"lift_low_dim_3\.hdf5: demonstrations of env 'Lift' \(task 'lift'\).*'can'"
     ):
-        load_dataset(replace(TINY, task="can"), data)
+        load_dataset(TINY.with_(task="can"), data)
 
 
 def test_the_documented_evaluation_example_runs(tiny_checkpoint, tmp_path):
@@ -241,7 +251,7 @@ def test_init_from_starts_a_new_configuration_from_old_weights(tiny_checkpoint, 
     from dm1.recipe import load_dataset, train
 
     out, data = tiny_checkpoint
-    longer = replace(TINY, alpha=0.1, train_steps=5)
+    longer = TINY.with_(alpha=0.1, train_steps=5)
     trainer, _ = train(
         longer, load_dataset(longer, data), tmp_path / "new", progress=False, init_from=out / "checkpoint.pt"
     )
@@ -261,11 +271,11 @@ def test_a_recipe_trains_on_a_users_own_file(tiny_checkpoint, tmp_path, monkeypa
 
     _, data = tiny_checkpoint
     mine = shutil.copy(data, tmp_path / "my_lift_demos.hdf5")
-    monkeypatch.setattr(dm1.recipe, "demonstrations", lambda *a: pytest.fail("demonstrations were made"))
-    out = tmp_path / "run"
-    results = dm1.recipe.main(
-        replace(TINY, nfe=(1,), mcap_episodes=0), ["--data", str(mine), "--out", str(out)]
+    monkeypatch.setattr(
+        dm1.recipe.runner, "demonstrations", lambda *a: pytest.fail("demonstrations were made")
     )
+    out = tmp_path / "run"
+    results = dm1.recipe.main(TINY.with_(nfe=(1,), mcap_episodes=0), ["--data", str(mine), "--out", str(out)])
     assert [r["nfe"] for r in results] == [1]
     assert (
         load_trained_policy(out / "checkpoint.pt").extra["data"]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import runpy
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -30,8 +29,8 @@ def test_every_recipe_file_runs_its_preset():
 def test_a_preset_moves_to_another_task():
     square, can = preset("sc_hinge"), preset("sc_hinge", "can")
     assert (square.task, can.task) == ("square", "can")
-    assert can.dispersion_kwargs == square.dispersion_kwargs == {"margin": 2.0}
-    assert (can.nfe, can.alpha, can.dispersion) == (square.nfe, square.alpha, square.dispersion)
+    assert can.objective.dispersion_kwargs == {"margin": 2.0}
+    assert can.evaluation == square.evaluation and can.objective == square.objective
     with pytest.raises(ValueError, match=r"unknown preset 'sc_hing' \(did you mean 'sc_hinge'"):
         preset("sc_hing", "lift")
 
@@ -50,7 +49,7 @@ def _fake_result(task, method, nfe, success):
 
 
 def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
-    default_alpha = preset("mf_disp", "square").alpha  # its runs go to the folder without suffix
+    default_alpha = preset("mf_disp", "square").objective.alpha  # its runs go to the folder without suffix
     assert default_alpha not in (0.1, 0.5)
     for alpha_dir, success in (("mf_disp_square", 0.7), ("mf_disp_square_alpha0.1", 0.6)):
         for nfe in (1, 2, 5):
@@ -61,7 +60,7 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
     def no_training(*args, **kwargs):
         raise AssertionError("a finished run was run again")
 
-    monkeypatch.setattr(dm1.recipe, "run", no_training)
+    monkeypatch.setattr(dm1.recipe.runner, "run", no_training)
     sweep.main(
         [
             "--tasks",
@@ -110,10 +109,12 @@ def test_a_preset_runs_from_the_package(monkeypatch, tmp_path, capsys):
     from dm1.run import main as run_main
 
     seen = []
-    monkeypatch.setattr(dm1.recipe, "run", lambda recipe, out, *a, **k: seen.append((recipe, out)) or [])
+    monkeypatch.setattr(
+        dm1.recipe.runner, "run", lambda recipe, out, *a, **k: seen.append((recipe, out)) or []
+    )
     run_main(["sc_hinge", "--task", "can", "--train-steps", "7", "--out", str(tmp_path / "o")])
     ((recipe, out),) = seen
-    assert recipe == replace(preset("sc_hinge", "can"), train_steps=7) and out == tmp_path / "o"
+    assert recipe == preset("sc_hinge", "can").with_(train_steps=7) and out == tmp_path / "o"
     with pytest.raises(SystemExit, match=r"unknown preset 'mf_dips' \(did you mean 'mf_disp'"):
         run_main(["mf_dips"])
     run_main(["--list"])

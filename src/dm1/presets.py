@@ -20,65 +20,50 @@ from __future__ import annotations
 from dataclasses import replace
 from difflib import get_close_matches
 
-from dm1.recipe import QUICK_IMAGE, QUICK_LOW_DIM, Recipe
+from dm1.recipe.config import QUICK_IMAGE, QUICK_LOW_DIM, DataConfig, EvalConfig, ObjectiveConfig, Recipe
 
 __all__ = ["PRESETS", "preset"]
 
 _RF_NFE = (1, 2, 5, 128)
 _SC_NFE = (1, 2, 5, 32)
 
+
+def _preset(name: str, method: str, nfe=(1, 2, 5), task: str = "square", quick=QUICK_LOW_DIM, **objective):
+    return Recipe(
+        name=name,
+        task=task,
+        objective=ObjectiveConfig(method=method, **objective),
+        evaluation=EvalConfig(nfe=nfe),
+        quick=quick,
+    )
+
+
 #: preset name -> recipe (its ``task`` is the default one; :func:`preset` moves it to another)
 PRESETS: dict[str, Recipe] = {
     recipe.name: recipe
     for recipe in (
-        Recipe(name="mf", task="square", method="mf", quick=QUICK_LOW_DIM),
-        Recipe(
-            name="mf_disp",
-            task="square",
-            method="mf",
-            dispersion="infonce_l2",
-            alpha=0.02,
-            quick=QUICK_LOW_DIM,
+        _preset("mf", "mf"),
+        _preset("mf_disp", "mf", dispersion="infonce_l2", alpha=0.02),
+        _preset("mf_cos", "mf", dispersion="infonce_cos", alpha=0.5),
+        _preset("rf", "rf", nfe=_RF_NFE),
+        _preset("sc", "sc", nfe=_SC_NFE),
+        _preset("sc_l2", "sc", nfe=_SC_NFE, dispersion="infonce_l2", alpha=0.5),
+        _preset("sc_cos", "sc", nfe=_SC_NFE, dispersion="infonce_cos", alpha=0.5),
+        _preset(
+            "sc_hinge", "sc", nfe=_SC_NFE, dispersion="hinge", alpha=0.5, dispersion_kwargs={"margin": 2.0}
         ),
-        Recipe(
-            name="mf_cos",
-            task="square",
-            method="mf",
-            dispersion="infonce_cos",
-            alpha=0.5,
-            quick=QUICK_LOW_DIM,
-        ),
-        Recipe(name="rf", task="square", method="rf", nfe=_RF_NFE, quick=QUICK_LOW_DIM),
-        Recipe(name="sc", task="square", method="sc", nfe=_SC_NFE, quick=QUICK_LOW_DIM),
-        *(
-            Recipe(
-                name=name,
-                task="square",
-                method="sc",
-                dispersion=dispersion,
-                alpha=alpha,
-                dispersion_kwargs=kwargs,
-                nfe=_SC_NFE,
-                quick=QUICK_LOW_DIM,
-            )
-            for name, dispersion, alpha, kwargs in (
-                ("sc_l2", "infonce_l2", 0.5, {}),
-                ("sc_cos", "infonce_cos", 0.5, {}),
-                ("sc_hinge", "hinge", 0.5, {"margin": 2.0}),
-                ("sc_cov", "covariance", 0.1, {}),
-            )
-        ),
-        Recipe(
-            name="mf_disp_image",
-            task="lift",
-            method="mf",
-            dispersion="infonce_cos",
-            alpha=0.5,
-            obs="image",
-            cameras=("robot0_eye_in_hand",),
-            image_size=84,
-            objective_kwargs={"jvp": "fused"},
-            quick=QUICK_IMAGE,
+        _preset("sc_cov", "sc", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
+        replace(
+            _preset(
+                "mf_disp_image",
+                "mf",
+                task="lift",
+                quick=QUICK_IMAGE,
+                dispersion="infonce_cos",
+                alpha=0.5,
+                options={"jvp": "fused"},
+            ),
+            data=DataConfig(obs="image", cameras=("robot0_eye_in_hand",), image_size=84),
         ),
     )
 }

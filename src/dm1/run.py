@@ -17,7 +17,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict] | None:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "--list"):
         print(__doc__.strip() if argv[:1] != ["--list"] else "")
-        print("presets: " + ", ".join(f"{name} ({r.method} on {r.task})" for name, r in PRESETS.items()))
+        print(
+            "presets: "
+            + ", ".join(f"{name} ({r.objective.method} on {r.task})" for name, r in PRESETS.items())
+        )
         return None
     try:
         recipe = preset(argv[0])

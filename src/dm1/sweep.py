@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -96,12 +95,14 @@ def main(argv: list[str] | None = None) -> None:
         for name in args.recipes:
             base = preset(name, task)
             if args.quick:
-                base = replace(base, **{k: v for k, v in base.quick.items() if k != "nfe"})
-            base = replace(base, **{k: v for k, v in overrides.items() if v is not None})
-            alphas = args.alphas if args.alphas and base.dispersion else [base.alpha]
+                base = base.with_(**{k: v for k, v in base.quick.items() if k != "nfe"})
+            base = base.with_(**{k: v for k, v in overrides.items() if v is not None})
+            alphas = args.alphas if args.alphas and base.objective.dispersion else [base.objective.alpha]
             for alpha in alphas:
-                recipe = replace(base, alpha=alpha)
-                run_dir = out / (f"{name}_{task}" + ("" if alpha == base.alpha else f"_alpha{alpha:g}"))
+                recipe = base.with_(alpha=alpha)
+                run_dir = out / (
+                    f"{name}_{task}" + ("" if alpha == base.objective.alpha else f"_alpha{alpha:g}")
+                )
                 if args.collect:
                     done = eval_paths(recipe, run_dir)
                     found = [read_result(f) for f in done if f.exists()]
@@ -110,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
                 else:
                     resume = args.resume and (run_dir / "checkpoint.pt").exists()  # else: not started yet
                     found = run_or_collect(recipe, run_dir, Path(args.data_dir), resume=resume)
-                results += [r | {"alpha": alpha if recipe.dispersion else None} for r in found]
+                results += [r | {"alpha": alpha if recipe.objective.dispersion else None} for r in found]
     print(_write_summary(out, results))
 
 

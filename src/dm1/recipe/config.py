@@ -1,0 +1,237 @@
+"""``Recipe``: one configuration of the paper's experiments, composed of the parts each stage reads.
+
+- :class:`DataConfig`: the demonstrations and how they are cut into (observation, chunk) pairs;
+- :class:`PolicyConfig`: the velocity network and how many chunk actions are executed;
+- :class:`ObjectiveConfig`: the objective (``method``), its options and its dispersion;
+- :class:`TrainingConfig`: optimisation, EMA, training seed and kept checkpoints;
+- :class:`EvalConfig`: the NFE evaluated, episodes, evaluation seed, MCAP logs.
+
+Every field name is unique across the parts, so a change can name a field without its part:
+``recipe.with_(alpha=0.1, train_steps=5000)`` (what the command line, ``--quick`` and the sweep do), and
+:meth:`Recipe.flat` lists them all by name (what a checkpoint stores and ``--resume`` compares). Reading
+goes through the part: ``recipe.training.train_steps``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+
+from dm1.losses import REGULARIZERS, check_objective_options
+from dm1.tasks import get_task
+
+__all__ = [
+    "QUICK_IMAGE",
+    "QUICK_LOW_DIM",
+    "DataConfig",
+    "EvalConfig",
+    "ObjectiveConfig",
+    "PolicyConfig",
+    "Recipe",
+    "TrainingConfig",
+]
+
+#: ``--quick`` for low-dim recipes: a 2-core CPU budget of a few minutes
+QUICK_LOW_DIM = {"demos": 100, "train_steps": 3000, "eval_episodes": 50, "nfe": (1,)}
+#: ``--quick`` for image recipes: tiny, to show the pipeline end to end on CPU
+QUICK_IMAGE = {
+    "demos": 20,
+    "train_steps": 400,
+    "batch_size": 32,
+    "eval_episodes": 6,
+    "nfe": (1,),
+    "num_envs": 1,
+}
+
+
+def _at_least(part: object, names: tuple[str, ...], least: int = 1) -> None:
+    for name in names:
+        value = getattr(part, name)
+        if value is not None and value < least:
+            raise ValueError(f"{name} must be >= {least}, got {value}")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Demonstrations: ``demos`` scripted ones of seed ``demo_seed`` (the same data for every training
+    seed), the file's ``split`` mask trained on (``None``: every demo); observations ``obs``
+    (``"low_dim"``/``"image"`` with ``cameras`` of ``image_size`` pixels) with ``obs_horizon`` frames of
+    history; action chunks of ``chunk_len`` steps."""
+
+    demos: int = 200
+    demo_seed: int = 0
+    split: str | None = None
+    obs: str = "low_dim"
+    cameras: tuple[str, ...] = ()
+    image_size: int = 84
+    chunk_len: int = 4
+    obs_horizon: int = 1
+
+    def __post_init__(self) -> None:
+        if self.obs not in ("low_dim", "image"):
+            raise ValueError(f"obs must be 'low_dim' or 'image', got {self.obs!r}")
+        if self.split not in (None, "train", "valid"):
+            raise ValueError(f"split must be None, 'train' or 'valid', got {self.split!r}")
+        _at_least(self, ("demos", "chunk_len", "obs_horizon", "image_size"))
+        _at_least(self, ("demo_seed",), 0)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The velocity network (:class:`~dm1.nn.PolicySpec`: residual trunk ``width`` x ``depth`` with
+    ``activation`` and ``layer_norm``; time conditioning ``interval``, ``time_dim``, ``time_hidden``;
+    observation encoder ``cond_hidden``, ``None``: the flat observation) and ``act_steps``, the actions
+    executed per chunk (``None``: the whole chunk)."""
+
+    width: int = 256
+    depth: int = 3
+    activation: str = "silu"
+    layer_norm: bool = True
+    interval: str = "length"
+    time_dim: int = 64
+    time_hidden: int | None = 128
+    cond_hidden: int | None = 128
+    act_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        _at_least(self, ("width", "depth", "time_dim", "time_hidden", "cond_hidden", "act_steps"))
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    """``method``, a key of :data:`dm1.losses.OBJECTIVES` (its objective names the policy's sampler), with
+    ``options`` for that objective (e.g. ``{"jvp": "fused"}``; :func:`dm1.losses.objective_options` lists
+    them); ``dispersion``, a key of :data:`dm1.losses.REGULARIZERS` or ``None``, weighted by ``alpha``,
+    built with ``dispersion_kwargs`` and hooked on ``layers``."""
+
+    method: str = "mf"
+    options: dict = field(default_factory=dict)
+    dispersion: str | None = None
+    alpha: float = 0.5
+    dispersion_kwargs: dict = field(default_factory=dict)
+    layers: tuple[str, ...] = ("time_embed", "interval_embed", "cond_embed")
+
+    def __post_init__(self) -> None:
+        check_objective_options(self.method, self.options)  # also: an unknown method
+        for name, value in self.options.items():
+            if not isinstance(value, (str, int, float, bool, type(None), list, tuple)):
+                raise ValueError(
+                    f"options[{name!r}] must be a plain value (stored in the checkpoint), "
+                    f"got {type(value).__name__}"
+                )
+        if self.dispersion is not None and self.dispersion not in REGULARIZERS:
+            raise ValueError(f"unknown dispersion {self.dispersion!r}; choose from {sorted(REGULARIZERS)}")
+        if not (math.isfinite(self.alpha) and self.alpha >= 0):
+            raise ValueError(f"alpha must be finite and >= 0, got {self.alpha}")
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Optimisation (:class:`~dm1.train.TrainConfig`): ``train_steps`` AdamW steps at ``batch_size``,
+    ``lr``, ``weight_decay``, ``warmup_steps``, ``min_lr_ratio`` (``1.0``: constant after warmup),
+    ``grad_clip``, ``ema_decay``; ``seed`` (weights, batches, noise); ``keep_every``: keep a checkpoint
+    every this many steps under ``<out>/snapshots/`` (``None``: only the latest)."""
+
+    train_steps: int = 30_000
+    batch_size: int = 256
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup_steps: int = 0
+    min_lr_ratio: float = 1.0
+    grad_clip: float | None = None
+    ema_decay: float = 0.999
+    seed: int = 0
+    keep_every: int | None = None
+
+    def __post_init__(self) -> None:
+        _at_least(self, ("train_steps", "batch_size", "keep_every"))
+        _at_least(self, ("seed", "warmup_steps"), 0)
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation of the EMA policy at each of ``nfe`` over ``eval_episodes`` episodes (limit
+    ``max_episode_steps`` control steps, ``None``: the task's robomimic horizon) in ``num_envs`` envs at
+    evaluation seed ``eval_seed`` (the default 100 is none of the training seeds, so evaluation scenes
+    are the same for every training seed), MCAP logs of the first ``mcap_episodes`` episodes."""
+
+    nfe: tuple[int, ...] = (1, 2, 5)
+    eval_episodes: int = 50
+    max_episode_steps: int | None = None
+    num_envs: int = 2
+    eval_seed: int = 100
+    mcap_episodes: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.nfe or any(k < 1 for k in self.nfe):
+            raise ValueError(f"nfe must be one or more step counts >= 1, got {self.nfe}")
+        _at_least(self, ("eval_episodes", "max_episode_steps", "num_envs"))
+        _at_least(self, ("eval_seed", "mcap_episodes"), 0)
+
+
+#: part name -> its class, in the order of :class:`Recipe`
+PARTS = {
+    "data": DataConfig,
+    "policy": PolicyConfig,
+    "objective": ObjectiveConfig,
+    "training": TrainingConfig,
+    "evaluation": EvalConfig,
+}
+#: field name -> the part holding it
+_PART_OF = {f.name: part for part, cls in PARTS.items() for f in fields(cls)}
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """One configuration of the paper's experiments: ``name`` (the label in results, e.g. ``"mf_disp"``),
+    ``task``, the five parts (module docstring) and ``quick``, the field changes ``--quick`` applies."""
+
+    name: str
+    task: str = "lift"
+    data: DataConfig = field(default_factory=DataConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+    quick: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Every part checks its fields; here what spans parts, so a bad configuration fails before any
+        work is done."""
+        try:
+            get_task(self.task)
+        except KeyError as err:
+            raise ValueError(err.args[0]) from None
+        for part, cls in PARTS.items():
+            if not isinstance(getattr(self, part), cls):
+                raise TypeError(
+                    f"Recipe.{part} must be a {cls.__name__}, got {type(getattr(self, part)).__name__}"
+                )
+        unknown = sorted(set(self.quick) - set(_PART_OF))
+        if unknown:
+            raise ValueError(f"quick names unknown fields {unknown}")
+        act_steps, chunk_len = self.policy.act_steps, self.data.chunk_len
+        if act_steps is not None and act_steps > chunk_len:
+            raise ValueError(f"act_steps must be in [1, chunk_len={chunk_len}], got {act_steps}")
+
+    def with_(self, **changes) -> Recipe:
+        """A copy with ``changes`` applied, each named by its field alone (``name`` and ``task`` too);
+        ``ValueError`` for a name no part has."""
+        unknown = sorted(set(changes) - set(_PART_OF) - {"name", "task", "quick"})
+        if unknown:
+            raise ValueError(f"unknown recipe field(s) {unknown}; fields: {sorted(_PART_OF)}")
+        top = {k: v for k, v in changes.items() if k not in _PART_OF}
+        for part in PARTS:
+            mine = {k: v for k, v in changes.items() if _PART_OF.get(k) == part}
+            if mine:
+                top[part] = replace(getattr(self, part), **mine)
+        return replace(self, **top)
+
+    def flat(self) -> dict:
+        """Every field by name (``name``, ``task``, ``quick`` and each part's), as plain values."""
+        out = {"name": self.name, "task": self.task}
+        for part in PARTS:
+            out |= asdict(getattr(self, part))
+        return out | {"quick": dict(self.quick)}

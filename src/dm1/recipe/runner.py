@@ -1,0 +1,266 @@
+"""The stages a recipe runs: demonstrations -> training -> evaluation per NFE -> MCAP -> table.
+
+1. demonstrations: ``--data PATH`` (a robomimic HDF5 file of the task), or
+   ``<data-dir>/<task>_<obs>_<demos>.hdf5``, generated with :mod:`dm1.experts` if missing;
+2. training: the recipe's objective on a :class:`~dm1.data.RobomimicDataset` replay buffer with
+   :class:`~dm1.train.Trainer` (checkpoints and ``train_log.csv`` under ``--out``; ``--resume``);
+3. evaluation of the EMA policy at each NFE (``eval_nfe<K>.json``), built from the policy's spec, MCAP
+   logs of the first episodes of the first NFE (``mcap/``), and a printed table.
+
+Everything a run writes goes under ``--out`` (demonstrations go to the shared ``--data-dir`` cache).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
+from dm1.nn import PolicySpec, build_policy, build_velocity_net
+from dm1.recipe.config import Recipe
+from dm1.recipe.resume import RecipeError, check_resume, check_same_run
+from dm1.train import TrainConfig, Trainer
+from dm1.train.trainer import CHECKPOINT_NAME
+
+__all__ = [
+    "demonstrations",
+    "eval_paths",
+    "load_dataset",
+    "objective",
+    "policy_spec",
+    "print_table",
+    "run",
+    "run_or_collect",
+    "train",
+    "train_config",
+]
+
+
+def demonstrations(recipe: Recipe, data_dir: Path) -> Path:
+    """The recipe's demonstration file, generated with the scripted expert if it does not exist."""
+    suffix = f"_seed{recipe.data.demo_seed}" if recipe.data.demo_seed else ""
+    path = data_dir / f"{recipe.task}_{recipe.data.obs}_{recipe.data.demos}{suffix}.hdf5"
+    if not path.exists():
+        from dm1.experts import CollectSpec, collect
+
+        spec = CollectSpec(recipe.task, recipe.data.obs, tuple(recipe.data.cameras), recipe.data.image_size)
+        print(f"generating {recipe.data.demos} {recipe.task} demonstrations -> {path}")
+        collect(spec, recipe.data.demos, path, seed=recipe.data.demo_seed, workers=min(2, recipe.data.demos))
+    return path
+
+
+def objective(recipe: Recipe, net):
+    """The recipe's loss module (with its dispersion, if any) over ``net``."""
+    dispersion = None
+    if recipe.objective.dispersion is not None:
+        regularizer = REGULARIZERS[recipe.objective.dispersion](**recipe.objective.dispersion_kwargs)
+        dispersion = Dispersion(net, list(recipe.objective.layers), regularizer, recipe.objective.alpha)
+    return OBJECTIVES[recipe.objective.method](net, dispersion=dispersion, **recipe.objective.options)
+
+
+def load_dataset(recipe: Recipe, path: Path):
+    """The recipe's :class:`~dm1.data.RobomimicDataset` over the demonstration file ``path``."""
+    from dm1.data import DatasetError, RobomimicDataset
+    from dm1.data.dataset import task_for_env
+
+    image_keys = [f"{c}_image" for c in recipe.data.cameras] if recipe.data.obs == "image" else []
+    dataset = RobomimicDataset(
+        path,
+        image_keys=image_keys,
+        chunk_len=recipe.data.chunk_len,
+        obs_horizon=recipe.data.obs_horizon,
+        split=recipe.data.split,
+    )
+    found = task_for_env(dataset.meta["env_name"])
+    if found != recipe.task:
+        raise DatasetError(
+            f"{path}: demonstrations of env {dataset.meta['env_name']!r} (task {found!r}), but the recipe's "
+            f"task is {recipe.task!r}" + (f" (to train on them: --task {found})" if found else "")
+        )
+    return dataset
+
+
+def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
+    """The recipe's policy contract, network and sampler for a dataset with ``meta`` (``obs_dim``,
+    ``action_dim`` and, when given, ``obs_keys``)."""
+    return PolicySpec(
+        chunk_len=recipe.data.chunk_len,
+        action_dim=meta["action_dim"],
+        obs_dim=meta["obs_dim"],
+        obs_horizon=recipe.data.obs_horizon,
+        obs_keys=tuple(meta.get("obs_keys", ())),
+        cameras=tuple(recipe.data.cameras) if recipe.data.obs == "image" else (),
+        image_size=recipe.data.image_size,
+        act_steps=recipe.policy.act_steps,
+        task=recipe.task,
+        method=recipe.name,
+        sampler=OBJECTIVES[recipe.objective.method].default_sampler,
+        nfe=recipe.evaluation.nfe[0],
+        width=recipe.policy.width,
+        depth=recipe.policy.depth,
+        activation=recipe.policy.activation,
+        layer_norm=recipe.policy.layer_norm,
+        interval=recipe.policy.interval,
+        time_dim=recipe.policy.time_dim,
+        time_hidden=recipe.policy.time_hidden,
+        cond_hidden=recipe.policy.cond_hidden,
+    )
+
+
+def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
+    """The recipe's optimisation settings (logs 100 rows, checkpoints every 10% of the run)."""
+    return TrainConfig(
+        train_steps=recipe.training.train_steps,
+        lr=recipe.training.lr,
+        weight_decay=recipe.training.weight_decay,
+        warmup_steps=recipe.training.warmup_steps,
+        min_lr_ratio=recipe.training.min_lr_ratio,
+        grad_clip=recipe.training.grad_clip,
+        ema_decay=recipe.training.ema_decay,
+        log_every=max(1, recipe.training.train_steps // 100),
+        checkpoint_every=max(1, recipe.training.train_steps // 10),
+        keep_every=recipe.training.keep_every,
+        progress=progress,
+    )
+
+
+def train(
+    recipe: Recipe,
+    dataset,
+    out: Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    init_from: Path | None = None,
+) -> tuple[Trainer, PolicySpec]:
+    """Train ``recipe``'s objective on ``dataset`` (seeded by ``recipe.training.seed``); checkpoints and logs go to
+    ``out`` (``None``: nothing is written). Returns the finished trainer and the policy spec.
+
+    ``resume``: continue ``out``'s checkpoint, refused if it was trained on other data (the dataset's
+    :meth:`~dm1.data.RobomimicDataset.fingerprint`). ``init_from``: start a new run from the weights of
+    another checkpoint (any configuration whose network they fit), with a fresh optimizer and step 0.
+    """
+    if resume and init_from is not None:
+        raise RecipeError(
+            "resume and init_from exclude each other: resume continues a run, init_from starts one"
+        )
+    torch.manual_seed(recipe.training.seed)
+    generator = torch.Generator().manual_seed(recipe.training.seed)
+    buffer = dataset.replay_buffer(recipe.training.batch_size)
+    buffer.set_rng(generator)
+    spec = policy_spec(recipe, dataset.meta)
+    net = build_velocity_net(spec)
+    extra = {
+        "policy_spec": spec.to_dict(),
+        "normalizer": dataset.normalizer.state(),
+        "recipe": json.loads(json.dumps(recipe.flat())),
+        "data": dataset.fingerprint(),
+        "init_from": str(init_from) if init_from is not None else None,
+    }
+    if resume and out is not None:
+        check_same_run(out / CHECKPOINT_NAME, extra)
+    trainer = Trainer(
+        objective(recipe, net),
+        buffer.sample,
+        train_config(recipe, progress),
+        out_dir=out,
+        batch_generator=generator,
+        extra_state=extra,
+        resume=resume,
+    )
+    if init_from is not None:
+        trainer.load_weights(init_from)
+    trainer.run()
+    return trainer, spec
+
+
+def run(
+    recipe: Recipe,
+    out: Path,
+    data_dir: Path,
+    resume: bool = False,
+    init_from: Path | None = None,
+    data: Path | None = None,
+) -> list[dict]:
+    """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE).
+
+    ``resume``: continue from ``out``'s checkpoint, which must exist and match (:func:`check_resume`).
+    ``init_from``: start from another checkpoint's weights (:func:`train`). ``data``: a robomimic HDF5
+    file of the recipe's task to train on (every demo, or its ``recipe.data.split`` mask), instead of the
+    scripted demonstrations cached in ``data_dir``.
+    """
+    from dm1.eval import LoadedPolicy
+
+    if resume:
+        check_resume(recipe, out)
+    out.mkdir(parents=True, exist_ok=True)
+    dataset = load_dataset(recipe, data if data is not None else demonstrations(recipe, data_dir))
+    tic = time.perf_counter()
+    trainer, spec = train(recipe, dataset, out, resume=resume, init_from=init_from)
+    print(
+        f"trained {recipe.training.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
+    )
+    loaded = LoadedPolicy(build_policy(spec, trainer.ema.module), spec, dataset.normalizer)
+    results = []
+    for i, nfe in enumerate(recipe.evaluation.nfe):
+        recorder = (
+            _mcap_recorder(recipe, out, nfe, dataset.normalizer)
+            if i == 0 and recipe.evaluation.mcap_episodes
+            else None
+        )
+        result = loaded.evaluate(
+            episodes=recipe.evaluation.eval_episodes,
+            num_envs=recipe.evaluation.num_envs,
+            nfe=nfe,
+            seed=recipe.evaluation.eval_seed,
+            max_episode_steps=recipe.evaluation.max_episode_steps,
+            out=str(out / f"eval_nfe{nfe}.json"),
+            episode_callback=recorder,
+            progress=True,
+        )
+        results.append(result.to_dict())
+    print_table(recipe, results)
+    return results
+
+
+def _mcap_recorder(recipe: Recipe, out: Path, nfe: int, normalizer):
+    from dm1.logging import EpisodeRecorder
+
+    return EpisodeRecorder(
+        out / "mcap",
+        task=recipe.task,
+        method=recipe.name,
+        nfe=nfe,
+        normalizer=normalizer,
+        max_episodes=recipe.evaluation.mcap_episodes,
+        overwrite=True,  # a new run replaces the previous run's logs in the same --out
+    )
+
+
+def eval_paths(recipe: Recipe, out: Path) -> list[Path]:
+    """The evaluation JSON a run of ``recipe`` into ``out`` writes for each NFE."""
+    return [out / f"eval_nfe{nfe}.json" for nfe in recipe.evaluation.nfe]
+
+
+def run_or_collect(recipe: Recipe, out: Path, data_dir: Path, resume: bool = False) -> list[dict]:
+    """:func:`run`, unless ``out`` already holds an evaluation for every NFE: then those results."""
+    from dm1.eval import read_result
+
+    paths = eval_paths(recipe, out)
+    if all(path.exists() for path in paths):
+        return [read_result(path) for path in paths]
+    return run(recipe, out, data_dir, resume=resume)
+
+
+def print_table(recipe: Recipe, results: Sequence[dict]) -> None:
+    print(f"\n{recipe.name} on {recipe.task} ({recipe.evaluation.eval_episodes} episodes per row)")
+    print(f"{'NFE':>5} {'success':>8} {'95% CI':>15} {'return':>8} {'length':>8} {'latency ms':>11}")
+    for r in results:
+        lo, hi = r["success_ci95"]
+        print(
+            f"{r['nfe']:>5} {r['success_rate']:>8.3f} {f'[{lo:.3f}, {hi:.3f}]':>15} {r['mean_return']:>8.2f}"
+            f" {r['mean_length']:>8.1f} {r['latency_ms']:>11.2f}"
+        )

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -86,45 +87,31 @@ def load_dataset(recipe: Recipe, path: Path):
 
 def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
     """The recipe's policy contract, network and sampler for a dataset with ``meta`` (``obs_dim``,
-    ``action_dim`` and, when given, ``obs_keys``)."""
+    ``action_dim`` and, when given, ``obs_keys``); the network is the recipe's :class:`PolicyConfig`."""
+    data = recipe.data
     return PolicySpec(
-        chunk_len=recipe.data.chunk_len,
+        chunk_len=data.chunk_len,
         action_dim=meta["action_dim"],
         obs_dim=meta["obs_dim"],
-        obs_horizon=recipe.data.obs_horizon,
+        obs_horizon=data.obs_horizon,
         obs_keys=tuple(meta.get("obs_keys", ())),
-        cameras=tuple(recipe.data.cameras) if recipe.data.obs == "image" else (),
-        image_size=recipe.data.image_size,
-        act_steps=recipe.policy.act_steps,
+        cameras=tuple(data.cameras) if data.obs == "image" else (),
+        image_size=data.image_size,
         task=recipe.task,
         method=recipe.name,
         sampler=OBJECTIVES[recipe.objective.method].default_sampler,
         nfe=recipe.evaluation.nfe[0],
-        width=recipe.policy.width,
-        depth=recipe.policy.depth,
-        activation=recipe.policy.activation,
-        layer_norm=recipe.policy.layer_norm,
-        interval=recipe.policy.interval,
-        time_dim=recipe.policy.time_dim,
-        time_hidden=recipe.policy.time_hidden,
-        cond_hidden=recipe.policy.cond_hidden,
+        **asdict(recipe.policy),
     )
 
 
 def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
-    """The recipe's optimisation settings (logs 100 rows, checkpoints every 10% of the run)."""
+    """The recipe's optimisation settings (its :class:`TrainingConfig` but the batch size and seed, which
+    the replay buffer and :func:`train` take), logging 100 rows and checkpointing every 10% of the run."""
+    training = {k: v for k, v in asdict(recipe.training).items() if k not in ("batch_size", "seed")}
+    steps = recipe.training.train_steps
     return TrainConfig(
-        train_steps=recipe.training.train_steps,
-        lr=recipe.training.lr,
-        weight_decay=recipe.training.weight_decay,
-        warmup_steps=recipe.training.warmup_steps,
-        min_lr_ratio=recipe.training.min_lr_ratio,
-        grad_clip=recipe.training.grad_clip,
-        ema_decay=recipe.training.ema_decay,
-        log_every=max(1, recipe.training.train_steps // 100),
-        checkpoint_every=max(1, recipe.training.train_steps // 10),
-        keep_every=recipe.training.keep_every,
-        progress=progress,
+        **training, log_every=max(1, steps // 100), checkpoint_every=max(1, steps // 10), progress=progress
     )
 
 

@@ -87,7 +87,7 @@ def load_dataset(recipe: Recipe, path: Path):
 
 def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
     """The recipe's policy contract, network and sampler for a dataset with ``meta`` (``obs_dim``,
-    ``action_dim`` and, when given, ``obs_keys``); the network is the recipe's :class:`PolicyConfig`."""
+    ``action_dim`` and, when given, ``obs_keys``); the network is the recipe's :class:`~dm1.recipe.config.PolicyConfig`."""
     data = recipe.data
     return PolicySpec(
         chunk_len=data.chunk_len,
@@ -106,7 +106,7 @@ def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
 
 
 def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
-    """The recipe's optimisation settings (its :class:`TrainingConfig` but the batch size and seed, which
+    """The recipe's optimisation settings (its :class:`~dm1.recipe.config.TrainingConfig` but the batch size and seed, which
     the replay buffer and :func:`train` take), logging 100 rows and checkpointing every 10% of the run."""
     training = {k: v for k, v in asdict(recipe.training).items() if k not in ("batch_size", "seed")}
     steps = recipe.training.train_steps

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+from dm1.atomic import atomic_path
 
 OUT_DIR = Path(__file__).parent / "out"
 
@@ -30,10 +31,8 @@ def interleaved_medians(
 
 def write_result(name: str, payload: dict) -> Path:
     """Atomically write ``benchmarks/out/<name>.json`` and echo it."""
-    OUT_DIR.mkdir(exist_ok=True)
     path = OUT_DIR / f"{name}.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(payload, indent=2))
     print(json.dumps(payload, indent=2))
     return path

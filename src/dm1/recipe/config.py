@@ -18,6 +18,8 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
 from dm1.losses import REGULARIZERS, check_objective_options
+from dm1.nn import PolicySpec
+from dm1.robosuite_import import OBS_MODES
 from dm1.tasks import get_task
 
 __all__ = [
@@ -44,6 +46,10 @@ QUICK_IMAGE = {
 }
 
 
+#: the network defaults, owned by :class:`~dm1.nn.PolicySpec` (a recipe's policy part starts from them)
+_SPEC_DEFAULTS = {f.name: f.default for f in fields(PolicySpec)}
+
+
 def _at_least(part: object, names: tuple[str, ...], least: int = 1) -> None:
     for name in names:
         value = getattr(part, name)
@@ -68,8 +74,8 @@ class DataConfig:
     obs_horizon: int = 1
 
     def __post_init__(self) -> None:
-        if self.obs not in ("low_dim", "image"):
-            raise ValueError(f"obs must be 'low_dim' or 'image', got {self.obs!r}")
+        if self.obs not in OBS_MODES:
+            raise ValueError(f"obs must be one of {list(OBS_MODES)}, got {self.obs!r}")
         if self.split not in (None, "train", "valid"):
             raise ValueError(f"split must be None, 'train' or 'valid', got {self.split!r}")
         _at_least(self, ("demos", "chunk_len", "obs_horizon", "image_size"))
@@ -83,14 +89,14 @@ class PolicyConfig:
     observation encoder ``cond_hidden``, ``None``: the flat observation) and ``act_steps``, the actions
     executed per chunk (``None``: the whole chunk)."""
 
-    width: int = 256
-    depth: int = 3
-    activation: str = "silu"
-    layer_norm: bool = True
-    interval: str = "length"
-    time_dim: int = 64
-    time_hidden: int | None = 128
-    cond_hidden: int | None = 128
+    width: int = _SPEC_DEFAULTS["width"]
+    depth: int = _SPEC_DEFAULTS["depth"]
+    activation: str = _SPEC_DEFAULTS["activation"]
+    layer_norm: bool = _SPEC_DEFAULTS["layer_norm"]
+    interval: str = _SPEC_DEFAULTS["interval"]
+    time_dim: int = _SPEC_DEFAULTS["time_dim"]
+    time_hidden: int | None = _SPEC_DEFAULTS["time_hidden"]
+    cond_hidden: int | None = _SPEC_DEFAULTS["cond_hidden"]
     act_steps: int | None = None
 
     def __post_init__(self) -> None:

@@ -10,6 +10,7 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
+from dm1.data import file_obs_key
 from dm1.envs import env_seeds, execute_chunks, make_env
 from dm1.normalize import MinMaxNormalizer
 from dm1.tasks import get_task
@@ -228,24 +229,50 @@ def test_normalizer_needs_both_keys():
         make_env("lift", normalizer=norm)
 
 
-@pytest.mark.parametrize("task", ["can", "square"])
+@pytest.mark.parametrize("task", ["lift", "can", "square"])
 def test_demonstration_and_evaluation_envs_agree_on_a_seed(task):
-    """The experts' env (dm1.experts.envs) and the evaluation env give the same first observation for the
-    same scene seed, so demonstrations and evaluation are drawn from one scene distribution.
-
-    Lift does not agree yet (issue 9): the experts' env reloads the model at each reset
-    (``hard_reset=True``), which draws the cube's size from the scene generator before the placement,
-    while the evaluation env keeps the model of its first reset; both are deterministic in the seed, but
-    give different scenes for the same seed (docs/envs.md)."""
+    """The experts' env (dm1.experts.envs) and the evaluation env give the same first observation and
+    MuJoCo state for the same scene seed (both reload the model at every reset, so model-level randomness
+    such as Lift's cube size is drawn alike), whatever episodes the evaluation env ran before."""
     from dm1.envs.robosuite_gym import RobosuiteGymEnv
     from dm1.experts.envs import make_env as make_expert_env
     from dm1.experts.envs import reset_with_seed
 
     spec = get_task(task)
     expert_env, eval_env = make_expert_env(task), RobosuiteGymEnv(spec, seed=0)
-    for seed in (3, 17):
+    for seed in (3, 17, 3):
         raw = reset_with_seed(expert_env, seed)
         demo_first = np.concatenate([np.asarray(raw[k], np.float32).ravel() for k in spec.low_dim_keys])
         np.testing.assert_array_equal(demo_first, eval_env.reset(seed=seed)[0]["observation"])
+        np.testing.assert_array_equal(
+            expert_env.sim.get_state().flatten(), eval_env.robosuite_env.sim.get_state().flatten()
+        )
     expert_env.close()
+    eval_env.close()
+
+
+def test_expert_demonstration_replays_through_the_evaluation_env():
+    """A Lift demonstration's actions, played open loop in the evaluation env reset to the demonstration's
+    seed, reproduce its observations step for step and its success."""
+    from dm1.envs.robosuite_gym import RobosuiteGymEnv
+    from dm1.experts import make_env as make_expert_env
+    from dm1.experts import make_expert
+    from dm1.experts.rollout import run_episode
+
+    spec = get_task("lift")
+    expert_env = make_expert_env("lift")
+    episode = run_episode(expert_env, make_expert("lift", expert_env), 5, spec.low_dim_keys, 5)
+    expert_env.close()
+    assert episode.success
+    demo_obs = np.concatenate(
+        [episode.obs[file_obs_key(k)].reshape(episode.num_samples + 1, -1) for k in spec.low_dim_keys], axis=1
+    ).astype(np.float32)
+
+    eval_env = RobosuiteGymEnv(spec, seed=99)
+    obs, _ = eval_env.reset(seed=5)
+    np.testing.assert_array_equal(obs["observation"], demo_obs[0])
+    for t, action in enumerate(episode.actions):
+        obs, _, success, _, _ = eval_env.step(action)
+        np.testing.assert_allclose(obs["observation"], demo_obs[t + 1], atol=1e-5, err_msg=f"step {t}")
+    assert success
     eval_env.close()

@@ -104,20 +104,20 @@ def make_robosuite(
     image_size: int = 84,
     max_episode_steps: int | None = None,
     *,
-    hard_reset: bool,
     seed: int | None = None,
 ):
     """``robosuite.make`` of ``task`` with :func:`robosuite_kwargs` (episode limit: the task's by default).
 
-    ``hard_reset``: reload the model at every reset (robosuite's default, which the experts keep: it
-    redraws model-level randomness such as Lift's cube size per demonstration) or keep the first one (the
-    evaluation envs: faster; Lift's cube size is then drawn once, at construction, from ``seed``).
+    The one constructor of experts and evaluation envs alike. The model is reloaded at every reset
+    (robosuite's default ``hard_reset=True``): model-level randomness such as Lift's cube size is redrawn
+    per episode from the scene generator, so a demonstration and an evaluation episode of the same scene
+    seed start from the same state (:func:`reseed`).
     """
     limit = task.max_episode_steps if max_episode_steps is None else max_episode_steps
     return import_robosuite().make(
         task.env_name,
         **robosuite_kwargs(task, tuple(cameras), image_size, limit),
-        hard_reset=hard_reset,
+        hard_reset=True,
         seed=seed,
     )
 
@@ -131,7 +131,7 @@ def _point_samplers_at(sampler, rng: np.random.Generator) -> None:
 def reseed(env, seed: int) -> None:
     """Make the scene of ``env``'s next ``reset()`` a function of ``seed`` alone.
 
-    robosuite draws the scene (placement, joint noise, and with ``hard_reset`` model-level randomness) from
+    robosuite draws the scene (model-level randomness at the reload, placement, joint noise) from
     ``env.rng``; some tasks (PickPlace, NutAssembly) keep their placement sampler, and the generator it
     holds, from the first model load. ``env.rng`` is set to the state of ``np.random.default_rng(seed)``
     in place and every placement sampler is pointed at it.

@@ -54,9 +54,7 @@ class RobosuiteGymEnv(gym.Env):
     ) -> None:
         self.task = task
         self.cameras = tuple(cameras)
-        self._env = make_robosuite(
-            task, self.cameras, image_size, max_episode_steps, hard_reset=False, seed=seed
-        )
+        self._env = make_robosuite(task, self.cameras, image_size, max_episode_steps, seed=seed)
         self._pending_seed: int | None = seed
         obs = self._observation(self._env.reset())
         spaces = {"observation": gym.spaces.Box(-np.inf, np.inf, obs["observation"].shape, np.float32)}

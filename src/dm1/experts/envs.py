@@ -27,7 +27,7 @@ def env_args(
     """robomimic's ``env_args``: ``{"env_name", "type": 1, "env_kwargs"}``, JSON-serialisable.
 
     ``env_kwargs`` are the keyword arguments :func:`make_env` passes to ``robosuite.make`` (besides
-    ``hard_reset``, robosuite's default there). ``obs="image"`` without cameras renders the task's first.
+    ``hard_reset=True``, robosuite's default). ``obs="image"`` without cameras renders the task's first.
     """
     task = get_task(task_name)
     if image_size < 8:
@@ -39,11 +39,11 @@ def env_args(
 
 def make_env(task_name: str, obs: str = "low_dim", cameras: tuple[str, ...] = (), image_size: int = 84):
     """The experts' robosuite environment for ``task_name``: :func:`~dm1.robosuite_import.make_robosuite`
-    with :func:`env_args`'s cameras, reloading the model at every reset (``hard_reset=True``)."""
+    with :func:`env_args`'s cameras (the constructor of the evaluation envs too)."""
     task = get_task(task_name)
     if image_size < 8:
         raise ValueError(f"image_size must be >= 8 pixels, got {image_size}")
-    return make_robosuite(task, resolve_cameras(task, obs, cameras), image_size, hard_reset=True)
+    return make_robosuite(task, resolve_cameras(task, obs, cameras), image_size)
 
 
 def reset_with_seed(env, seed: int) -> dict[str, np.ndarray]:

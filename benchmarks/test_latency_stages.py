@@ -2,8 +2,20 @@
 
 Configurations MF(1), MF(5), SC(32), RF(128); low-dim (obs 19, the recipes' net: width 256, depth 3) and
 image (one 84x84 camera + 9-d proprioception, ViT embed 128). One observation per call, one torch
-thread, interleaved medians. Command:
-``.venv/bin/python -m pytest benchmarks/test_latency_stages.py -s`` -> ``benchmarks/out/latency_stages.json``.
+thread, interleaved medians. Rows:
+
+- ``net forward``: one velocity-network evaluation on tensors (condition encoder, both time
+  embeddings, trunk: ``velocity_from_features(x, time_features(r, t), cond_embed(obs))``), the unit
+  the 1-NFE targets are stated in;
+- ``policy MF(1)``: :class:`~dm1.nn.FlowPolicy` on a normalised observation TensorDict (the eval loop);
+- ``deployed MF(1)``: :class:`~dm1.export.DeployablePolicy`, raw observation -> normalised -> 1
+  evaluation -> de-normalised chunk; ``exported MF(1)``: its ``torch.export`` program;
+- ``total X``: normalising the raw TensorDict, then the policy with sampler X.
+
+Targets (issue 11): policy and deployed MF(1) <= 1.10x net forward; RF(128)/MF(1) >= 120x low-dim
+and >= 25x image. Command:
+``.venv/bin/python -m pytest benchmarks/test_latency_stages.py -s`` ->
+``benchmarks/out/latency_stages_{low_dim,image}.json``.
 """
 
 from __future__ import annotations
@@ -12,6 +24,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from dm1.export import DeployablePolicy, export_policy
 from dm1.nn import PolicySpec, build_policy
 from dm1.normalize import MinMaxNormalizer
 from dm1.samplers import SAMPLERS
@@ -43,18 +56,33 @@ def _stages(setup_name: str) -> dict[str, float]:
     policy = build_policy(spec).eval()
     net = policy.velocity_net
     normalizer = MinMaxNormalizer(
-        {"observation": (-torch.ones(setup["obs_dim"]) * 5, torch.ones(setup["obs_dim"]) * 5)}
+        {
+            "observation": (-torch.ones(setup["obs_dim"]) * 5, torch.ones(setup["obs_dim"]) * 5),
+            "action": (-torch.ones(7), torch.ones(7)),
+        }
     )
     raw = _raw_observation(setup)
-    prepared = normalizer.normalize(raw.clone()).reshape(-1)
+    prepared = normalizer.normalize(raw.clone(), ["observation"]).reshape(-1)
     encoded = net.encode(prepared.clone())
 
     def sampler_fn(kind, k):
         sampler_obj = SAMPLERS[kind](k)
         return lambda: sampler_obj(encoded.clone(), net, action_shape=(4, 7))
 
+    obs_tensors = [prepared[k] for k in net.obs_keys]
+    x, t, r = torch.randn(1, 4, 7), torch.ones(1), torch.zeros(1)
+    mf1 = build_policy(PolicySpec(chunk_len=4, action_dim=7, **setup), net).eval()
+    deployed = DeployablePolicy(mf1, normalizer)
+    raw_obs = {k: v.unsqueeze(0) for k, v in raw.items()}
+    exported = export_policy(mf1, normalizer, PolicySpec(chunk_len=4, action_dim=7, **setup)).module()
     fns = {
-        "prep": lambda: normalizer.normalize(raw.clone()),
+        "net forward": lambda: net.velocity_from_features(
+            x, net.time_features(r, t), net.cond_embed(*obs_tensors)
+        ),
+        "policy MF(1)": lambda: mf1(prepared.clone()),
+        "deployed MF(1)": lambda: deployed(raw_obs, torch.randn(1, 4, 7)),
+        "exported MF(1)": lambda: exported(raw_obs, torch.randn(1, 4, 7)),
+        "prep": lambda: normalizer.normalize(raw.clone(), ["observation"]),
         "encoder": lambda: net.encode(prepared.clone()),
     }
     for name, (kind, k) in CONFIGS.items():
@@ -62,7 +90,7 @@ def _stages(setup_name: str) -> dict[str, float]:
         total_policy = build_policy(
             PolicySpec(chunk_len=4, action_dim=7, sampler=kind, nfe=k, **setup), net
         ).eval()
-        fns[f"total {name}"] = lambda p=total_policy: p(normalizer.normalize(raw.clone()))
+        fns[f"total {name}"] = lambda p=total_policy: p(normalizer.normalize(raw.clone(), ["observation"]))
     with torch.no_grad():
         med = interleaved_medians(fns, rounds=7 if setup_name == "image" else 15)
     return {k: v * 1e3 for k, v in med.items()}
@@ -72,6 +100,9 @@ def _stages(setup_name: str) -> dict[str, float]:
 def test_latency_per_stage(setup, threads):
     ms = _stages(setup)
     ratios = {
+        "policy MF(1)/net forward": ms["policy MF(1)"] / ms["net forward"],
+        "deployed MF(1)/net forward": ms["deployed MF(1)"] / ms["net forward"],
+        "exported MF(1)/net forward": ms["exported MF(1)"] / ms["net forward"],
         "RF(128)/MF(1)": ms["total RF(128)"] / ms["total MF(1)"],
         "SC(32)/MF(1)": ms["total SC(32)"] / ms["total MF(1)"],
         "MF(5)/MF(1)": ms["total MF(5)"] / ms["total MF(1)"],
@@ -80,3 +111,6 @@ def test_latency_per_stage(setup, threads):
         f"latency_stages_{setup}", {"threads": threads, "setup": setup, "median_ms": ms, "ratios": ratios}
     )
     assert ratios["RF(128)/MF(1)"] > ratios["SC(32)/MF(1)"] > ratios["MF(5)/MF(1)"] > 1
+    assert ratios["policy MF(1)/net forward"] <= 1.10
+    assert ratios["deployed MF(1)/net forward"] <= 1.10
+    assert ratios["RF(128)/MF(1)"] >= (120 if setup == "low_dim" else 25)

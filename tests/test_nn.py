@@ -124,10 +124,61 @@ def test_flow_policy_batch_shapes_and_steps(batch_shape):
     assert out["action"].shape == (*batch_shape, 4, 2)
     assert policy.in_keys == ["observation"] and policy.out_keys == ["action"]
     calls = []
-    net.register_forward_hook(lambda *a: calls.append(1))
+    net.trunk.register_forward_hook(lambda *a: calls.append(1))
     policy.nfe = 5
     policy(td)
     assert len(calls) == 5 and policy.sampler.nfe == 5
+
+
+class _TensorDictOnlyNet(FlowVelocityNet):
+    """A subclass with its own forward: the policy must sample it through the TensorDict interface."""
+
+    def forward(self, tensordict):
+        return super().forward(tensordict)
+
+
+@pytest.mark.parametrize("nfe", [1, 3])
+@pytest.mark.parametrize("interval", ["length", "start"])
+def test_policy_hot_path_equals_the_sampler_tensordict_loop(nfe, interval):
+    """The tensor-level path (cached time features, one TensorDict read/write) gives the sampler's
+    TensorDict loop's actions: bit for bit at batch 1 (what each evaluation env runs), to float rounding
+    for a batch."""
+    torch.manual_seed(0)
+    net = FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=2, interval=interval).eval()
+    policy = FlowPolicy(net, MeanFlowSampler(nfe))
+    for batch in (1, 6):
+        obs, noise = torch.randn(batch, 1, 3), torch.randn(batch, 4, 2)
+        fast = policy.sample(obs, noise=noise)
+        reference = policy.sampler(net.encode(TensorDict({"observation": obs}, [batch])), net, noise)
+        if batch == 1:
+            assert torch.equal(fast, reference["action"])
+        torch.testing.assert_close(fast, reference["action"], rtol=1e-6, atol=1e-6)
+        generic = FlowPolicy(
+            _TensorDictOnlyNet((4, 2), MLPObsEncoder(3), width=16, depth=2, interval=interval),
+            MeanFlowSampler(nfe),
+        )
+        generic.velocity_net.load_state_dict(net.state_dict())
+        assert not generic.velocity_net.has_feature_path
+        torch.testing.assert_close(generic.eval().sample(obs, noise=noise), fast, rtol=1e-6, atol=1e-6)
+
+
+def test_policy_time_feature_cache_follows_weights_and_grid():
+    """The cached step features are recomputed after an in-place weight change (optimiser step, EMA,
+    load_state_dict) and after an NFE change, so the policy never samples with stale time features."""
+    torch.manual_seed(0)
+    net = FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=1)
+    policy = FlowPolicy(net, MeanFlowSampler(2)).eval()
+    obs, noise = torch.randn(1, 1, 3), torch.randn(1, 4, 2)
+    policy.sample(obs, noise=noise)
+    with torch.no_grad():
+        next(net.time_embed.parameters()).add_(0.5)
+        next(net.interval_embed.parameters()).mul_(2.0)
+    reference = policy.sampler(net.encode(TensorDict({"observation": obs}, [1])), net, noise)["action"]
+    assert torch.equal(policy.sample(obs, noise=noise), reference)
+    policy.nfe = 3
+    assert len(policy.step_time_features()) == 3
+    reference = policy.sampler(net.encode(TensorDict({"observation": obs}, [1])), net, noise)["action"]
+    assert torch.equal(policy.sample(obs, noise=noise), reference)
 
 
 def test_flow_policy_missing_key():

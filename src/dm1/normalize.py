@@ -97,6 +97,17 @@ class MinMaxNormalizer(nn.Module):
         out = (x + 1.0) * 0.5 * span + low
         return torch.where(constant, low.expand_as(out), out)
 
+    def affine(self, key: str, inverse: bool = False) -> tuple[Tensor, Tensor]:
+        """``(scale, offset)`` with ``normalize_tensor(key, x) == x * scale + offset`` (``inverse``: the
+        same for :meth:`denormalize_tensor`), equal to float rounding; constant features get scale 0.
+        The form a deployed policy folds into one multiply-add per key (:mod:`dm1.export`)."""
+        low, span, constant = self._bounds(key)
+        if inverse:
+            half = torch.where(constant, torch.zeros_like(span), 0.5 * span)
+            return half, low + half
+        scale = torch.where(constant, torch.zeros_like(span), 2.0 / span)
+        return scale, torch.where(constant, torch.zeros_like(span), -2.0 * low / span - 1.0)
+
     def normalize(self, td: TensorDictBase, keys: Iterable[str] | None = None) -> TensorDictBase:
         """Normalise ``keys`` (default: every key with statistics) of ``td`` in place and return it."""
         for key in self.keys if keys is None else keys:

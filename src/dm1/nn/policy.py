@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+from torch import Tensor
 
+from dm1.nn.velocity import FlowVelocityNet
 from dm1.samplers import FlowSampler
 
 __all__ = ["FlowPolicy"]
@@ -17,9 +19,15 @@ class FlowPolicy(TensorDictModuleBase):
 
     Works on any batch shape a torchrl env or collector hands it (``[]`` for one env, ``[N]`` for
     ``ParallelEnv``, ...). The number of network evaluations is ``policy.nfe`` (the sampler's), settable
-    at inference time; a network with an ``encode`` method (:class:`~dm1.nn.FlowVelocityNet`) encodes the
-    observation once per chunk. Runs without gradient; call ``policy.eval()`` to switch off training-time
+    at inference time. Runs without gradient; call ``policy.eval()`` to switch off training-time
     augmentation.
+
+    The hot path is tensor-level (:meth:`sample`): the TensorDict is read once and written once, the
+    observation is encoded once per chunk, and for a :class:`~dm1.nn.FlowVelocityNet` the time features
+    of the sampler's grid (``time_embed``/``interval_embed`` of the fixed ``(t_k, r_k)``) are computed
+    once and reused until the sampler's grid or those embeddings' parameters change, so a 1-NFE call
+    costs about one network forward. Other networks (anything with ``in_keys``, ``obs_keys``,
+    ``action_shape``) are sampled through the TensorDict interface of the sampler.
 
     Args:
         velocity_net: a :class:`~dm1.nn.FlowVelocityNet` (or any network with ``in_keys``,
@@ -53,6 +61,8 @@ class FlowPolicy(TensorDictModuleBase):
         self.out_keys = [action_key]
         self.sampler.set_keys(action=action_key)
         self.generator = generator
+        self._features_key: tuple | None = None
+        self._features: list[Tensor] = []
 
     @property
     def chunk_len(self) -> int:
@@ -68,18 +78,82 @@ class FlowPolicy(TensorDictModuleBase):
     def nfe(self, value: int) -> None:
         self.sampler.nfe = value
 
+    @property
+    def _feature_path(self) -> bool:
+        return isinstance(self.velocity_net, FlowVelocityNet) and self.velocity_net.has_feature_path
+
+    @torch.no_grad()
+    def step_time_features(self, device=None, dtype=torch.float32) -> list[Tensor]:
+        """``K`` tensors ``[1, 2 * time_dim]``: the network's time features at the sampler's steps.
+
+        Cached; recomputed when the NFE, the sampler type, the device or dtype, or a parameter of
+        ``time_embed``/``interval_embed`` (its in-place version counter: optimiser steps, EMA updates,
+        ``load_state_dict``) changes. Only for a network with :attr:`FlowVelocityNet.has_feature_path`.
+        """
+        net = self.velocity_net
+        params = [*net.time_embed.parameters(), *net.interval_embed.parameters()]
+        key = (
+            self.sampler.nfe,
+            self.sampler.uses_average_velocity,
+            torch.device(device) if device is not None else None,
+            dtype,
+            tuple((id(p), p._version) for p in params),
+        )
+        if key != self._features_key:
+            self._features = [
+                net.time_features(r.reshape(1), t.reshape(1))
+                for t, r, _ in self.sampler.steps(device=device, dtype=dtype)
+            ]
+            self._features_key = key
+        return self._features
+
+    @torch.no_grad()
+    def sample(self, *observation: Tensor, noise: Tensor | None = None, time_features=None) -> Tensor:
+        """Tensor-level sampling: observation tensors (``in_keys`` order, batch ``[B]``) -> ``[B, H, A]``.
+
+        Args:
+            observation: one tensor per ``in_keys`` entry, each with leading batch dimension ``B``.
+            noise: ``[B, H, A]`` initial noise (``t = 1``); drawn with ``generator`` when ``None``.
+            time_features: :meth:`step_time_features` to use instead of the cached ones (a frozen
+                export passes its own copy).
+        """
+        if not self._feature_path:
+            return self._sample_through_tensordict(observation, noise)
+        net = self.velocity_net
+        batch = observation[0].shape[0]
+        condition = net.cond_embed(*observation)
+        noise = self._noise(batch, observation[0].device) if noise is None else noise
+        if time_features is None:
+            time_features = self.step_time_features(device=noise.device, dtype=noise.dtype)
+
+        def velocity_at(k: int, x: Tensor, t: Tensor, r: Tensor) -> Tensor:
+            return net.velocity_from_features(x, time_features[k].expand(batch, -1), condition)
+
+        return self.sampler.integrate(noise, velocity_at)
+
+    def _noise(self, batch: int, device) -> Tensor:
+        return torch.randn((batch, *self.action_shape), generator=self.generator, device=device)
+
+    def _sample_through_tensordict(self, observation: tuple[Tensor, ...], noise: Tensor | None) -> Tensor:
+        """Any network: the sampler's TensorDict loop (the observation encoded once if it can be)."""
+        batch = observation[0].shape[0]
+        td = TensorDict(dict(zip(self.in_keys, observation, strict=True)), [batch])
+        if hasattr(self.velocity_net, "encode"):
+            td = self.velocity_net.encode(td)
+        noise = self._noise(batch, observation[0].device) if noise is None else noise
+        return self.sampler(td, self.velocity_net, noise).get(self.sampler.tensor_keys.action)
+
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        missing = [k for k in self.in_keys if k not in tensordict.keys(include_nested=True)]
-        if missing:
-            raise KeyError(
-                f"FlowPolicy: observation key(s) {missing} missing; input has {list(tensordict.keys())}"
-            )
         batch_shape = tensordict.batch_size
-        flat = tensordict.select(*self.in_keys).reshape(-1)
-        if hasattr(self.velocity_net, "encode"):  # encode the observation once for all K evaluations
-            flat = self.velocity_net.encode(flat)
-        self.sampler(flat, self.velocity_net, action_shape=self.action_shape, generator=self.generator)
-        action = flat.get(self.out_keys[0])
+        observation = []
+        for key in self.in_keys:
+            value = tensordict.get(key, None)
+            if value is None:
+                raise KeyError(
+                    f"FlowPolicy: observation key {key!r} missing; input has {list(tensordict.keys())}"
+                )
+            observation.append(value.reshape(-1, *value.shape[len(batch_shape) :]))
+        action = self.sample(*observation)
         tensordict.set(self.out_keys[0], action.reshape(*batch_shape, *self.action_shape))
         return tensordict

@@ -113,17 +113,42 @@ class FlowVelocityNet(TensorDictModuleBase):
                 f"got {tuple(x_t.shape)}"
             )
         t, r = tensordict.get(self.time_key), tensordict.get(self.interval_start_key)
-        features = torch.cat(
-            [
-                x_t.flatten(1),
-                self.time_embed(t),
-                self.interval_embed(t - r if self.interval == "length" else r),
-                self._condition(tensordict),
-            ],
-            dim=-1,
-        )
-        tensordict.set(self.out_keys[0], self.trunk(features).view_as(x_t))
+        time_parts = (self.time_embed(t), self.interval_embed(self._interval(r, t)))
+        velocity = self._trunk(x_t, time_parts, self._condition(tensordict))
+        tensordict.set(self.out_keys[0], velocity)
         return tensordict
+
+    # Tensor-level pieces of :meth:`forward`, for samplers that reuse what does not change between calls
+    # (:meth:`~dm1.nn.FlowPolicy.sample`): the condition of an observation, the time features of a step.
+
+    @property
+    def has_feature_path(self) -> bool:
+        """Whether :meth:`time_features` and :meth:`velocity_from_features` reproduce :meth:`forward` (it
+        and the condition are this class's own, not a subclass's)."""
+        return (
+            type(self).forward is FlowVelocityNet.forward
+            and type(self)._condition is FlowVelocityNet._condition
+        )
+
+    def time_features(self, r: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """``[B, 2 * time_dim]``: ``time_embed(t)`` and ``interval_embed(t - r or r)`` side by side."""
+        return torch.cat([self.time_embed(t), self.interval_embed(self._interval(r, t))], dim=-1)
+
+    def velocity_from_features(
+        self, x_t: torch.Tensor, time_features: torch.Tensor, condition: torch.Tensor
+    ) -> torch.Tensor:
+        """``[B, H, A]`` velocity from ``x_t`` ``[B, H, A]``, :meth:`time_features` and the condition
+        ``[B, cond_dim]`` (``cond_embed``'s output): equal to :meth:`forward`'s."""
+        return self._trunk(x_t, (time_features,), condition)
+
+    def _interval(self, r: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return t - r if self.interval == "length" else r
+
+    def _trunk(
+        self, x_t: torch.Tensor, time_parts: Sequence[torch.Tensor], condition: torch.Tensor
+    ) -> torch.Tensor:
+        features = torch.cat([x_t.flatten(1), *time_parts, condition], dim=-1)
+        return self.trunk(features).view_as(x_t)
 
     def _condition(self, tensordict: TensorDictBase) -> torch.Tensor:
         cond = tensordict.get(self.condition_key, None)
@@ -151,8 +176,7 @@ class FlowVelocityNet(TensorDictModuleBase):
             self.obs_keys
         )
         return (
-            type(self).forward is FlowVelocityNet.forward  # the JVP rules assume this forward
-            and type(self)._condition is FlowVelocityNet._condition
+            self.has_feature_path  # the JVP rules assume this class's forward and condition
             and not reads_flow_inputs  # the condition must not depend on x_t, r or t (zero tangent)
             and all(supports_tangent(part) for part in moving)
             and not recorded & set(nonlinear_layers(*still))  # no layer shared with the still parts

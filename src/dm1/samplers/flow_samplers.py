@@ -14,6 +14,7 @@ is clamped to ``action_bounds``.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -22,7 +23,11 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
-__all__ = ["EulerSampler", "FlowSampler", "MeanFlowSampler", "ShortCutSampler"]
+__all__ = ["EulerSampler", "FlowSampler", "MeanFlowSampler", "ShortCutSampler", "StepVelocity"]
+
+#: ``velocity_at(k, x, t, r) -> velocity``: the network's velocity at sampling step ``k`` (see
+#: :meth:`FlowSampler.integrate`)
+StepVelocity = Callable[[int, Tensor, Tensor, Tensor], Tensor]
 
 
 class FlowSampler(nn.Module):
@@ -81,6 +86,23 @@ class FlowSampler(nn.Module):
         """``[K + 1]`` times from 1 down to 0."""
         return torch.linspace(1.0, 0.0, self.nfe + 1, device=device, dtype=dtype)
 
+    def steps(self, device=None, dtype=torch.float32) -> list[tuple[Tensor, Tensor, Tensor]]:
+        """The ``K`` steps ``(t_k, r_k, t_k - t_{k+1})`` as 0-dim tensors, in order from ``t = 1``."""
+        grid = self.time_grid(device=device, dtype=dtype)
+        return [(t, s if self.uses_average_velocity else t, t - s) for t, s in itertools.pairwise(grid)]
+
+    def integrate(self, noise: Tensor, velocity_at: StepVelocity) -> Tensor:
+        """Tensor-level sampling: ``K`` updates from ``noise`` ``[B, *action_shape]``, then the clamp.
+
+        ``velocity_at(k, x, t, r)`` returns the network's velocity ``[B, *action_shape]`` at step ``k``
+        for the state ``x`` and the 0-dim times ``t``, ``r`` of :meth:`steps`. :meth:`forward` and
+        :meth:`~dm1.nn.FlowPolicy.sample` both sample through this one loop.
+        """
+        x = noise
+        for k, (t, r, dt) in enumerate(self.steps(device=noise.device, dtype=noise.dtype)):
+            x = x - dt * velocity_at(k, x, t, r)
+        return x if self.action_bounds is None else x.clamp(*self.action_bounds)
+
     @torch.no_grad()
     def forward(
         self,
@@ -101,17 +123,15 @@ class FlowSampler(nn.Module):
             noise = torch.randn((batch, *action_shape), generator=generator, device=tensordict.device)
         elif noise.shape[0] != batch:
             raise ValueError(f"noise batch {noise.shape[0]} != TensorDict batch {batch}")
-        grid = self.time_grid(device=noise.device, dtype=noise.dtype)
-        x = noise
         td = tensordict.copy()
-        for t, s in itertools.pairwise(grid):
+
+        def velocity_at(k: int, x: Tensor, t: Tensor, r: Tensor) -> Tensor:
             td.set(keys.noisy_action, x)
             td.set(keys.time, t.expand(batch))
-            td.set(keys.interval_start, (s if self.uses_average_velocity else t).expand(batch))
-            x = x - (t - s) * velocity_net(td).get(keys.velocity)
-        if self.action_bounds is not None:
-            x = x.clamp(*self.action_bounds)
-        tensordict.set(keys.action, x)
+            td.set(keys.interval_start, r.expand(batch))
+            return velocity_net(td).get(keys.velocity)
+
+        tensordict.set(keys.action, self.integrate(noise, velocity_at))
         return tensordict
 
     def extra_repr(self) -> str:

@@ -1,0 +1,149 @@
+"""dm1.export: the deployed policy as a torch.export program, runnable with plain torch."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from dm1.export import DeployablePolicy, example_inputs, export_policy, main, read_io, save_program
+from dm1.nn import PolicySpec, build_policy
+from dm1.normalize import MinMaxNormalizer
+from dm1.train.checkpoint import save_checkpoint
+
+SETUPS = {
+    "low_dim": {"obs_dim": 19},
+    "image": {
+        "obs_dim": 9,
+        "cameras": ("robot0_eye_in_hand",),
+        "image_size": 16,
+        "vit_embed": 32,
+        "vit_depth": 1,
+        "vit_heads": 2,
+        "shift_pad": 2,
+    },
+}
+
+
+def _policy(setup: str, nfe: int = 1):
+    torch.manual_seed(0)
+    spec = PolicySpec(chunk_len=4, action_dim=7, nfe=nfe, task="lift", method="mf", **SETUPS[setup])
+    policy = build_policy(spec).eval()
+    low = -torch.rand(spec.obs_dim) * 4 - 1
+    low[3] = 0.5  # a constant feature: normalises to 0
+    high = torch.rand(spec.obs_dim) * 4 + 1
+    high[3] = 0.5
+    normalizer = MinMaxNormalizer({"observation": (low, high), "action": (-torch.ones(7) * 2, torch.ones(7))})
+    return policy, normalizer, spec
+
+
+def _eager(policy, normalizer, observation, noise):
+    """The TensorDict policy on normalised observations, de-normalised: what evaluation runs."""
+    td = normalizer.normalize(TensorDict(dict(observation), [noise.shape[0]]), ["observation"])
+    td.set("action", policy.sample(*(td[k] for k in policy.in_keys), noise=noise))
+    return normalizer.denormalize(td, ["action"])["action"]
+
+
+@pytest.mark.parametrize("setup", list(SETUPS))
+@pytest.mark.parametrize("nfe", [1, 3])
+def test_deployable_policy_equals_the_eager_policy(setup, nfe):
+    policy, normalizer, spec = _policy(setup, nfe)
+    deployable = DeployablePolicy(policy, normalizer)
+    for seed in range(3):
+        observation, noise = example_inputs(policy, spec, batch=3, seed=seed)
+        torch.testing.assert_close(
+            deployable(observation, noise), _eager(policy, normalizer, observation, noise), atol=1e-5, rtol=0
+        )
+
+
+def test_normalizer_affine_form_matches_the_map():
+    _, normalizer, _ = _policy("low_dim")
+    x = torch.randn(5, 1, 19) * 3
+    scale, offset = normalizer.affine("observation")
+    torch.testing.assert_close(x * scale + offset, normalizer.normalize_tensor("observation", x))
+    a = torch.rand(5, 4, 7) * 2 - 1
+    scale, offset = normalizer.affine("action", inverse=True)
+    torch.testing.assert_close(a * scale + offset, normalizer.denormalize_tensor("action", a))
+
+
+_PLAIN_TORCH_RUNNER = textwrap.dedent(
+    """
+    import importlib.abc, sys
+
+    class NoDm1(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "dm1" or name.startswith("dm1."):
+                raise ImportError("dm1 is off the path in this test")
+            return None
+
+    sys.meta_path.insert(0, NoDm1())
+    import torch
+
+    program_path, cases_path, out_path = sys.argv[1:4]
+    program = torch.export.load(program_path)
+    (example_obs, example_noise), _ = program.example_inputs
+    module = program.module()
+    cases = torch.load(cases_path, weights_only=True)
+    outputs = [module(observation, noise) for observation, noise in cases]
+    outputs.append(module(example_obs, example_noise))
+    assert not any(m == "dm1" or m.startswith("dm1.") for m in sys.modules)
+    torch.save(outputs, out_path)
+    """
+)
+
+
+@pytest.mark.parametrize("setup", list(SETUPS))
+def test_exported_program_runs_with_plain_torch_and_equals_eager(setup, tmp_path):
+    policy, normalizer, spec = _policy(setup)
+    program = export_policy(policy, normalizer, spec)
+    path = save_program(program, spec, tmp_path / "policy.pt2")
+    assert [p.name for p in tmp_path.iterdir()] == ["policy.pt2"]  # nothing half-written beside it
+    cases = [example_inputs(policy, spec, batch=b, seed=10 + b) for b in (1, 5)]
+    torch.save(cases, tmp_path / "cases.pt")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _PLAIN_TORCH_RUNNER,
+            str(path),
+            str(tmp_path / "cases.pt"),
+            str(tmp_path / "out.pt"),
+        ],
+        check=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=300,
+    )
+    outputs = torch.load(tmp_path / "out.pt", weights_only=True)
+    for (observation, noise), out in zip(cases, outputs, strict=False):
+        torch.testing.assert_close(out, _eager(policy, normalizer, observation, noise), atol=1e-5, rtol=0)
+    io = read_io(path)
+    assert [entry["name"] for entry in io["inputs"]] == [*policy.in_keys, "noise"]
+    assert io["inputs"][-1]["shape"] == ["B", 4, 7] and io["output"]["shape"] == ["B", 4, 7]
+    assert io["spec"]["task"] == "lift"
+
+
+def test_export_command_line(tmp_path, capsys):
+    policy, normalizer, spec = _policy("low_dim")
+    weights = policy.velocity_net.state_dict()
+    extra = {"policy_spec": spec.to_dict(), "normalizer": normalizer.state()}
+    checkpoint = save_checkpoint(
+        {"model": weights, "ema": weights, "extra": extra}, tmp_path / "checkpoint.pt"
+    )
+    assert main(["--checkpoint", str(checkpoint), "--out", str(tmp_path / "p.pt2"), "--nfe", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "2 NFE" in printed and "max |exported - eager|" in printed
+    assert json.loads(json.dumps(read_io(tmp_path / "p.pt2")))["spec"]["method"] == "mf"
+    assert main(["--checkpoint", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "q.pt2")]) == 2
+    assert "missing.pt: no such checkpoint file" in capsys.readouterr().err
+    assert not (tmp_path / "q.pt2").exists()
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--checkpoint", str(checkpoint), "--out", str(tmp_path / "r.pt2"), "--nfe", "0"])
+    assert exit_info.value.code == 2

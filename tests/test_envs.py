@@ -276,3 +276,12 @@ def test_expert_demonstration_replays_through_the_evaluation_env():
         np.testing.assert_allclose(obs["observation"], demo_obs[t + 1], atol=1e-5, err_msg=f"step {t}")
     assert success
     eval_env.close()
+
+
+@pytest.mark.parametrize("task", ["lift", "can", "square"])
+def test_task_obs_dim_is_what_the_env_observes(task):
+    from dm1.envs.robosuite_gym import RobosuiteGymEnv
+
+    env = RobosuiteGymEnv(get_task(task))
+    assert env.observation_space["observation"].shape == (get_task(task).obs_dim,)
+    env.close()

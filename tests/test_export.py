@@ -147,3 +147,18 @@ def test_export_command_line(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["--checkpoint", str(checkpoint), "--out", str(tmp_path / "r.pt2"), "--nfe", "0"])
     assert exit_info.value.code == 2
+
+
+def test_the_documented_robot_loop_runs(tmp_path, monkeypatch):
+    """docs/deploy.md's robot loop, run against a freshly exported program."""
+    import re
+    from pathlib import Path
+
+    policy, normalizer, spec = _policy("low_dim")
+    save_program(export_policy(policy, normalizer, spec), spec, tmp_path / "policy.pt2")
+    text = (Path(__file__).parents[1] / "docs" / "deploy.md").read_text()
+    loop = next(block for block in re.findall(r"```python\n(.*?)```", text, re.S) if "def plan" in block)
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(loop, "docs/deploy.md", "exec"), namespace)
+    assert namespace["chunk"].shape == (4, 7) and namespace["action"].shape == (7,)

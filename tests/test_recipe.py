@@ -288,10 +288,35 @@ def test_a_recipe_trains_on_a_users_own_file(tiny_checkpoint, tmp_path, monkeypa
         with pytest.raises(SystemExit):
             configure(TINY, argv)
         assert message in capsys.readouterr().err
-    with pytest.raises(
-        SystemExit, match=r"task 'lift'\), but the recipe's task is 'can' \(to train on them: --task lift\)"
-    ):
+    with pytest.raises(SystemExit) as exit_info:
         dm1.recipe.main(TINY, ["--data", str(mine), "--task", "can", "--out", str(tmp_path / "can")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "task 'lift'), but the recipe's task is 'can' (to train on them: --task lift)" in err
+    assert not (tmp_path / "can").exists()
+
+
+def test_a_file_with_other_observation_sizes_is_refused_by_the_parser(tiny_checkpoint, tmp_path, capsys):
+    """Same keys, other sizes (here the object state cut to 8 features): refused before any work, naming
+    the sizes, instead of training a policy the Lift env could not feed."""
+    import shutil
+
+    import h5py
+
+    _, data = tiny_checkpoint
+    bad = shutil.copy(data, tmp_path / "cut.hdf5")
+    with h5py.File(bad, "r+") as file:
+        for demo in file["data"].values():
+            for group in ("obs", "next_obs"):
+                if group in demo and "object" in demo[group]:
+                    cut = demo[group]["object"][:, :8]
+                    del demo[group]["object"]
+                    demo[group]["object"] = cut
+    with pytest.raises(SystemExit) as exit_info:
+        configure(TINY, ["--data", str(bad)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--data:" in err and "low-dim observations of 17 features" in err and "lift env observes 19" in err
 
 
 def test_the_checkpoint_carries_the_policy_contract_once(tiny_checkpoint, tmp_path, monkeypatch):

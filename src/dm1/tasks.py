@@ -23,6 +23,7 @@ class TaskSpec:
         robots: robosuite robot names, one per arm.
         max_episode_steps: episode limit: robomimic's rollout horizon in control steps.
         low_dim_keys: robosuite observation keys concatenated (in this order) into ``observation``.
+        obs_dim: the size of that concatenation (``observation`` ``[obs_dim]``; tested against the env).
         cameras: cameras robosuite offers for this task; the first is the default.
         env_kwargs: extra keyword arguments for ``robosuite.make``.
     """
@@ -32,6 +33,7 @@ class TaskSpec:
     robots: tuple[str, ...]
     max_episode_steps: int
     low_dim_keys: tuple[str, ...]
+    obs_dim: int
     cameras: tuple[str, ...]
     env_kwargs: tuple[tuple[str, object], ...] = ()
 
@@ -46,6 +48,7 @@ TASKS: dict[str, TaskSpec] = {
         ("Panda",),
         400,
         (*_ARM0, "object-state"),
+        19,
         ("robot0_eye_in_hand", "agentview", "frontview", "birdview", "sideview", "robot0_robotview"),
     ),
     "can": TaskSpec(
@@ -54,6 +57,7 @@ TASKS: dict[str, TaskSpec] = {
         ("Panda",),
         400,
         (*_ARM0, "object-state"),
+        23,
         ("robot0_eye_in_hand", "agentview", "frontview", "birdview", "robot0_robotview"),
     ),
     "square": TaskSpec(
@@ -62,6 +66,7 @@ TASKS: dict[str, TaskSpec] = {
         ("Panda",),
         400,
         (*_ARM0, "object-state"),
+        23,
         ("agentview", "robot0_eye_in_hand", "frontview", "birdview", "sideview", "robot0_robotview"),
     ),
     "transport": TaskSpec(
@@ -70,6 +75,7 @@ TASKS: dict[str, TaskSpec] = {
         ("Panda", "Panda"),
         700,
         (*_ARM0, *_ARM1, "object-state"),
+        59,
         (
             "shouldercamera0",
             "shouldercamera1",

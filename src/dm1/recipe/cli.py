@@ -139,9 +139,15 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
         if args.demos is not None:
             parser.error("--data trains on every demo of the file: leave out --demos")
     try:
-        return _apply_overrides(recipe, args), args
+        recipe = _apply_overrides(recipe, args)
     except ValueError as err:
         parser.error(str(err))
+    if args.data is not None:
+        try:
+            runner.check_demonstrations(Path(args.data), recipe.task)
+        except DatasetError as err:
+            parser.error(f"--data: {err}")
+    return recipe, args
 
 
 def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:

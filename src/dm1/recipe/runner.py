@@ -24,6 +24,7 @@ from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.recipe.config import Recipe
 from dm1.recipe.resume import RecipeError, check_resume, check_same_run
+from dm1.tasks import get_task
 from dm1.train import TrainConfig, Trainer
 from dm1.train.trainer import CHECKPOINT_NAME
 
@@ -63,26 +64,45 @@ def objective(recipe: Recipe, net):
     return OBJECTIVES[recipe.objective.method](net, dispersion=dispersion, **recipe.objective.options)
 
 
-def load_dataset(recipe: Recipe, path: Path):
-    """The recipe's :class:`~dm1.data.RobomimicDataset` over the demonstration file ``path``."""
-    from dm1.data import DatasetError, RobomimicDataset
+def check_demonstrations(path: Path, task: str) -> None:
+    """:class:`~dm1.data.DatasetError` naming ``path`` unless it holds demonstrations of ``task`` (its
+    ``env_args`` name the task's env) whose low-dim observations have the task env's size
+    (:attr:`~dm1.tasks.TaskSpec.obs_dim`). Reads the header and the first demo only."""
+    from dm1.data import DatasetError
     from dm1.data.dataset import task_for_env
+    from dm1.data.robomimic_file import RobomimicFile, file_obs_key
 
+    spec = get_task(task)
+    with RobomimicFile(path) as file:
+        found = task_for_env(file.env_name)
+        if found != task:
+            raise DatasetError(
+                f"{path}: demonstrations of env {file.env_name!r} (task {found!r}), but the recipe's "
+                f"task is {task!r}" + (f" (to train on them: --task {found})" if found else "")
+            )
+        demo = file.read_demo(file.demo_names[0], [file_obs_key(k) for k in spec.low_dim_keys])
+    sizes = {key: array.shape[1] for key, array in demo.low_dim.items()}
+    if sum(sizes.values()) != spec.obs_dim:
+        raise DatasetError(
+            f"{path}: low-dim observations of {sum(sizes.values())} features ({sizes}), but the {task} "
+            f"env observes {spec.obs_dim}: a policy trained on them could not be evaluated"
+        )
+
+
+def load_dataset(recipe: Recipe, path: Path):
+    """The recipe's :class:`~dm1.data.RobomimicDataset` over the demonstration file ``path``, after
+    :func:`check_demonstrations`."""
+    from dm1.data import RobomimicDataset
+
+    check_demonstrations(path, recipe.task)
     image_keys = [f"{c}_image" for c in recipe.data.cameras] if recipe.data.obs == "image" else []
-    dataset = RobomimicDataset(
+    return RobomimicDataset(
         path,
         image_keys=image_keys,
         chunk_len=recipe.data.chunk_len,
         obs_horizon=recipe.data.obs_horizon,
         split=recipe.data.split,
     )
-    found = task_for_env(dataset.meta["env_name"])
-    if found != recipe.task:
-        raise DatasetError(
-            f"{path}: demonstrations of env {dataset.meta['env_name']!r} (task {found!r}), but the recipe's "
-            f"task is {recipe.task!r}" + (f" (to train on them: --task {found})" if found else "")
-        )
-    return dataset
 
 
 def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:

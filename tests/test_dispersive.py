@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from hypothesis import given, settings
@@ -137,3 +139,44 @@ def test_invalid_hyperparameters():
     ):
         with pytest.raises(ValueError):
             make()
+
+
+def _reference_infonce_l2(h: torch.Tensor, tau: float, normalize: bool) -> torch.Tensor:
+    """The formula of docs/conventions.md written the plain way (cdist, explicit off-diagonal mask)."""
+    h = h.reshape(h.shape[0], -1).double()
+    b, d = h.shape
+    dist = torch.cdist(h, h).pow(2) / d
+    if normalize:
+        dist = dist / (h - h.mean(0)).pow(2).mean()
+    off = ~torch.eye(b, dtype=torch.bool)
+    return torch.logsumexp(-dist[off] / tau, 0) - math.log(b * (b - 1))
+
+
+@settings(deadline=None, max_examples=25)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    batch=st.integers(2, 24),
+    dims=st.lists(st.integers(1, 12), min_size=1, max_size=4),
+    normalize=st.booleans(),
+)
+def test_fused_infonce_l2_equals_the_plain_formula_per_layer(seed, batch, dims, normalize):
+    """InfoNCE-L2 over several layers at once (padded, one batched matmul) gives each layer's value of
+    the plain formula; so does the one-layer call."""
+    torch.manual_seed(seed)
+    loss = InfoNCEL2(0.5, normalize=normalize, eps=0.0)
+    features = [torch.randn(batch, d) * (1 + i) + i for i, d in enumerate(dims)]
+    expected = torch.stack([_reference_infonce_l2(f, 0.5, normalize) for f in features]).float()
+    torch.testing.assert_close(loss.dispersion_many(features), expected, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(loss(features[0]), expected[0], rtol=1e-4, atol=1e-4)
+
+
+def test_fused_gradient_equals_per_layer_gradient():
+    torch.manual_seed(0)
+    loss = InfoNCEL2(0.5)
+    features = [torch.randn(16, d, requires_grad=True) for d in (3, 8, 5)]
+    loss.dispersion_many(features).sum().backward()
+    fused = [f.grad.clone() for f in features]
+    for f in features:
+        f.grad = None
+        _reference_infonce_l2(f, 0.5, True).float().backward()
+        torch.testing.assert_close(f.grad, fused.pop(0), rtol=1e-4, atol=1e-6)

@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+import torch
 
 from checkpoint_mutation import rewritten
 from dm1.recipe import QUICK_LOW_DIM, Recipe, RecipeError, check_resume, configure, run
@@ -362,3 +363,16 @@ def test_checkpoints_and_results_of_the_former_names_still_load(tiny_checkpoint,
     assert load_policy(str(rewritten(path, tmp_path / "former.pt", former))).spec == today
     (tmp_path / "r.json").write_text(json.dumps({"steps": 5, "chunk_horizon": 4, "horizon": 400}))
     assert read_result(tmp_path / "r.json") == {"nfe": 5, "chunk_len": 4, "max_episode_steps": 400}
+
+
+def test_device_option_is_checked_by_the_parser(capsys):
+    """--device takes the devices this machine has (default: cuda when available, else cpu)."""
+    _, args = configure(TINY, [])
+    assert args.device == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert configure(TINY, ["--device", "cpu"])[1].device == "cpu"
+    for bad, message in [("gpu0", "not a torch device"), ("mps", "not supported")] + (
+        [] if torch.cuda.is_available() else [("cuda", "torch.cuda.is_available() is False")]
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            configure(TINY, ["--device", bad])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err

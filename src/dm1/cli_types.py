@@ -8,7 +8,33 @@ import math
 
 from dm1.tasks import get_task
 
-__all__ = ["at_least", "task_name", "weight"]
+__all__ = ["at_least", "default_device", "device_name", "task_name", "weight"]
+
+
+def default_device() -> str:
+    """``"cuda"`` when a CUDA device is available, else ``"cpu"`` (the recipes' ``--device`` default)."""
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def device_name(text: str) -> str:
+    """argparse type: a torch device string that exists on this machine (``cpu``, ``cuda``, ``cuda:1``)."""
+    import torch
+
+    try:
+        device = torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(f"not a torch device: {text!r} (e.g. cpu, cuda, cuda:0)") from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise argparse.ArgumentTypeError(f"{text}: torch.cuda.is_available() is False on this machine")
+        if device.index is not None and device.index >= count:
+            raise argparse.ArgumentTypeError(f"{text}: this machine has {count} CUDA device(s)")
+    elif device.type != "cpu":
+        raise argparse.ArgumentTypeError(f"device type {device.type!r} is not supported: use cpu or cuda")
+    return text
 
 
 def at_least(low: int):

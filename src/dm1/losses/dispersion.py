@@ -59,7 +59,9 @@ class Dispersion(nn.Module):
 
     Outputs of :meth:`forward` (a TensorDict with empty batch size): ``loss_dispersive`` (weighted sum,
     differentiable) and ``dispersive_<layer>`` (unweighted, detached; dots in names become ``_``). A layer
-    called several times in one pass contributes the mean of its per-call values.
+    called several times in one pass contributes the mean of its per-call values. All recorded outputs
+    go to the regularizer at once (:meth:`~dm1.losses.DispersiveLoss.dispersion_many`: InfoNCE-L2
+    computes every layer's ``[B, B]`` matrix in one batched pass).
 
     Examples:
         >>> import torch
@@ -143,10 +145,12 @@ class Dispersion(nn.Module):
                 "hook a layer with trainable parameters upstream"
             )
         out = TensorDict({}, batch_size=[])
-        total = 0.0
+        values = self.loss.dispersion_many([f for name in self.layers for f in features[name]])
+        total, start = 0.0, 0
         for name in self.layers:
-            calls = features[name]
-            value = torch.stack([self.loss(f) for f in calls]).mean()
+            count = len(features[name])
+            value = values[start : start + count].mean()
+            start += count
             out.set(_diagnostic_key(name), value.detach())
             total = total + value
         out.set("loss_dispersive", self.weight * total)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import abc
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -42,18 +43,27 @@ def _off_diagonal(matrix: Tensor) -> Tensor:
     return matrix.flatten()[1:].view(b - 1, b + 1)[:, :-1].flatten()
 
 
-def _pairwise_sq_dist(h: Tensor) -> Tensor:
-    """``[B, B]`` squared Euclidean distances divided by the feature dimension ``d``.
+def _scaled_sq_dist(h: Tensor, scale: Tensor) -> Tensor:
+    """``[..., B, B]``: ``scale * ||h_i - h_j||^2`` for features ``h`` ``[..., B, d]`` and ``scale`` ``[...]``.
 
-    Computed as ``|h_i|^2 + |h_j|^2 - 2 h_i . h_j`` (one matmul, no ``[B, B, d]`` tensor); entries can be
-    a rounding error below zero for (near-)identical pairs.
+    One (batched) matmul of augmented features, ``[h_i, |h_i|^2, 1] . scale [-2 h_j, 1, |h_j|^2]``, so the
+    ``[B, B]`` matrix is written once (no separate norm broadcast, subtraction and scaling passes). Entries
+    can be a rounding error off zero for (near-)identical pairs; centre ``h`` first to keep that small.
     """
-    sq = h.pow(2).sum(-1)
-    return (sq[:, None] + sq[None, :] - 2.0 * (h @ h.T)) / h.shape[1]
+    sq = h.pow(2).sum(-1, keepdim=True)
+    ones = torch.ones_like(sq)
+    left = torch.cat([h, sq, ones], dim=-1)
+    right = torch.cat([-2.0 * h, ones, sq], dim=-1) * scale[..., None, None]
+    return left @ right.transpose(-1, -2)
 
 
-def _log_mean_exp(x: Tensor) -> Tensor:
-    return torch.logsumexp(x, dim=0) - math.log(x.numel())
+def _log_mean_exp_off_diagonal(logits: Tensor) -> Tensor:
+    """``[...]``: ``log(1 / (B (B - 1)) sum_{i != j} exp(logits_ij))`` of ``[..., B, B]`` logits (the
+    diagonal masked out, stable for any range)."""
+    b = logits.shape[-1]
+    diagonal = torch.eye(b, dtype=torch.bool, device=logits.device)
+    masked = logits.masked_fill(diagonal, float("-inf"))
+    return torch.logsumexp(masked.flatten(-2), dim=-1) - math.log(b * (b - 1))
 
 
 class DispersiveLoss(nn.Module, metaclass=abc.ABCMeta):
@@ -65,6 +75,12 @@ class DispersiveLoss(nn.Module, metaclass=abc.ABCMeta):
     @abc.abstractmethod
     def dispersion(self, h: Tensor) -> Tensor:
         """The regularizer on flattened features ``h`` of shape ``[B, d]`` (``B >= 2``)."""
+
+    def dispersion_many(self, features: Sequence[Tensor]) -> Tensor:
+        """``[N]``: the regularizer of each of ``N`` feature tensors ``[B_k, ...]`` (e.g. every hooked
+        layer of one pass); :class:`~dm1.losses.Dispersion` calls this once per step. Subclasses may
+        compute all ``N`` in one fused pass; the values equal ``self(f)`` each, to float rounding."""
+        return torch.stack([self(f) for f in features])
 
 
 class InfoNCEL2(DispersiveLoss):
@@ -101,11 +117,26 @@ class InfoNCEL2(DispersiveLoss):
         self.eps = eps
 
     def dispersion(self, h: Tensor) -> Tensor:
-        if not self.normalize:
-            return _log_mean_exp(_off_diagonal(-_pairwise_sq_dist(h) / self.tau))
-        centred = h - h.mean(0, keepdim=True)  # same distances; rounding errors scale with the spread
-        dist = _pairwise_sq_dist(centred) / (centred.pow(2).mean() + self.eps)
-        return _log_mean_exp(_off_diagonal(-dist / self.tau))
+        return self.dispersion_many([h])[0]
+
+    def dispersion_many(self, features: Sequence[Tensor]) -> Tensor:
+        """All ``N`` values in one pass when the batches agree: each ``[B, d_k]`` is centred (same
+        distances; rounding errors scale with the spread) and zero-padded to the largest ``d`` (which
+        changes no distance), the per-item scale ``-1 / (tau d_k s_k^2)`` keeps each item's own ``d_k``
+        and spread, and one batched matmul gives the ``[N, B, B]`` logits."""
+        flat = [_flatten(f) for f in features]
+        if len({h.shape[0] for h in flat}) > 1:
+            return super().dispersion_many(features)
+        width = max(h.shape[1] for h in flat)
+        centred = torch.stack(
+            [nn.functional.pad(h - h.mean(0, keepdim=True), (0, width - h.shape[1])) for h in flat]
+        )
+        dims = centred.new_tensor([h.shape[1] for h in flat])
+        if self.normalize:
+            spread = centred.pow(2).sum((1, 2)) / (centred.shape[1] * dims) + self.eps
+        else:
+            spread = torch.ones_like(dims)
+        return _log_mean_exp_off_diagonal(_scaled_sq_dist(centred, -1.0 / (self.tau * dims * spread)))
 
 
 class InfoNCECosine(DispersiveLoss):
@@ -131,7 +162,7 @@ class InfoNCECosine(DispersiveLoss):
 
     def dispersion(self, h: Tensor) -> Tensor:
         unit = nn.functional.normalize(h, dim=-1, eps=self.eps)
-        return _log_mean_exp(_off_diagonal(unit @ unit.T / self.tau))
+        return _log_mean_exp_off_diagonal(unit @ unit.T / self.tau)
 
 
 class Hinge(DispersiveLoss):
@@ -157,7 +188,8 @@ class Hinge(DispersiveLoss):
         self.eps = eps
 
     def dispersion(self, h: Tensor) -> Tensor:
-        dist = torch.sqrt(_off_diagonal(_pairwise_sq_dist(h)).clamp_min(0.0) + self.eps)
+        sq_dist = _scaled_sq_dist(h - h.mean(0, keepdim=True), h.new_tensor(1.0 / h.shape[1]))
+        dist = torch.sqrt(_off_diagonal(sq_dist).clamp_min(0.0) + self.eps)
         return torch.relu(self.margin - dist).mean()
 
 

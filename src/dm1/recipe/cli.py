@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from dm1.cli_types import at_least, task_name, weight
+from dm1.cli_types import at_least, default_device, device_name, task_name, weight
 from dm1.data.errors import DatasetError
 from dm1.recipe import runner
 from dm1.recipe.config import Recipe
@@ -83,6 +83,12 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help=f"small CPU budget: {recipe.quick}")
     p.add_argument("--out", default=None, help="output folder (default runs/<name>_<task>)")
     p.add_argument("--data-dir", default="data", help="demonstration cache (default data/)")
+    p.add_argument(
+        "--device",
+        type=device_name,
+        default=default_device(),
+        help=f"where training runs (default here: {default_device()}; cuda when available); evaluation runs on the CPU",
+    )
     p.add_argument(
         "--data",
         default=None,
@@ -159,7 +165,13 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
     data = Path(args.data) if args.data else None
     try:
         return runner.run(
-            recipe, out, Path(args.data_dir), resume=args.resume, init_from=init_from, data=data
+            recipe,
+            out,
+            Path(args.data_dir),
+            resume=args.resume,
+            init_from=init_from,
+            data=data,
+            device=args.device,
         )
     except (RecipeError, DatasetError) as err:
         raise SystemExit(f"error: {err}") from None

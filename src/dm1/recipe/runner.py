@@ -12,6 +12,7 @@ Everything a run writes goes under ``--out`` (demonstrations go to the shared ``
 
 from __future__ import annotations
 
+import copy
 import json
 import time
 from collections.abc import Sequence
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from dm1.cli_types import default_device
 from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.recipe.config import Recipe
@@ -142,6 +144,7 @@ def train(
     resume: bool = False,
     progress: bool = True,
     init_from: Path | None = None,
+    device: str = "cpu",
 ) -> tuple[Trainer, PolicySpec]:
     """Train ``recipe``'s objective on ``dataset`` (seeded by ``recipe.training.seed``); checkpoints and logs go to
     ``out`` (``None``: nothing is written). Returns the finished trainer and the policy spec.
@@ -149,6 +152,7 @@ def train(
     ``resume``: continue ``out``'s checkpoint, refused if it was trained on other data (the dataset's
     :meth:`~dm1.data.RobomimicDataset.fingerprint`). ``init_from``: start a new run from the weights of
     another checkpoint (any configuration whose network they fit), with a fresh optimizer and step 0.
+    ``device``: where the network trains (batches are drawn on the CPU, as on every device, and moved).
     """
     if resume and init_from is not None:
         raise RecipeError(
@@ -177,6 +181,7 @@ def train(
         batch_generator=generator,
         extra_state=extra,
         resume=resume,
+        device=device,
     )
     if init_from is not None:
         trainer.load_weights(init_from)
@@ -191,13 +196,15 @@ def run(
     resume: bool = False,
     init_from: Path | None = None,
     data: Path | None = None,
+    device: str | None = None,
 ) -> list[dict]:
     """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE).
 
     ``resume``: continue from ``out``'s checkpoint, which must exist and match (:func:`check_resume`).
     ``init_from``: start from another checkpoint's weights (:func:`train`). ``data``: a robomimic HDF5
     file of the recipe's task to train on (every demo, or its ``recipe.data.split`` mask), instead of the
-    scripted demonstrations cached in ``data_dir``.
+    scripted demonstrations cached in ``data_dir``. ``device``: where training runs (default: CUDA when
+    available, else the CPU); evaluation always runs the policy on the CPU beside its envs.
     """
     from dm1.eval import LoadedPolicy
 
@@ -206,11 +213,13 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     dataset = load_dataset(recipe, data if data is not None else demonstrations(recipe, data_dir))
     tic = time.perf_counter()
-    trainer, spec = train(recipe, dataset, out, resume=resume, init_from=init_from)
+    device = default_device() if device is None else device
+    trainer, spec = train(recipe, dataset, out, resume=resume, init_from=init_from, device=device)
     print(
         f"trained {recipe.training.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
     )
-    loaded = LoadedPolicy(build_policy(spec, trainer.ema.module), spec, dataset.normalizer)
+    net = trainer.ema.module if trainer.device.type == "cpu" else copy.deepcopy(trainer.ema.module).cpu()
+    loaded = LoadedPolicy(build_policy(spec, net), spec, dataset.normalizer)
     results = []
     for i, nfe in enumerate(recipe.evaluation.nfe):
         recorder = (

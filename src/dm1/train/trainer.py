@@ -89,6 +89,17 @@ class TrainResult:
     history: list[dict] = field(default_factory=list)
 
 
+def _to_cpu(state: object) -> object:
+    """``state`` with every tensor moved to the CPU (nested dicts and lists)."""
+    if isinstance(state, torch.Tensor):
+        return state.detach().cpu()
+    if isinstance(state, dict):
+        return {key: _to_cpu(value) for key, value in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(_to_cpu(value) for value in state)
+    return state
+
+
 def total_loss(losses: TensorDictBase) -> torch.Tensor:
     """Sum of the ``loss_*`` entries (torchrl's convention)."""
     terms = [v for k, v in losses.items() if isinstance(k, str) and k.startswith("loss")]
@@ -122,6 +133,9 @@ class Trainer:
             policy spec), returned by :meth:`load_extra_state`.
         resume: continue from ``out_dir/checkpoint.pt`` if it exists. The loss sequence of a resumed run
             equals an uninterrupted run's (model, EMA, optimizer, schedule and RNG states are restored).
+        device: where the objective trains (it is moved there; each batch too). Default: where the
+            objective's parameters already are. Checkpoints hold CPU tensors whatever the device, and the
+            CUDA generator's state beside the CPU one when training on CUDA.
 
     A NaN or inf loss term raises :class:`NonFiniteLossError` naming the step and the term before the
     optimizer step, so the last checkpoint on disk is the last good one.
@@ -137,8 +151,12 @@ class Trainer:
         batch_generator: torch.Generator | None = None,
         extra_state: dict | None = None,
         resume: bool = False,
+        device: str | torch.device | None = None,
     ) -> None:
-        self.objective = objective
+        first = next(objective.parameters(), None)
+        default = first.device if first is not None else torch.device("cpu")
+        self.device = torch.device(device) if device is not None else default
+        self.objective = objective.to(self.device)
         self.next_batch = next_batch
         self.config = config
         self.out_dir = Path(out_dir) if out_dir is not None else None
@@ -162,19 +180,23 @@ class Trainer:
     # -- state ---------------------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
-        return {
-            "step": self.step,
-            "model": self.net.state_dict(),
-            "ema": self.ema.module.state_dict() if self.ema is not None else None,
-            "ema_updates": self.ema.updates if self.ema is not None else 0,
-            "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict(),
-            "rng": {
-                "torch": torch.get_rng_state(),
-                "batch": self.batch_generator.get_state() if self.batch_generator is not None else None,
-            },
-            "extra": self.extra_state,
-        }
+        """Everything :meth:`load` restores, as CPU tensors."""
+        return _to_cpu(
+            {
+                "step": self.step,
+                "model": self.net.state_dict(),
+                "ema": self.ema.module.state_dict() if self.ema is not None else None,
+                "ema_updates": self.ema.updates if self.ema is not None else 0,
+                "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(),
+                "rng": {
+                    "torch": torch.get_rng_state(),
+                    "batch": self.batch_generator.get_state() if self.batch_generator is not None else None,
+                    **({"cuda": torch.cuda.get_rng_state(self.device)} if self.device.type == "cuda" else {}),
+                },
+                "extra": self.extra_state,
+            }
+        )
 
     def load(self, path: str | os.PathLike) -> None:
         """Restore everything from a checkpoint written by :meth:`save`."""
@@ -202,6 +224,8 @@ class Trainer:
         try:
             self.scheduler.load_state_dict(state["scheduler"])
             torch.set_rng_state(state["rng"]["torch"])
+            if self.device.type == "cuda" and "cuda" in state["rng"]:
+                torch.cuda.set_rng_state(state["rng"]["cuda"], self.device)
             if self.batch_generator is not None and state["rng"]["batch"] is not None:
                 self.batch_generator.set_state(state["rng"]["batch"])
         except (RuntimeError, ValueError, KeyError, TypeError, AttributeError) as err:
@@ -278,7 +302,7 @@ class Trainer:
         config = self.config
         start, tic = self.step, time.perf_counter()
         while self.step < config.train_steps:
-            losses = self.objective(self.next_batch())
+            losses = self.objective(self.next_batch().to(self.device))
             _check_finite(losses, self.step)
             self.optimizer.zero_grad(set_to_none=True)
             total_loss(losses).backward()

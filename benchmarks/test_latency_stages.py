@@ -10,10 +10,12 @@ thread, interleaved medians. Rows:
 - ``policy MF(1)``: :class:`~dm1.nn.FlowPolicy` on a normalised observation TensorDict (the eval loop);
 - ``deployed MF(1)``: :class:`~dm1.export.DeployablePolicy`, raw observation -> normalised -> 1
   evaluation -> de-normalised chunk; ``exported MF(1)``: its ``torch.export`` program;
+- ``deployed RF(128)``: the same deployed form with ReFlow's 128 Euler steps (the lean path on both
+  sides of the ratio);
 - ``total X``: normalising the raw TensorDict, then the policy with sampler X.
 
-Targets (issue 11): policy and deployed MF(1) <= 1.10x net forward; RF(128)/MF(1) >= 120x low-dim
-and >= 25x image. Command:
+Targets (issue 11): policy and deployed MF(1) <= 1.10x net forward; deployed RF(128)/MF(1) >= 120x
+low-dim and >= 25x image. Command:
 ``.venv/bin/python -m pytest benchmarks/test_latency_stages.py -s`` ->
 ``benchmarks/out/latency_stages_{low_dim,image}.json``.
 """
@@ -73,6 +75,8 @@ def _stages(setup_name: str) -> dict[str, float]:
     x, t, r = torch.randn(1, 4, 7), torch.ones(1), torch.zeros(1)
     mf1 = build_policy(PolicySpec(chunk_len=4, action_dim=7, **setup), net).eval()
     deployed = DeployablePolicy(mf1, normalizer)
+    rf128 = build_policy(PolicySpec(chunk_len=4, action_dim=7, sampler="euler", nfe=128, **setup), net)
+    deployed_rf = DeployablePolicy(rf128.eval(), normalizer)
     raw_obs = {k: v.unsqueeze(0) for k, v in raw.items()}
     exported = export_policy(mf1, normalizer, PolicySpec(chunk_len=4, action_dim=7, **setup)).module()
     fns = {
@@ -81,6 +85,7 @@ def _stages(setup_name: str) -> dict[str, float]:
         ),
         "policy MF(1)": lambda: mf1(prepared.clone()),
         "deployed MF(1)": lambda: deployed(raw_obs, torch.randn(1, 4, 7)),
+        "deployed RF(128)": lambda: deployed_rf(raw_obs, torch.randn(1, 4, 7)),
         "exported MF(1)": lambda: exported(raw_obs, torch.randn(1, 4, 7)),
         "prep": lambda: normalizer.normalize(raw.clone(), ["observation"]),
         "encoder": lambda: net.encode(prepared.clone()),
@@ -104,6 +109,7 @@ def test_latency_per_stage(setup, threads):
         "deployed MF(1)/net forward": ms["deployed MF(1)"] / ms["net forward"],
         "exported MF(1)/net forward": ms["exported MF(1)"] / ms["net forward"],
         "RF(128)/MF(1)": ms["total RF(128)"] / ms["total MF(1)"],
+        "deployed RF(128)/MF(1)": ms["deployed RF(128)"] / ms["deployed MF(1)"],
         "SC(32)/MF(1)": ms["total SC(32)"] / ms["total MF(1)"],
         "MF(5)/MF(1)": ms["total MF(5)"] / ms["total MF(1)"],
     }
@@ -113,4 +119,4 @@ def test_latency_per_stage(setup, threads):
     assert ratios["RF(128)/MF(1)"] > ratios["SC(32)/MF(1)"] > ratios["MF(5)/MF(1)"] > 1
     assert ratios["policy MF(1)/net forward"] <= 1.10
     assert ratios["deployed MF(1)/net forward"] <= 1.10
-    assert ratios["RF(128)/MF(1)"] >= (120 if setup == "low_dim" else 25)
+    assert ratios["deployed RF(128)/MF(1)"] >= (120 if setup == "low_dim" else 25)

@@ -1,11 +1,18 @@
 """Training-step cost: MeanFlow vs ReFlow on the same net and batch, and the dispersion overhead.
 
-Targets (issue 2): one MeanFlow step <= 1.5x one ReFlow step; dispersion <= 5% of a MeanFlow step.
-MeanFlow's default (split, hand-written JVP) is timed beside the same split step with ``torch.func.jvp``
-and the fused mode.
-Net: the low-dim policy network (residual MLP width 512, depth 3; horizon 4, action dim 7, obs dim 19,
-batch 256). Command: ``make bench`` or
-``.venv/bin/python -m pytest benchmarks/test_step_cost.py --benchmark-enable -s``; one torch thread.
+``test_step_cost_ratios``: the low-dim policy network (residual MLP width 512, depth 3; horizon 4,
+action dim 7, obs dim 19, batch 256), issue 2's targets (MeanFlow step <= 1.5x ReFlow step; dispersion
+<= 5% of a MeanFlow step); MeanFlow's default (split, hand-written JVP) beside the same split step with
+``torch.func.jvp`` and the fused mode.
+
+``test_recipe_step_cost``: the recipes' own network (``PolicySpec`` defaults: width 256, depth 3,
+time MLPs 128, condition MLP 128 -> 64) and objectives (the ``rf``, ``mf`` and ``mf_disp`` presets:
+MeanFlow with half the rows at ``r = t``, InfoNCE-L2 on three layers at alpha 0.02), batch 256;
+reported against issue 11's targets (MeanFlow/ReFlow <= 1.10, dispersion <= 3%), with the
+arithmetic floor of each ratio (``docs/results.md``, "Training step, issue 11").
+
+Command: ``make bench`` or ``.venv/bin/python -m pytest benchmarks/test_step_cost.py -k ratios -s``
+(``-k recipe`` for the second); one torch thread.
 """
 
 from __future__ import annotations
@@ -15,7 +22,7 @@ import torch
 from tensordict import TensorDict
 
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss, ReFlowLoss
-from dm1.nn import FlowVelocityNet, MLPObsEncoder
+from dm1.nn import FlowVelocityNet, MLPObsEncoder, PolicySpec, build_velocity_net
 from dm1.train import total_loss
 from timing import interleaved_medians, write_result
 
@@ -100,3 +107,34 @@ def test_step_cost_ratios(threads):
     )
     assert ratios["meanflow_over_reflow"] <= 1.5
     assert ratios["dispersion_overhead"] <= 0.05
+
+
+def test_recipe_step_cost(threads):
+    from dm1.presets import preset
+    from dm1.recipe.runner import objective
+
+    td = make_batch()
+    spec = PolicySpec(chunk_len=4, action_dim=7, obs_dim=19)
+
+    def recipe_objective(name):
+        torch.manual_seed(0)
+        return objective(preset(name, "can"), build_velocity_net(spec))
+
+    fns = {name: step_fn(recipe_objective(name), td) for name in ("rf", "mf", "mf_disp")}
+    med = interleaved_medians(fns, rounds=40)
+    ratios = {
+        "meanflow_over_reflow": med["mf"] / med["rf"],
+        "dispersion_overhead": med["mf_disp"] / med["mf"] - 1,
+    }
+    write_result(
+        "step_cost_recipe",
+        {
+            "threads": threads,
+            "batch": 256,
+            "net": "PolicySpec defaults (width 256, depth 3)",
+            "median_ms": {k: v * 1e3 for k, v in med.items()},
+            **ratios,
+        },
+    )
+    assert ratios["meanflow_over_reflow"] <= 1.10
+    assert ratios["dispersion_overhead"] <= 0.03

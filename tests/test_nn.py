@@ -199,3 +199,19 @@ def test_policy_encodes_the_observation_once_per_chunk():
     uncached = MeanFlowSampler(8)(td.clone(), net, noise)["action"]  # encoder at every evaluation
     assert len(calls) == 9
     torch.testing.assert_close(cached, uncached)
+
+
+def test_policy_restored_without_init_still_samples():
+    """Copies made without ``__init__`` (state restored attribute by attribute) lack the feature cache;
+    the policy builds it on first use."""
+    import pickle
+
+    policy = FlowPolicy(
+        FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=1), MeanFlowSampler(1)
+    ).eval()
+    obs, noise = torch.randn(1, 1, 3), torch.randn(1, 4, 2)
+    expected = policy.sample(obs, noise=noise)
+    state = pickle.loads(pickle.dumps(policy)).__dict__
+    bare = FlowPolicy.__new__(FlowPolicy)
+    bare.__dict__.update({k: v for k, v in state.items() if k not in ("_features_key", "_features")})
+    assert torch.equal(bare.sample(obs, noise=noise), expected)

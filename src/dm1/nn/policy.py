@@ -99,7 +99,7 @@ class FlowPolicy(TensorDictModuleBase):
             dtype,
             tuple((id(p), p._version) for p in params),
         )
-        if key != self._features_key:
+        if key != getattr(self, "_features_key", None):  # absent on instances restored without __init__
             self._features = [
                 net.time_features(r.reshape(1), t.reshape(1))
                 for t, r, _ in self.sampler.steps(device=device, dtype=dtype)

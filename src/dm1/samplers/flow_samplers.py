@@ -87,9 +87,16 @@ class FlowSampler(nn.Module):
         return torch.linspace(1.0, 0.0, self.nfe + 1, device=device, dtype=dtype)
 
     def steps(self, device=None, dtype=torch.float32) -> list[tuple[Tensor, Tensor, Tensor]]:
-        """The ``K`` steps ``(t_k, r_k, t_k - t_{k+1})`` as 0-dim tensors, in order from ``t = 1``."""
-        grid = self.time_grid(device=device, dtype=dtype)
-        return [(t, s if self.uses_average_velocity else t, t - s) for t, s in itertools.pairwise(grid)]
+        """The ``K`` steps ``(t_k, r_k, t_k - t_{k+1})`` as 0-dim tensors, in order from ``t = 1``
+        (cached per NFE, device and dtype: a control loop does not rebuild the grid at every call)."""
+        key = (self.nfe, self.uses_average_velocity, None if device is None else torch.device(device), dtype)
+        cache = self.__dict__.setdefault("_steps_cache", {})
+        if key not in cache:
+            grid = self.time_grid(device=device, dtype=dtype)
+            cache[key] = [
+                (t, s if self.uses_average_velocity else t, t - s) for t, s in itertools.pairwise(grid)
+            ]
+        return cache[key]
 
     def integrate(self, noise: Tensor, velocity_at: StepVelocity) -> Tensor:
         """Tensor-level sampling: ``K`` updates from ``noise`` ``[B, *action_shape]``, then the clamp.

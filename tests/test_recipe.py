@@ -376,3 +376,24 @@ def test_device_option_is_checked_by_the_parser(capsys):
         with pytest.raises(SystemExit) as exit_info:
             configure(TINY, ["--device", bad])
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpoint, tmp_path):
+    """A checkpoint from before ``vit_stem``/``vit_stride`` existed ran with their defaults: resuming it
+    with the defaults is the same run, with other values it is refused naming the field."""
+    from dm1.recipe.resume import check_same_run
+
+    out, _ = tiny_checkpoint
+
+    def before_the_fields(state):
+        for entry in (state["extra"]["recipe"], state["extra"]["policy_spec"]):
+            entry.pop("vit_stem")
+            entry.pop("vit_stride")
+
+    (tmp_path / "old").mkdir()
+    older = rewritten(out / "checkpoint.pt", tmp_path / "old" / "checkpoint.pt", before_the_fields)
+    check_resume(TINY, older.parent)
+    extra = load_trained_policy(out / "checkpoint.pt").extra
+    check_same_run(older, extra)
+    with pytest.raises(RecipeError, match="vit_stride: checkpoint 2, asked 3"):
+        check_resume(TINY.with_(vit_stride=3), older.parent)

@@ -41,8 +41,10 @@ class PolicySpec:
         interval, time_dim, time_hidden: time conditioning (:class:`~dm1.nn.FlowVelocityNet`).
         cond_hidden, cond_dim: low-dim condition encoder (``MLPObsEncoder``) sizes; ``cond_hidden=None``
             feeds the flattened observation to the trunk (``FlatObsEncoder``, no parameters).
-        vit_embed, vit_depth, vit_heads, shift_pad: the image encoder (``ImageObsEncoder``, with
-            ``cameras``; ``cond_dim`` is its output size).
+        vit_embed, vit_depth, vit_heads, vit_stem, vit_stride, shift_pad: the image encoder
+            (``ImageObsEncoder``, with ``cameras``; ``cond_dim`` is its output size; ``vit_stem`` and
+            ``vit_stride`` are the ViT's first-convolution channels, ``None``: ``vit_embed``, and its
+            second-convolution stride).
     """
 
     chunk_len: int
@@ -69,6 +71,8 @@ class PolicySpec:
     vit_embed: int = 128
     vit_depth: int = 1
     vit_heads: int = 4
+    vit_stem: int | None = None
+    vit_stride: int = 2
     shift_pad: int = 4
 
     def __post_init__(self) -> None:
@@ -112,6 +116,8 @@ def build_velocity_net(spec: PolicySpec) -> FlowVelocityNet:
             embed_dim=spec.vit_embed,
             depth=spec.vit_depth,
             heads=spec.vit_heads,
+            stem_channels=spec.vit_stem,
+            patch_stride=spec.vit_stride,
             out_dim=spec.cond_dim,
             shift_pad=spec.shift_pad,
         )

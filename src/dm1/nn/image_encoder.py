@@ -27,6 +27,8 @@ class ImageObsEncoder(nn.Module):
         obs_horizon: history length ``T``. Defaults to ``1``.
         image_size: square image side. Defaults to ``84``.
         embed_dim, depth, heads: ViT size. Defaults to ``128``, ``1``, ``4``.
+        stem_channels, patch_stride: the ViT's patchify convolutions (:class:`ViTEncoder`). Defaults to
+            ``None`` (``embed_dim``), ``2``.
         spatial_dim: per-patch readout size. Defaults to ``8``.
         camera_dim: feature size per camera and step. Defaults to ``128``.
         out_dim: condition size. Defaults to ``128``.
@@ -43,6 +45,8 @@ class ImageObsEncoder(nn.Module):
         embed_dim: int = 128,
         depth: int = 1,
         heads: int = 4,
+        stem_channels: int | None = None,
+        patch_stride: int = 2,
         spatial_dim: int = 8,
         camera_dim: int = 128,
         out_dim: int = 128,
@@ -57,7 +61,19 @@ class ImageObsEncoder(nn.Module):
         self.in_keys = (["observation"] if proprio_dim else []) + [f"{c}_image" for c in self.cameras]
         self.out_dim = out_dim
         self.augment = RandomShift(shift_pad)
-        self.vit = nn.ModuleDict({c: ViTEncoder(image_size, embed_dim, depth, heads) for c in self.cameras})
+        self.vit = nn.ModuleDict(
+            {
+                c: ViTEncoder(
+                    image_size,
+                    embed_dim,
+                    depth,
+                    heads,
+                    stem_channels=stem_channels,
+                    patch_stride=patch_stride,
+                )
+                for c in self.cameras
+            }
+        )
         patches = next(iter(self.vit.values())).num_patches
         self.readout = nn.ModuleDict(
             {

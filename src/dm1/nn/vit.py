@@ -63,11 +63,12 @@ class _Block(nn.Module):
 
 
 class ViTEncoder(nn.Module):
-    """Conv patchify (kernel 8 stride 4, then kernel 3 stride 2), learned positions, transformer blocks.
+    """Conv patchify (kernel 8 stride 4 to ``stem_channels``, then kernel 3 stride ``patch_stride`` to
+    ``embed_dim``), learned positions, transformer blocks.
 
     ``[N, 3, S, S]`` images (uint8 in ``[0, 255]`` or float in ``[0, 1]``) -> tokens ``[N, P, embed_dim]``
-    with ``P = (((S - 8) // 4 + 1 - 3) // 2 + 1)^2`` (81 patches at 84x84, 121 at 96x96). Pixels are
-    mapped to ``[-0.5, 0.5]``.
+    with ``P = (((S - 8) // 4 + 1 - 3) // patch_stride + 1)^2``: at 84x84, 81 patches with
+    ``patch_stride=2``, 36 with 3 (121 / 49 at 96x96). Pixels are mapped to ``[-0.5, 0.5]``.
 
     Args:
         image_size: side ``S`` of the square input (>= 16). Defaults to ``84``.
@@ -75,19 +76,31 @@ class ViTEncoder(nn.Module):
         depth: transformer blocks. Defaults to ``1``.
         heads: attention heads. Defaults to ``4``.
         mlp_ratio: MLP expansion. Defaults to ``2``.
+        stem_channels: channels of the first convolution (``None``: ``embed_dim``). Defaults to ``None``.
+        patch_stride: stride of the second convolution. Defaults to ``2``.
     """
 
     def __init__(
-        self, image_size: int = 84, embed_dim: int = 128, depth: int = 1, heads: int = 4, mlp_ratio: int = 2
+        self,
+        image_size: int = 84,
+        embed_dim: int = 128,
+        depth: int = 1,
+        heads: int = 4,
+        mlp_ratio: int = 2,
+        stem_channels: int | None = None,
+        patch_stride: int = 2,
     ) -> None:
         super().__init__()
         if image_size < 16:
             raise ValueError(f"image_size must be >= 16, got {image_size}")
+        if patch_stride < 1:
+            raise ValueError(f"patch_stride must be >= 1, got {patch_stride}")
+        stem = embed_dim if stem_channels is None else stem_channels
         self.image_size = image_size
         self.patchify = nn.Sequential(
-            nn.Conv2d(3, embed_dim, 8, stride=4), nn.GELU(), nn.Conv2d(embed_dim, embed_dim, 3, stride=2)
+            nn.Conv2d(3, stem, 8, stride=4), nn.GELU(), nn.Conv2d(stem, embed_dim, 3, stride=patch_stride)
         )
-        side = ((image_size - 8) // 4 + 1 - 3) // 2 + 1
+        side = ((image_size - 8) // 4 + 1 - 3) // patch_stride + 1
         self.num_patches = side * side
         self.embed_dim = embed_dim
         self.position = nn.Parameter(torch.randn(1, self.num_patches, embed_dim) * 0.02)

@@ -15,7 +15,7 @@ goes through the part: ``recipe.training.train_steps``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import PolicySpec
@@ -86,8 +86,9 @@ class DataConfig:
 class PolicyConfig:
     """The velocity network (:class:`~dm1.nn.PolicySpec`: residual trunk ``width`` x ``depth`` with
     ``activation`` and ``layer_norm``; time conditioning ``interval``, ``time_dim``, ``time_hidden``;
-    observation encoder ``cond_hidden``, ``None``: the flat observation) and ``act_steps``, the actions
-    executed per chunk (``None``: the whole chunk)."""
+    observation encoder ``cond_hidden``, ``None``: the flat observation; image encoder ``vit_embed``,
+    ``vit_depth``, ``vit_heads``, ``vit_stem``, ``vit_stride``) and ``act_steps``, the actions executed
+    per chunk (``None``: the whole chunk)."""
 
     width: int = _SPEC_DEFAULTS["width"]
     depth: int = _SPEC_DEFAULTS["depth"]
@@ -97,10 +98,30 @@ class PolicyConfig:
     time_dim: int = _SPEC_DEFAULTS["time_dim"]
     time_hidden: int | None = _SPEC_DEFAULTS["time_hidden"]
     cond_hidden: int | None = _SPEC_DEFAULTS["cond_hidden"]
+    vit_embed: int = _SPEC_DEFAULTS["vit_embed"]
+    vit_depth: int = _SPEC_DEFAULTS["vit_depth"]
+    vit_heads: int = _SPEC_DEFAULTS["vit_heads"]
+    vit_stem: int | None = _SPEC_DEFAULTS["vit_stem"]
+    vit_stride: int = _SPEC_DEFAULTS["vit_stride"]
     act_steps: int | None = None
 
     def __post_init__(self) -> None:
-        _at_least(self, ("width", "depth", "time_dim", "time_hidden", "cond_hidden", "act_steps"))
+        _at_least(
+            self,
+            (
+                "width",
+                "depth",
+                "time_dim",
+                "time_hidden",
+                "cond_hidden",
+                "vit_embed",
+                "vit_depth",
+                "vit_heads",
+                "vit_stem",
+                "vit_stride",
+                "act_steps",
+            ),
+        )
 
 
 @dataclass(frozen=True)
@@ -187,6 +208,13 @@ PARTS = {
 }
 #: field name -> the part holding it
 _PART_OF = {f.name: part for part, cls in PARTS.items() for f in fields(cls)}
+#: field name -> its default (what a checkpoint written before the field existed ran with)
+FIELD_DEFAULTS = {
+    f.name: f.default if f.default is not MISSING else f.default_factory()
+    for cls in PARTS.values()
+    for f in fields(cls)
+    if f.default is not MISSING or f.default_factory is not MISSING
+}
 
 
 @dataclass(frozen=True)

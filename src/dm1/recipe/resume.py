@@ -7,7 +7,9 @@ from pathlib import Path
 
 import torch
 
-from dm1.recipe.config import Recipe
+from dm1.nn import PolicySpec
+from dm1.recipe.config import FIELD_DEFAULTS, Recipe
+from dm1.train.export import stored_spec
 from dm1.train.trainer import CHECKPOINT_NAME
 
 __all__ = ["RESUMABLE_CHANGES", "RecipeError", "check_resume", "check_same_run"]
@@ -44,6 +46,8 @@ def check_resume(recipe: Recipe, out: Path) -> None:
     if not isinstance(stored, dict):
         raise RecipeError(f"--resume: {path} stores no recipe configuration")
     asked = json.loads(json.dumps(recipe.flat()))
+    # a field added after the checkpoint was written held its default then
+    stored = json.loads(json.dumps(FIELD_DEFAULTS)) | stored
     differ = [
         f"{name}: checkpoint {stored.get(name)!r}, asked {value!r}"
         for name, value in asked.items()
@@ -74,7 +78,12 @@ def check_same_run(checkpoint: Path, extra: dict) -> None:
 
     def comparable(entries: dict) -> dict:  # the default NFE may change on resume (RESUMABLE_CHANGES)
         spec = entries.get("policy_spec")
-        spec = {k: v for k, v in spec.items() if k != "nfe"} if isinstance(spec, dict) else spec
+        if isinstance(spec, dict):
+            try:  # fields added since the checkpoint was written take their defaults
+                spec = PolicySpec.from_dict(stored_spec(entries)).to_dict()
+            except (TypeError, ValueError, KeyError):
+                pass  # malformed: compared as stored, and refused
+            spec = {k: v for k, v in spec.items() if k != "nfe"}
         return {"policy_spec": spec, "normalizer": entries.get("normalizer")}
 
     now, then = comparable(extra), comparable(stored)

@@ -83,6 +83,21 @@ def reference_scenes(loaded, task, seeds):
     return ref
 
 
+def padded_episodes(batch, ref) -> list[dict]:
+    """Scene, success and length of each trajectory of a padded collector batch ``[n_traj, T]``."""
+    mask, episodes = batch["collector", "mask"], []
+    for i in range(batch.shape[0]):
+        n = int(mask[i].sum())
+        episodes.append(
+            dict(
+                scene=label(ref, obs_hash(batch["observation"][i, 0])),
+                success=bool(batch["next", "success"][i, n - 1].item()),
+                length=int(batch["next", "step_count"][i, n - 1].item()),
+            )
+        )
+    return episodes
+
+
 def label(ref, h):
     return list(ref.get(h, ("?", "?")))
 
@@ -182,16 +197,7 @@ def run_evaluator(loaded, task, episodes, num_envs, ref, sampling, frames_per_ba
     got = []
     if sampling == "first_done":
         (batch,) = captured
-        mask = batch["collector", "mask"]
-        for i in range(batch.shape[0]):
-            n = int(mask[i].sum())
-            got.append(
-                dict(
-                    scene=label(ref, obs_hash(batch["observation"][i, 0])),
-                    success=bool(batch["next", "success"][i, n - 1].item()),
-                    length=int(batch["next", "step_count"][i, n - 1].item()),
-                )
-            )
+        got = padded_episodes(batch, ref)
         extra = {k: (v.item() if hasattr(v, "item") else v) for k, v in metrics.items()}
     else:
         # episode k of env row i started at the k-th reset the recorder saw for row i
@@ -277,17 +283,7 @@ def run_evaluator_process(loaded, task, episodes, ref):
     wall = time.perf_counter() - t0
     got = []
     if captured:
-        batch = captured[0]
-        mask = batch["collector", "mask"]
-        for i in range(batch.shape[0]):
-            n = int(mask[i].sum())
-            got.append(
-                dict(
-                    scene=label(ref, obs_hash(batch["observation"][i, 0])),
-                    success=bool(batch["next", "success"][i, n - 1].item()),
-                    length=int(batch["next", "step_count"][i, n - 1].item()),
-                )
-            )
+        got = padded_episodes(captured[0], ref)
     return dict(
         mode="Evaluator(backend='process')",
         wall_s=wall,

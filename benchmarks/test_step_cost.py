@@ -75,6 +75,16 @@ def test_step(benchmark, name):
     benchmark(step_fn(objective, make_batch()))
 
 
+def _write(name: str, net: str, threads: int, med: dict, ratios: dict) -> None:
+    payload = {
+        "threads": threads,
+        "batch": 256,
+        "net": net,
+        "median_ms": {k: v * 1e3 for k, v in med.items()},
+    }
+    write_result(name, payload | ratios)
+
+
 def test_step_cost_ratios(threads):
     td = make_batch()
     net = make_net()
@@ -95,16 +105,7 @@ def test_step_cost_ratios(threads):
         "meanflow_fused_over_reflow": med["meanflow_fused"] / med["reflow"],
         "dispersion_overhead": med["meanflow_disp"] / med["meanflow"] - 1,
     }
-    write_result(
-        "step_cost",
-        {
-            "threads": threads,
-            "batch": 256,
-            "net": "FlowVelocityNet width 512 depth 3",
-            "median_ms": {k: v * 1e3 for k, v in med.items()},
-            **ratios,
-        },
-    )
+    _write("step_cost", "FlowVelocityNet width 512 depth 3", threads, med, ratios)
     assert ratios["meanflow_over_reflow"] <= 1.5
     assert ratios["dispersion_overhead"] <= 0.05
 
@@ -126,15 +127,6 @@ def test_recipe_step_cost(threads):
         "meanflow_over_reflow": med["mf"] / med["rf"],
         "dispersion_overhead": med["mf_disp"] / med["mf"] - 1,
     }
-    write_result(
-        "step_cost_recipe",
-        {
-            "threads": threads,
-            "batch": 256,
-            "net": "PolicySpec defaults (width 256, depth 3)",
-            "median_ms": {k: v * 1e3 for k, v in med.items()},
-            **ratios,
-        },
-    )
+    _write("step_cost_recipe", "PolicySpec defaults (width 256, depth 3)", threads, med, ratios)
     assert ratios["meanflow_over_reflow"] <= 1.10
     assert ratios["dispersion_overhead"] <= 0.03

@@ -41,6 +41,14 @@ CONFIGS = {
 SETUPS = {
     "low_dim": {"obs_dim": 19, "cameras": []},
     "image": {"obs_dim": 9, "cameras": ["robot0_eye_in_hand"], "image_size": 84},
+    # the cheaper patchify (36 patches, 32-channel stem), measured on the image Lift recipe in results.md
+    "image_s32x3": {
+        "obs_dim": 9,
+        "cameras": ["robot0_eye_in_hand"],
+        "image_size": 84,
+        "vit_stem": 32,
+        "vit_stride": 3,
+    },
 }
 
 

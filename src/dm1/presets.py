@@ -12,7 +12,9 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
 - ``rf`` / ``sc``: the baselines, evaluated up to 128 / 32 NFE; ``sc_*``: ShortCut with each dispersive
   regularizer at the paper's weights.
 - ``mf_disp_image``: one 84x84 eye-in-hand camera (ViT) plus proprioception; InfoNCE-cosine, because
-  L2 without positive pairs is unbounded below and the ViT condition inflated its output to minimise it.
+  L2 without positive pairs is unbounded below and the ViT condition inflated its output to minimise it;
+  the ViT patchifies to 36 patches through a 32-channel stem (``vit_stem=32, vit_stride=3``: half the
+  encoder's latency of the 81-patch one at equal success, ``docs/results.md``).
 """
 
 from __future__ import annotations
@@ -20,7 +22,15 @@ from __future__ import annotations
 from dataclasses import replace
 from difflib import get_close_matches
 
-from dm1.recipe.config import QUICK_IMAGE, QUICK_LOW_DIM, DataConfig, EvalConfig, ObjectiveConfig, Recipe
+from dm1.recipe.config import (
+    QUICK_IMAGE,
+    QUICK_LOW_DIM,
+    DataConfig,
+    EvalConfig,
+    ObjectiveConfig,
+    PolicyConfig,
+    Recipe,
+)
 
 __all__ = ["PRESETS", "preset"]
 
@@ -64,6 +74,7 @@ PRESETS: dict[str, Recipe] = {
                 options={"jvp": "fused"},
             ),
             data=DataConfig(obs="image", cameras=("robot0_eye_in_hand",), image_size=84),
+            policy=PolicyConfig(vit_stem=32, vit_stride=3),
         ),
     )
 }

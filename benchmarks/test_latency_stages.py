@@ -10,6 +10,7 @@ thread, interleaved medians. Rows:
 - ``policy MF(1)``: :class:`~dm1.nn.FlowPolicy` on a normalised observation TensorDict (the eval loop);
 - ``deployed MF(1)``: :class:`~dm1.export.DeployablePolicy`, raw observation -> normalised -> 1
   evaluation -> de-normalised chunk; ``exported MF(1)``: its ``torch.export`` program;
+  ``compiled MF(1)``: that program compiled by AOTInductor (:func:`~dm1.export.compile_program`);
 - ``deployed RF(128)``: the same deployed form with ReFlow's 128 Euler steps (the lean path on both
   sides of the ratio);
 - ``total X``: normalising the raw TensorDict, then the policy with sampler X.
@@ -26,7 +27,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.export import DeployablePolicy, export_policy
+from dm1.export import DeployablePolicy, compile_program, export_policy
 from dm1.nn import PolicySpec, build_policy
 from dm1.normalize import MinMaxNormalizer
 from dm1.samplers import SAMPLERS
@@ -59,7 +60,7 @@ def _raw_observation(setup: dict) -> TensorDict:
     return TensorDict(data, [])
 
 
-def _stages(setup_name: str) -> dict[str, float]:
+def _stages(setup_name: str, tmp_dir) -> dict[str, float]:
     setup = SETUPS[setup_name]
     torch.manual_seed(0)
     spec = PolicySpec(chunk_len=4, action_dim=7, **setup)
@@ -86,7 +87,11 @@ def _stages(setup_name: str) -> dict[str, float]:
     rf128 = build_policy(PolicySpec(chunk_len=4, action_dim=7, sampler="euler", nfe=128, **setup), net)
     deployed_rf = DeployablePolicy(rf128.eval(), normalizer)
     raw_obs = {k: v.unsqueeze(0) for k, v in raw.items()}
-    exported = export_policy(mf1, normalizer, PolicySpec(chunk_len=4, action_dim=7, **setup)).module()
+    program = export_policy(mf1, normalizer, PolicySpec(chunk_len=4, action_dim=7, **setup))
+    exported = program.module()
+    compiled = torch._inductor.aoti_load_package(
+        str(compile_program(program, tmp_dir / f"policy_{setup_name}_aoti.pt2"))
+    )
     fns = {
         "net forward": lambda: net.velocity_from_features(
             x, net.time_features(r, t), net.cond_embed(*obs_tensors)
@@ -95,6 +100,7 @@ def _stages(setup_name: str) -> dict[str, float]:
         "deployed MF(1)": lambda: deployed(raw_obs, torch.randn(1, 4, 7)),
         "deployed RF(128)": lambda: deployed_rf(raw_obs, torch.randn(1, 4, 7)),
         "exported MF(1)": lambda: exported(raw_obs, torch.randn(1, 4, 7)),
+        "compiled MF(1)": lambda: compiled(raw_obs, torch.randn(1, 4, 7)),
         "prep": lambda: normalizer.normalize(raw.clone(), ["observation"]),
         "encoder": lambda: net.encode(prepared.clone()),
     }
@@ -110,12 +116,13 @@ def _stages(setup_name: str) -> dict[str, float]:
 
 
 @pytest.mark.parametrize("setup", list(SETUPS))
-def test_latency_per_stage(setup, threads):
-    ms = _stages(setup)
+def test_latency_per_stage(setup, threads, tmp_path):
+    ms = _stages(setup, tmp_path)
     ratios = {
         "policy MF(1)/net forward": ms["policy MF(1)"] / ms["net forward"],
         "deployed MF(1)/net forward": ms["deployed MF(1)"] / ms["net forward"],
         "exported MF(1)/net forward": ms["exported MF(1)"] / ms["net forward"],
+        "compiled MF(1)/net forward": ms["compiled MF(1)"] / ms["net forward"],
         "RF(128)/MF(1)": ms["total RF(128)"] / ms["total MF(1)"],
         "deployed RF(128)/MF(1)": ms["deployed RF(128)"] / ms["deployed MF(1)"],
         "SC(32)/MF(1)": ms["total SC(32)"] / ms["total MF(1)"],

@@ -12,7 +12,15 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.export import DeployablePolicy, example_inputs, export_policy, main, read_io, save_program
+from dm1.export import (
+    DeployablePolicy,
+    compile_program,
+    example_inputs,
+    export_policy,
+    main,
+    read_io,
+    save_program,
+)
 from dm1.nn import PolicySpec, build_policy
 from dm1.normalize import MinMaxNormalizer
 from dm1.train.checkpoint import save_checkpoint
@@ -162,3 +170,30 @@ def test_the_documented_robot_loop_runs(tmp_path, monkeypatch):
     namespace: dict = {}
     exec(compile(loop, "docs/deploy.md", "exec"), namespace)
     assert namespace["chunk"].shape == (4, 7) and namespace["action"].shape == (7,)
+
+
+_PLAIN_TORCH_AOTI_RUNNER = _PLAIN_TORCH_RUNNER.replace(
+    "program = torch.export.load(program_path)\n(example_obs, example_noise), _ = program.example_inputs\n"
+    "module = program.module()",
+    "module = torch._inductor.aoti_load_package(program_path)\nexample_obs, example_noise = torch.load("
+    "cases_path, weights_only=True)[0]",
+)
+
+
+def test_aoti_package_runs_with_plain_torch_and_equals_eager(tmp_path):
+    """The ahead-of-time compiled form (AOTInductor) of the low-dim program: loaded without dm1, equal
+    to the eager policy to 1e-5, for batch sizes other than the example's (dynamic batch)."""
+    assert "aoti_load_package" in _PLAIN_TORCH_AOTI_RUNNER
+    policy, normalizer, spec = _policy("low_dim")
+    path = compile_program(export_policy(policy, normalizer, spec), tmp_path / "policy_aoti.pt2")
+    assert [p.name for p in tmp_path.iterdir()] == ["policy_aoti.pt2"]
+    cases = [example_inputs(policy, spec, batch=b, seed=20 + b) for b in (1, 3)]
+    torch.save(cases, tmp_path / "cases.pt")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    runner = [sys.executable, "-c", _PLAIN_TORCH_AOTI_RUNNER, str(path), str(tmp_path / "cases.pt")]
+    subprocess.run([*runner, str(tmp_path / "out.pt")], check=True, env=env, cwd=tmp_path, timeout=300)
+    outputs = torch.load(tmp_path / "out.pt", weights_only=True)
+    for (observation, noise), out in zip(cases, outputs, strict=False):
+        torch.testing.assert_close(out, _eager(policy, normalizer, observation, noise), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match=r"must end in \.pt2"):
+        compile_program(export_policy(policy, normalizer, spec), tmp_path / "policy.so")

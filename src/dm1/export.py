@@ -19,7 +19,8 @@ Loading needs plain ``torch`` only::
     action = program.module()(observation, noise)        # [B, H, A], env units
 
 Command line: ``python -m dm1.export --checkpoint runs/demo/checkpoint.pt --out policy.pt2``
-(``--nfe K`` to export another step count). See ``docs/deploy.md``.
+(``--nfe K`` to export another step count; ``--aoti policy_aoti.pt2`` also compiles it ahead of time
+with AOTInductor, :func:`compile_program`, the fast form). See ``docs/deploy.md``.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import io
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import torch
@@ -42,6 +44,7 @@ from dm1.normalize import MinMaxNormalizer
 __all__ = [
     "IO_ENTRY",
     "DeployablePolicy",
+    "compile_program",
     "example_inputs",
     "export_policy",
     "main",
@@ -162,6 +165,23 @@ def save_program(program: torch.export.ExportedProgram, spec: PolicySpec, path: 
     return path
 
 
+def compile_program(program: torch.export.ExportedProgram, path: str | os.PathLike) -> Path:
+    """Compile ``program`` ahead of time with AOTInductor into the package ``path`` (``.pt2``), written
+    atomically; load it with ``torch._inductor.aoti_load_package(path)`` (plain ``torch``; the compiled
+    code is for this machine's CPU architecture, or the GPU it was built on) and call it like the program.
+
+    Needs a C++ compiler where it is compiled (not where it runs); takes about 30 s for the low-dim policy.
+    """
+    path = Path(path)
+    if path.suffix != ".pt2":
+        raise ValueError(f"{path}: an AOTInductor package must end in .pt2")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=path.parent, prefix=f".{path.name}.") as tmp:
+        built = torch._inductor.aoti_compile_and_package(program, package_path=str(Path(tmp) / path.name))
+        os.replace(built, path)
+    return path
+
+
 def read_io(path: str | os.PathLike) -> dict:
     """The :data:`IO_ENTRY` of a saved program (``torch.export.load(path, extra_files=...)``)."""
     extra = {IO_ENTRY: ""}
@@ -179,11 +199,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--check", type=at_least(0), default=8, help="random observations compared with the eager policy"
     )
+    parser.add_argument(
+        "--aoti",
+        default=None,
+        metavar="PATH",
+        help="also compile the program with AOTInductor into this .pt2 package (fast; needs a C++ compiler)",
+    )
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.aoti is not None and not args.aoti.endswith(".pt2"):
+        parser.error(f"--aoti: an AOTInductor package must end in .pt2, got {args.aoti}")
     from dm1.eval import load_policy
     from dm1.train import CheckpointError
 
@@ -197,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     program = export_policy(loaded.policy, loaded.normalizer, loaded.spec)
     error = max_export_error(program, loaded.policy, loaded.normalizer, loaded.spec, args.check)
     save_program(program, loaded.spec, args.out)
+    if args.aoti is not None:
+        compile_program(program, args.aoti)
+        print(f"wrote {args.aoti}: AOTInductor package (torch._inductor.aoti_load_package)")
     print(
         f"wrote {args.out}: {loaded.spec.method} on {loaded.spec.task}, {loaded.policy.nfe} NFE, inputs "
         f"{loaded.policy.in_keys} + noise; max |exported - eager| over {args.check} batches: {error:.2e}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import math
 
 import pytest
 import torch
@@ -339,3 +340,24 @@ def test_kill_9_during_training_resumes_to_the_same_weights(tmp_path):
     for name, value in whole.net.state_dict().items():
         assert torch.equal(resumed.net.state_dict()[name], value), name
     assert not list(out.glob(".*.tmp"))
+
+
+def test_bf16_forward_trains_close_to_fp32(tmp_path):
+    """precision="bf16" autocasts the forward pass (MeanFlow's hand-written JVP target and dispersion
+    included): weights, EMA and checkpoint stay float32, every loss is finite, and the loss curve stays
+    within bfloat16's rounding of the float32 one over 40 steps."""
+    fp32 = _run(tmp_path / "fp32", dispersion=True)
+    bf16 = _run(tmp_path / "bf16", dispersion=True, precision="bf16")
+    assert all(p.dtype == torch.float32 for p in bf16.net.parameters())
+    state = load_checkpoint(tmp_path / "bf16" / "checkpoint.pt")
+    assert all(v.dtype == torch.float32 for v in state["model"].values() if v.is_floating_point())
+    reference, low = [v for _, v in _losses(tmp_path / "fp32")], [v for _, v in _losses(tmp_path / "bf16")]
+    assert len(low) == len(reference) == 40 and all(math.isfinite(v) for v in low)
+    assert low != reference  # the forward pass did run in bfloat16
+    for a, b in zip(reference[:10], low[:10], strict=True):  # same weights and batches: rounding only
+        assert abs(a - b) <= 0.02 * abs(a)
+    late = sum(reference[-10:]) / 10  # later the two runs drift apart as any two float paths do
+    assert abs(sum(low[-10:]) / 10 - late) <= 0.15 * late
+    assert fp32.step == bf16.step == 40
+    with pytest.raises(ValueError, match="precision must be one of"):
+        TrainConfig(train_steps=1, precision="fp16")

@@ -181,8 +181,11 @@ class FlowLoss(LossModule):
 
     @staticmethod
     def _per_sample_sq_error(pred: Tensor, target: Tensor, mask: Tensor | None) -> Tensor:
-        """Mean squared error per sample ``[B]`` over the valid (unmasked) entries."""
-        err = (pred - target).pow(2)
+        """Mean squared error per sample ``[B]`` over the valid (unmasked) entries, in float32 at least
+        (a bfloat16 autocast forward pass gives bfloat16 predictions)."""
+        err = (
+            (pred.float() - target.float()).pow(2) if pred.dtype == torch.bfloat16 else (pred - target).pow(2)
+        )
         if mask is None:
             return err.flatten(1).mean(1)
         weight = mask.to(err.dtype).reshape(*mask.shape, *([1] * (err.ndim - mask.ndim))).expand_as(err)

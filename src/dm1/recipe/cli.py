@@ -84,6 +84,12 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default runs/<name>_<task>)")
     p.add_argument("--data-dir", default="data", help="demonstration cache (default data/)")
     p.add_argument(
+        "--precision",
+        choices=("fp32", "bf16"),
+        default=None,
+        help=f"forward-pass precision (default {recipe.training.precision}; bf16: autocast, for GPUs)",
+    )
+    p.add_argument(
         "--device",
         type=device_name,
         default=default_device(),
@@ -125,6 +131,7 @@ def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
         "seed": args.seed,
         "eval_seed": args.eval_seed,
         "keep_every": args.keep_every,
+        "precision": args.precision,
     }
     return recipe.with_(**{k: v for k, v in overrides.items() if v is not None})
 

@@ -157,7 +157,8 @@ class TrainingConfig:
     """Optimisation (:class:`~dm1.train.TrainConfig`): ``train_steps`` AdamW steps at ``batch_size``,
     ``lr``, ``weight_decay``, ``warmup_steps``, ``min_lr_ratio`` (``1.0``: constant after warmup),
     ``grad_clip``, ``ema_decay``; ``seed`` (weights, batches, noise); ``keep_every``: keep a checkpoint
-    every this many steps under ``<out>/snapshots/`` (``None``: only the latest)."""
+    every this many steps under ``<out>/snapshots/`` (``None``: only the latest); ``precision``:
+    ``"fp32"`` or ``"bf16"`` autocast of the forward pass (:class:`~dm1.train.TrainConfig`)."""
 
     train_steps: int = 30_000
     batch_size: int = 256
@@ -169,8 +170,11 @@ class TrainingConfig:
     ema_decay: float = 0.999
     seed: int = 0
     keep_every: int | None = None
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
         _at_least(self, ("train_steps", "batch_size", "keep_every"))
         _at_least(self, ("seed", "warmup_steps"), 0)
         if not self.lr > 0:

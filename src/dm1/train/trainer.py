@@ -51,6 +51,9 @@ class TrainConfig:
             ``<out_dir>/snapshots/step_<step>.pt`` (for success-vs-steps curves); ``None``: keep none.
             Defaults to ``None``.
         progress: show a progress bar. Defaults to ``False``.
+        precision: ``"fp32"`` or ``"bf16"``: the objective's forward pass (and with it the MeanFlow
+            target's JVP) under ``torch.autocast(dtype=torch.bfloat16)`` on the training device; weights,
+            optimizer state, EMA and the squared errors stay float32. Defaults to ``"fp32"``.
         tensorboard: also write the log rows as TensorBoard scalars to ``<out_dir>/tensorboard``
             (with ``out_dir``). ``None``: when the ``tensorboard`` package is installed; ``True``: always
             (``ImportError`` without it); ``False``: never. Defaults to ``None``.
@@ -69,6 +72,7 @@ class TrainConfig:
     keep_every: int | None = None
     progress: bool = False
     tensorboard: bool | None = None
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         bad = {
@@ -79,6 +83,8 @@ class TrainConfig:
         }
         if bad or self.lr <= 0:
             raise ValueError(f"invalid TrainConfig values: {bad or {'lr': self.lr}}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {self.precision!r}")
 
 
 @dataclass
@@ -87,6 +93,10 @@ class TrainResult:
 
     ema: EMA | None
     history: list[dict] = field(default_factory=list)
+
+
+#: ``TrainConfig.precision`` -> the autocast dtype of the objective's forward pass
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
 def _to_cpu(state: object) -> object:
@@ -302,7 +312,10 @@ class Trainer:
         config = self.config
         start, tic = self.step, time.perf_counter()
         while self.step < config.train_steps:
-            losses = self.objective(self.next_batch().to(self.device))
+            with torch.autocast(
+                self.device.type, PRECISIONS[config.precision], enabled=config.precision != "fp32"
+            ):
+                losses = self.objective(self.next_batch().to(self.device))
             _check_finite(losses, self.step)
             self.optimizer.zero_grad(set_to_none=True)
             total_loss(losses).backward()

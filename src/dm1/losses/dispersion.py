@@ -22,10 +22,47 @@ from torch import Tensor, nn
 
 from dm1.losses.dispersive import DispersiveLoss, InfoNCEL2
 
-__all__ = ["Dispersion", "FeatureStore"]
+__all__ = ["Dispersion", "FeatureStore", "gather_batch"]
 
 #: layer name -> outputs recorded during one capture (one entry per call of the layer)
 FeatureStore = dict[str, list[Tensor]]
+
+
+class _GatherRows(torch.autograd.Function):
+    """All ranks' ``[B, ...]`` rows concatenated in rank order; backward: the sum over ranks of the
+    gradient, each rank keeping its own rows (an all-reduce of one contiguous tensor, which every
+    backend supports; ``torch.distributed.nn.functional.all_gather``'s gloo path gave wrong gradients
+    for the non-contiguous gradients a regularizer produces)."""
+
+    @staticmethod
+    def forward(ctx, features: Tensor) -> Tensor:
+        world, rank = torch.distributed.get_world_size(), torch.distributed.get_rank()
+        parts = [torch.empty_like(features) for _ in range(world)]
+        torch.distributed.all_gather(parts, features.contiguous())
+        ctx.rows = slice(rank * features.shape[0], (rank + 1) * features.shape[0])
+        return torch.cat(parts, dim=0)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        grad = grad.contiguous().clone()
+        torch.distributed.all_reduce(grad)
+        return grad[ctx.rows]
+
+
+def gather_batch(features: Tensor) -> Tensor:
+    """``features`` ``[B, ...]`` of every rank concatenated along the batch (``[W B, ...]``, rank order)
+    when ``torch.distributed`` runs with several processes, else ``features`` itself.
+
+    Differentiable: each rank computes the regularizer of the whole global batch, and its local rows
+    receive the sum of all ranks' (equal) gradients, so that after DDP averages the gradients over
+    ranks the result equals one process's regularizer over the global batch (``tests/test_distributed.py``).
+    Every rank must call it for the same layers in the same order, with equal batch sizes.
+    """
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return features
+    if torch.distributed.get_world_size() == 1:
+        return features
+    return _GatherRows.apply(features)
 
 
 def _diagnostic_key(layer: str) -> str:
@@ -61,7 +98,9 @@ class Dispersion(nn.Module):
     differentiable) and ``dispersive_<layer>`` (unweighted, detached; dots in names become ``_``). A layer
     called several times in one pass contributes the mean of its per-call values. All recorded outputs
     go to the regularizer at once (:meth:`~dm1.losses.DispersiveLoss.dispersion_many`: InfoNCE-L2
-    computes every layer's ``[B, B]`` matrix in one batched pass).
+    computes every layer's ``[B, B]`` matrix in one batched pass). Under ``torch.distributed`` with
+    several processes the features of all ranks are gathered first (:func:`gather_batch`), so the
+    regularizer sees the global batch, as one process would.
 
     Examples:
         >>> import torch
@@ -145,7 +184,8 @@ class Dispersion(nn.Module):
                 "hook a layer with trainable parameters upstream"
             )
         out = TensorDict({}, batch_size=[])
-        values = self.loss.dispersion_many([f for name in self.layers for f in features[name]])
+        recorded = [f for name in self.layers for f in features[name]]
+        values = self.loss.dispersion_many([gather_batch(f) for f in recorded])
         total, start = 0.0, 0
         for name in self.layers:
             count = len(features[name])

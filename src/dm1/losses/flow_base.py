@@ -10,7 +10,7 @@ so that ``x_r = x_t - (t - r) u``. ``r = t`` gives the instantaneous velocity (R
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 
@@ -61,6 +61,10 @@ class FlowLoss(LossModule):
             time: where the loss writes ``t`` ``[B]``. Defaults to ``"t"``.
             interval_start: where the loss writes ``r`` ``[B]``. Defaults to ``"r"``.
             velocity: the network's output. Defaults to ``"velocity"``.
+            given_noise, given_time, given_interval_start: optional inputs, the random draws to use
+                instead of drawing them (``eps`` ``[B, H, A]``, ``t`` and ``r`` ``[B]``): a run whose draws
+                are fixed, e.g. to compare sharded and single-process training. Defaults to
+                ``"given_noise"``, ``"given_t"``, ``"given_r"``.
         """
 
         action: NestedKey = "action"
@@ -69,6 +73,9 @@ class FlowLoss(LossModule):
         time: NestedKey = "t"
         interval_start: NestedKey = "r"
         velocity: NestedKey = "velocity"
+        given_noise: NestedKey = "given_noise"
+        given_time: NestedKey = "given_t"
+        given_interval_start: NestedKey = "given_r"
 
     default_keys = _AcceptedKeys
     #: suffix of the main loss key, ``loss_<loss_name>``
@@ -159,6 +166,11 @@ class FlowLoss(LossModule):
         td.set(keys.interval_start, r)
         td.set(keys.time, t)
         return td
+
+    def _given(self, tensordict: TensorDictBase, name: str, draw: Callable[[], Tensor]) -> Tensor:
+        """The input under the key ``tensor_keys.<name>`` if present (a given random draw), else ``draw()``."""
+        given = tensordict.get(getattr(self.tensor_keys, name), None)
+        return draw() if given is None else given
 
     def _velocity(self, tensordict: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor) -> Tensor:
         """``u(x_t, r, t, obs)`` from the network, on a shallow copy of ``tensordict``."""

@@ -62,8 +62,10 @@ class ReFlowLoss(FlowLoss):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         action, mask = self._read_batch(tensordict)
-        noise = torch.randn_like(action)
-        t = self.time_sampler(action.shape[0], device=action.device)
+        noise = self._given(tensordict, "given_noise", lambda: torch.randn_like(action))
+        t = self._given(
+            tensordict, "given_time", lambda: self.time_sampler(action.shape[0], device=action.device)
+        )
         x_t = self._interpolate(action, noise, t)
         with self._capture() as features:
             u = self._velocity(tensordict, x_t, t, t)

@@ -28,6 +28,7 @@ from dm1.recipe.config import Recipe
 from dm1.recipe.resume import RecipeError, check_resume, check_same_run
 from dm1.tasks import get_task
 from dm1.train import TrainConfig, Trainer
+from dm1.train.distributed import DistributedContext
 from dm1.train.trainer import CHECKPOINT_NAME
 
 __all__ = [
@@ -145,6 +146,7 @@ def train(
     progress: bool = True,
     init_from: Path | None = None,
     device: str = "cpu",
+    distributed: DistributedContext | None = None,
 ) -> tuple[Trainer, PolicySpec]:
     """Train ``recipe``'s objective on ``dataset`` (seeded by ``recipe.training.seed``); checkpoints and logs go to
     ``out`` (``None``: nothing is written). Returns the finished trainer and the policy spec.
@@ -153,14 +155,20 @@ def train(
     :meth:`~dm1.data.RobomimicDataset.fingerprint`). ``init_from``: start a new run from the weights of
     another checkpoint (any configuration whose network they fit), with a fresh optimizer and step 0.
     ``device``: where the network trains (batches are drawn on the CPU, as on every device, and moved).
+    ``distributed``: with several processes (``torchrun``) each rank draws ``batch_size / world_size``
+    rows per step from its own generator (seed ``seed + rank``), so the global batch is the recipe's;
+    rank 0 writes (:class:`~dm1.train.Trainer`).
     """
+    distributed = distributed if distributed is not None else DistributedContext()
     if resume and init_from is not None:
         raise RecipeError(
             "resume and init_from exclude each other: resume continues a run, init_from starts one"
         )
-    torch.manual_seed(recipe.training.seed)
-    generator = torch.Generator().manual_seed(recipe.training.seed)
-    buffer = dataset.replay_buffer(recipe.training.batch_size)
+    rank_seed = recipe.training.seed + distributed.rank
+    torch.manual_seed(rank_seed)
+    generator = torch.Generator().manual_seed(rank_seed)
+    shard = distributed.shard(recipe.training.batch_size)
+    buffer = dataset.replay_buffer(shard.stop - shard.start)
     buffer.set_rng(generator)
     spec = policy_spec(recipe, dataset.meta)
     net = build_velocity_net(spec)
@@ -182,6 +190,7 @@ def train(
         extra_state=extra,
         resume=resume,
         device=device,
+        distributed=distributed,
     )
     if init_from is not None:
         trainer.load_weights(init_from)
@@ -210,11 +219,24 @@ def run(
 
     if resume:
         check_resume(recipe, out)
+    distributed = DistributedContext.from_env()
     out.mkdir(parents=True, exist_ok=True)
-    dataset = load_dataset(recipe, data if data is not None else demonstrations(recipe, data_dir))
+    if data is None:
+        if distributed.is_main:  # rank 0 generates missing demonstrations, the others then read them
+            data = demonstrations(recipe, data_dir)
+        distributed.barrier()
+        data = demonstrations(recipe, data_dir)
+    dataset = load_dataset(recipe, data)
     tic = time.perf_counter()
     device = default_device() if device is None else device
-    trainer, spec = train(recipe, dataset, out, resume=resume, init_from=init_from, device=device)
+    if distributed.world_size > 1 and torch.device(device).type == "cuda":
+        device = f"cuda:{distributed.local_rank}"
+    trainer, spec = train(
+        recipe, dataset, out, resume=resume, init_from=init_from, device=device, distributed=distributed
+    )
+    distributed.close()  # training is the only collective work; evaluation, tables and MCAP are rank 0's
+    if not distributed.is_main:
+        return []
     print(
         f"trained {recipe.training.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
     )

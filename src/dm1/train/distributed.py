@@ -70,6 +70,11 @@ class DistributedContext:
         device_ids = [device.index] if device.type == "cuda" else None
         return nn.parallel.DistributedDataParallel(objective, device_ids=device_ids)
 
+    def barrier(self) -> None:
+        """Wait for every rank (nothing with one process)."""
+        if self.world_size > 1:
+            torch.distributed.barrier()
+
     def close(self) -> None:
         """Leave the process group, after every rank got here (a rank that left early can take the
         rendezvous store with it while another still needs it to shut down)."""

@@ -14,6 +14,7 @@ from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
 from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
+from dm1.train.distributed import DistributedContext
 from dm1.train.ema import EMA
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.schedule import warmup_cosine
@@ -146,6 +147,11 @@ class Trainer:
         device: where the objective trains (it is moved there; each batch too). Default: where the
             objective's parameters already are. Checkpoints hold CPU tensors whatever the device, and the
             CUDA generator's state beside the CPU one when training on CUDA.
+        distributed: this process's :class:`~dm1.train.distributed.DistributedContext` when several
+            processes train together (``torchrun``): the objective runs under DDP, ``next_batch`` must
+            return this rank's shard, only rank 0 writes checkpoints and logs, and checkpoints record the
+            ``world_size`` and every rank's RNG states, so that each rank resumes exactly (a checkpoint
+            of another ``world_size`` is refused). Default: one process.
 
     A NaN or inf loss term raises :class:`NonFiniteLossError` naming the step and the term before the
     optimizer step, so the last checkpoint on disk is the last good one.
@@ -162,11 +168,14 @@ class Trainer:
         extra_state: dict | None = None,
         resume: bool = False,
         device: str | torch.device | None = None,
+        distributed: DistributedContext | None = None,
     ) -> None:
         first = next(objective.parameters(), None)
         default = first.device if first is not None else torch.device("cpu")
         self.device = torch.device(device) if device is not None else default
         self.objective = objective.to(self.device)
+        self.distributed = distributed if distributed is not None else DistributedContext()
+        self.model = self.distributed.wrap(self.objective)
         self.next_batch = next_batch
         self.config = config
         self.out_dir = Path(out_dir) if out_dir is not None else None
@@ -190,7 +199,8 @@ class Trainer:
     # -- state ---------------------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
-        """Everything :meth:`load` restores, as CPU tensors."""
+        """Everything :meth:`load` restores, as CPU tensors (with several processes: a collective)."""
+        rng = self._rng_states()
         return _to_cpu(
             {
                 "step": self.step,
@@ -199,14 +209,28 @@ class Trainer:
                 "ema_updates": self.ema.updates if self.ema is not None else 0,
                 "optimizer": self.optimizer.state_dict(),
                 "scheduler": self.scheduler.state_dict(),
-                "rng": {
-                    "torch": torch.get_rng_state(),
-                    "batch": self.batch_generator.get_state() if self.batch_generator is not None else None,
-                    **({"cuda": torch.cuda.get_rng_state(self.device)} if self.device.type == "cuda" else {}),
-                },
+                "rng": rng[0],
+                **({"rng_ranks": rng} if len(rng) > 1 else {}),
+                "world_size": self.distributed.world_size,
                 "extra": self.extra_state,
             }
         )
+
+    def _rng_state(self) -> dict:
+        return {
+            "torch": torch.get_rng_state(),
+            "batch": self.batch_generator.get_state() if self.batch_generator is not None else None,
+            **({"cuda": torch.cuda.get_rng_state(self.device)} if self.device.type == "cuda" else {}),
+        }
+
+    def _rng_states(self) -> list[dict]:
+        """Every rank's RNG states, in rank order (a collective: all ranks call it together)."""
+        mine = _to_cpu(self._rng_state())
+        if self.distributed.world_size == 1:
+            return [mine]
+        states: list = [None] * self.distributed.world_size
+        torch.distributed.all_gather_object(states, mine)
+        return states
 
     def load(self, path: str | os.PathLike) -> None:
         """Restore everything from a checkpoint written by :meth:`save`."""
@@ -217,6 +241,12 @@ class Trainer:
         if not isinstance(step, int) or not 0 <= step <= self.config.train_steps:
             raise CheckpointError(
                 f"{path}: step {step!r} is not in [0, {self.config.train_steps}] (the run's train_steps)"
+            )
+        world_size = state.get("world_size", 1)
+        if world_size != self.distributed.world_size:
+            raise CheckpointError(
+                f"{path}: trained by {world_size} process(es), resumed by {self.distributed.world_size}: "
+                "the batches and random draws of an exact resume need the same number"
             )
         check_finite(state["model"], path, "model")
         if state["ema"] is not None:
@@ -233,11 +263,12 @@ class Trainer:
             raise CheckpointError(f"{path}: checkpoint does not match this model/optimizer: {err}") from err
         try:
             self.scheduler.load_state_dict(state["scheduler"])
-            torch.set_rng_state(state["rng"]["torch"])
-            if self.device.type == "cuda" and "cuda" in state["rng"]:
-                torch.cuda.set_rng_state(state["rng"]["cuda"], self.device)
-            if self.batch_generator is not None and state["rng"]["batch"] is not None:
-                self.batch_generator.set_state(state["rng"]["batch"])
+            rng = state["rng_ranks"][self.distributed.rank] if world_size > 1 else state["rng"]
+            torch.set_rng_state(rng["torch"])
+            if self.device.type == "cuda" and "cuda" in rng:
+                torch.cuda.set_rng_state(rng["cuda"], self.device)
+            if self.batch_generator is not None and rng["batch"] is not None:
+                self.batch_generator.set_state(rng["batch"])
         except (RuntimeError, ValueError, KeyError, TypeError, AttributeError) as err:
             raise CheckpointError(
                 f"{path}: malformed scheduler or RNG state: {type(err).__name__}: {err}"
@@ -264,9 +295,12 @@ class Trainer:
         return self.out_dir / SNAPSHOT_DIR / f"step_{step:07d}.pt" if self.out_dir is not None else None
 
     def save(self) -> Path | None:
+        """Write the checkpoint (and the kept snapshot); rank 0 writes, every rank must call it."""
         if self.checkpoint_path is None:
             return None
         state = self.state_dict()
+        if not self.distributed.is_main:
+            return None
         keep = self.config.keep_every
         if keep is not None and self.step % keep == 0:
             save_checkpoint(state, self.snapshot_path(self.step))
@@ -276,7 +310,7 @@ class Trainer:
 
     def _open_logs(self) -> list[CSVLog | TensorBoardLog]:
         """The run's logs, opened at the current step (rows an earlier run logged past it are dropped)."""
-        if self.out_dir is None:
+        if self.out_dir is None or not self.distributed.is_main:
             return []
         logs: list[CSVLog | TensorBoardLog] = [CSVLog(self.out_dir, self.step)]
         tensorboard = self.config.tensorboard
@@ -292,7 +326,10 @@ class Trainer:
         self.objective.train()
         logs = self._open_logs()
         bar = tqdm(
-            total=self.config.train_steps, initial=self.step, disable=not self.config.progress, desc="train"
+            total=self.config.train_steps,
+            initial=self.step,
+            disable=not (self.config.progress and self.distributed.is_main),
+            desc="train",
         )
         try:
             self._loop(result, logs, bar, on_log)
@@ -315,7 +352,7 @@ class Trainer:
             with torch.autocast(
                 self.device.type, PRECISIONS[config.precision], enabled=config.precision != "fp32"
             ):
-                losses = self.objective(self.next_batch().to(self.device))
+                losses = self.model(self.next_batch().to(self.device))
             _check_finite(losses, self.step)
             self.optimizer.zero_grad(set_to_none=True)
             total_loss(losses).backward()

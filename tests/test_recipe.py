@@ -11,26 +11,11 @@ import pytest
 import torch
 
 from checkpoint_mutation import rewritten
-from dm1.recipe import QUICK_LOW_DIM, Recipe, RecipeError, check_resume, configure, run
+from dm1.recipe import QUICK_LOW_DIM, RecipeError, check_resume, configure, run
 from dm1.train import CheckpointError, load_trained_policy
+from tiny_recipe import TINY
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-
-TINY = Recipe(name="mf_disp", task="lift").with_(
-    method="mf",
-    dispersion="infonce_l2",
-    demos=3,
-    train_steps=20,
-    batch_size=32,
-    width=32,
-    depth=1,
-    warmup_steps=2,
-    nfe=(1, 2),
-    eval_episodes=2,
-    max_episode_steps=12,
-    num_envs=1,
-    mcap_episodes=1,
-)
 
 
 def test_recipe_runs_end_to_end(tmp_path):

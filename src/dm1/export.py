@@ -75,7 +75,7 @@ class DeployablePolicy(nn.Module):
 
     def __init__(self, policy: FlowPolicy, normalizer: MinMaxNormalizer | None = None) -> None:
         super().__init__()
-        if not policy._feature_path:
+        if not policy.samples_at_tensor_level:
             raise TypeError(
                 f"DeployablePolicy needs a FlowVelocityNet with its own forward, got "
                 f"{type(policy.velocity_net).__name__}"

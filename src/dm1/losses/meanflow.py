@@ -175,10 +175,10 @@ class MeanFlowLoss(FlowLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         action, mask = self._read_batch(tensordict)
         noise = self._given(tensordict, "given_noise", lambda: torch.randn_like(action))
-        if tensordict.get(self.tensor_keys.given_time, None) is None:
+        t = tensordict.get(self.tensor_keys.given_time, None)
+        if t is None:
             r, t = sample_interval(self.time_sampler, action.shape[0], self.flow_ratio, device=action.device)
-        else:
-            t = tensordict.get(self.tensor_keys.given_time)
+        else:  # a given t without a given r means r = t
             r = self._given(tensordict, "given_interval_start", lambda: t)
         x_t = self._interpolate(action, noise, t)
         v = noise - action

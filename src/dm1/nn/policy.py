@@ -79,7 +79,10 @@ class FlowPolicy(TensorDictModuleBase):
         self.sampler.nfe = value
 
     @property
-    def _feature_path(self) -> bool:
+    def samples_at_tensor_level(self) -> bool:
+        """Whether :meth:`sample` takes the tensor-level path (a :class:`~dm1.nn.FlowVelocityNet` with its
+        own forward: :attr:`~dm1.nn.FlowVelocityNet.has_feature_path`) rather than the sampler's
+        TensorDict loop."""
         return isinstance(self.velocity_net, FlowVelocityNet) and self.velocity_net.has_feature_path
 
     @torch.no_grad()
@@ -117,7 +120,7 @@ class FlowPolicy(TensorDictModuleBase):
             time_features: :meth:`step_time_features` to use instead of the cached ones (a frozen
                 export passes its own copy).
         """
-        if not self._feature_path:
+        if not self.samples_at_tensor_level:
             return self._sample_through_tensordict(observation, noise)
         net = self.velocity_net
         batch = observation[0].shape[0]

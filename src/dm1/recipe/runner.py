@@ -221,10 +221,10 @@ def run(
         check_resume(recipe, out)
     distributed = DistributedContext.from_env()
     out.mkdir(parents=True, exist_ok=True)
-    if data is None:
-        if distributed.is_main:  # rank 0 generates missing demonstrations, the others then read them
-            data = demonstrations(recipe, data_dir)
-        distributed.barrier()
+    if data is None and distributed.is_main:  # rank 0 generates missing demonstrations...
+        data = demonstrations(recipe, data_dir)
+    distributed.barrier()
+    if data is None:  # ...the others then find them
         data = demonstrations(recipe, data_dir)
     dataset = load_dataset(recipe, data)
     tic = time.perf_counter()

@@ -17,13 +17,13 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
+from dm1.distributed import DistributedContext
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss, ReFlowLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 from dm1.train import total_loss
-from dm1.train.distributed import DistributedContext
 
 BATCH, STEPS = 8, 3
-METHODS = ("rf", "mf", "mf_disp", "mf_torch_jvp")
+METHODS = ("rf", "mf", "mf_disp", "mf_torch_jvp", "mf_fused", "mf_fused_disp")
 
 
 class AutodiffJVPNet(FlowVelocityNet):
@@ -39,9 +39,11 @@ def objective(method: str):
     if method == "rf":
         return ReFlowLoss(net)
     dispersion = (
-        Dispersion(net, ["time_embed", "cond_embed"], InfoNCEL2(0.5), 0.5) if method == "mf_disp" else None
+        Dispersion(net, ["time_embed", "cond_embed"], InfoNCEL2(0.5), 0.5)
+        if method.endswith("_disp")
+        else None
     )
-    return MeanFlowLoss(net, dispersion=dispersion)
+    return MeanFlowLoss(net, dispersion=dispersion, jvp="fused" if "fused" in method else "split")
 
 
 def global_batch(step: int) -> TensorDict:

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from ddp_equivalence import METHODS, train
-from dm1.train.distributed import DistributedContext
+from dm1.distributed import DistributedContext
 
 
 def _free_port() -> int:
@@ -97,3 +97,72 @@ def test_a_recipe_under_torchrun_trains_on_every_rank_and_evaluates_on_rank0(tmp
         assert [int(row["step"]) for row in csv.DictReader(handle)] == list(range(1, 21))
     assert (tmp_path / "run" / "eval_nfe1.json").exists()
     assert load_trained_policy(tmp_path / "run" / "checkpoint.pt").spec.task == "lift"
+
+
+@pytest.fixture(scope="module")
+def sharded_evaluation(tmp_path_factory):
+    """``tests/ddp_eval.py`` under ``torchrun --nproc-per-node 2``: its per-rank records and output folder."""
+    out = tmp_path_factory.mktemp("ddp_eval")
+    script = Path(__file__).with_name("ddp_eval.py")
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2"]
+    command += ["--master-addr", "127.0.0.1", "--master-port", str(_free_port()), str(script), str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    subprocess.run(command, check=True, env=env, timeout=300, capture_output=True)
+    return [torch.load(out / f"rank{r}.pt", weights_only=True) for r in range(2)], out
+
+
+TIMINGS = {"latency_ms", "policy_time_fraction", "env_steps_per_s"}
+
+
+def _outcome(result: dict) -> dict:
+    return {k: v for k, v in result.items() if k not in TIMINGS}
+
+
+def test_sharded_evaluation_gives_the_one_process_episodes(sharded_evaluation):
+    """2 ranks sharing 3 envs (rank 0: envs 0 and 2 in workers, rank 1: env 1 in-process) count the
+    episodes of a one-process ``evaluate(num_envs=3)`` with the same seed: same seeds, outcomes, actions
+    and observations; every rank returns that result, rank 0 alone writes it and sees every episode."""
+    import json
+
+    from ddp_eval import EVALUATION
+    from dm1.eval import evaluate
+    from test_eval import ToyModule
+
+    records, out = sharded_evaluation
+    seen = []
+    one = evaluate(ToyModule(noisy=True), **EVALUATION, episode_callback=seen.append).to_dict()
+    for rank, record in enumerate(records):
+        assert _outcome(record["result"]) == _outcome(one), f"rank {rank}"
+    assert [(i, k) for i, k, _ in records[0]["episodes"]] == [(e.env_index, e.index) for e in seen]
+    assert {e.env_index for e in seen} == {0, 1, 2}
+    for (_, _, steps), episode in zip(records[0]["episodes"], seen, strict=True):
+        torch.testing.assert_close(steps["action"], episode.trajectory["action"], rtol=0, atol=0)
+        torch.testing.assert_close(
+            steps["next"]["observation"], episode.trajectory["next", "observation"], rtol=0, atol=0
+        )
+    first = [e.trajectory["next", "observation"][0] for e in seen]
+    assert not torch.equal(first[0], first[-1])  # the envs' scenes differ: the comparison can fail
+    assert records[1]["episodes"] == []  # the callback runs on rank 0 only
+    assert _outcome(json.loads((out / "api.json").read_text())) == _outcome(one)
+    assert list(out.glob(".*tmp")) == []
+
+
+def test_a_failing_rank_fails_the_sharded_evaluation_on_every_rank(sharded_evaluation):
+    records, _ = sharded_evaluation
+    for record in records:
+        assert "failed on rank 1 of 2 (envs [1], seeds [" in record["error"]
+        assert "this policy fails on purpose" in record["error"]
+
+
+def test_eval_cli_under_torchrun_shares_the_envs(sharded_evaluation):
+    """``python -m dm1.eval``'s main on 2 ranks writes one result file (rank 0's), equal to the
+    sharded API evaluation above (itself equal to one process), and rank 0's MCAP logs of every episode."""
+    import json
+
+    from ddp_eval import EVALUATION
+
+    records, out = sharded_evaluation
+    cli = json.loads((out / "cli.json").read_text())
+    api = {**records[0]["result"], "method": "noisy"}
+    assert _outcome(cli) == _outcome(api)
+    assert len(list((out / "cli_mcap").glob("*.mcap"))) == EVALUATION["episodes"]

@@ -136,6 +136,10 @@ def lift_factory() -> LoadedPolicy:
     return LoadedPolicy(ToyModule(), PolicySpec(4, 7, 19, method="toy", task="lift"))
 
 
+def noisy_lift_factory() -> LoadedPolicy:
+    return LoadedPolicy(ToyModule(noisy=True), PolicySpec(4, 7, 19, method="noisy", task="lift", act_steps=2))
+
+
 def test_evaluate_counts_episodes_and_writes_json(tmp_path):
     policy = ToyModule()
     seen = []

@@ -1,4 +1,9 @@
-"""Command line of ``python -m dm1.eval`` (run ``python -m dm1.eval --help``)."""
+"""Command line of ``python -m dm1.eval`` (run ``python -m dm1.eval --help``).
+
+Under ``torchrun --nproc-per-node N -m dm1.eval ...`` the ``--num-envs`` envs are shared among the N
+processes (gloo), with the episodes and success rate of a one-process run; rank 0 writes ``--out`` and
+the MCAP logs and prints the summary.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dm1.cli_types import at_least, task_name
+from dm1.distributed import DistributedContext
 from dm1.eval.policy_loading import load_factory, load_policy
 from dm1.tasks import TASKS
 
@@ -29,7 +35,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--nfe", type=at_least(1), default=None, help="NFE to set on the policy (default: leave it)"
     )
-    p.add_argument("--num-envs", type=at_least(1), default=1)
+    p.add_argument(
+        "--num-envs",
+        type=at_least(1),
+        default=1,
+        help="envs, each in its own worker process; under torchrun, shared among the ranks",
+    )
     p.add_argument(
         "--seed", type=at_least(0), default=0, help="evaluation seed (env seeds follow dm1.eval.seeds)"
     )
@@ -75,21 +86,27 @@ def main(argv: Sequence[str] | None = None) -> dict:
         task = loaded.resolve_task(args.task)
     except ValueError as err:
         parser().error(f"{args.checkpoint or args.policy}: {err} (--task)")
-    recorder = _mcap_recorder(args, loaded, task) if args.mcap else None
-    result = loaded.evaluate(
-        task,
-        act_steps=args.act_steps,
-        method=args.method,
-        episodes=args.episodes,
-        num_envs=args.num_envs,
-        nfe=args.nfe,
-        seed=args.seed,
-        max_episode_steps=args.max_episode_steps,
-        out=args.out,
-        progress=not args.quiet,
-        episode_callback=recorder,
-    )
+    distributed = DistributedContext.from_env(backend="gloo")
+    try:
+        recorder = _mcap_recorder(args, loaded, task) if args.mcap and distributed.is_main else None
+        result = loaded.evaluate(
+            task,
+            act_steps=args.act_steps,
+            method=args.method,
+            episodes=args.episodes,
+            num_envs=args.num_envs,
+            nfe=args.nfe,
+            seed=args.seed,
+            max_episode_steps=args.max_episode_steps,
+            out=args.out,
+            progress=not args.quiet,
+            episode_callback=recorder,
+            distributed=distributed,
+        )
+    finally:
+        distributed.close()
     data = result.to_dict()
-    summary = {k: data[k] for k in ("task", "method", "nfe", "episodes", "success_rate", "success_ci95")}
-    print(json.dumps(summary))
+    if distributed.is_main:
+        summary = {k: data[k] for k in ("task", "method", "nfe", "episodes", "success_rate", "success_ci95")}
+        print(json.dumps(summary))
     return data

@@ -12,6 +12,13 @@ discarded. Every env's episode sequence is fixed by its seed, so the counted set
 outcomes (taking the first ``episodes`` to finish would favour short, i.e. successful, episodes) nor on
 timing: env ``i`` gives the same episodes as a one-env evaluation with that env's seed.
 An episode ends at success (``terminated``) or at the episode limit (``truncated``).
+
+Sharded over processes (``distributed=``, e.g. under ``torchrun``): the ``num_envs`` envs are dealt to
+the ranks round robin (rank ``r`` rolls out envs ``r, r + N, ...``, one in-process or several in
+workers), and the rollouts are gathered on every rank in env order. Because an env's episodes depend
+only on its seed, the counted episodes and the success rate are those of a one-process evaluation with
+the same ``num_envs`` and ``seed``; only the timings differ. Ranks with no env (``num_envs`` < ranks)
+wait for the others.
 """
 
 from __future__ import annotations
@@ -20,11 +27,13 @@ from collections.abc import Callable, Sequence
 
 from tensordict.nn import TensorDictModuleBase
 
+from dm1.distributed import DistributedContext
 from dm1.envs import env_seeds
 from dm1.eval.progress import ProgressBar
 from dm1.eval.results import EvalResult, write_json
 from dm1.eval.rollout import EnvConfig, EnvRollout, Episode, roll_out_env
 from dm1.eval.seeds import eval_base_seed
+from dm1.eval.sharding import gather_rollouts
 from dm1.eval.stats import wilson_interval
 from dm1.eval.workers import HEARTBEAT_TIMEOUT_S, roll_out_in_workers
 from dm1.normalize import MinMaxNormalizer
@@ -56,6 +65,39 @@ def _throughput(rollouts: Sequence[EnvRollout]) -> tuple[float, float]:
     return sum(r.frames for r in rollouts) / wall, policy_time / busy
 
 
+def _roll_out(
+    policy: TensorDictModuleBase,
+    config: EnvConfig,
+    envs: Sequence[int],
+    seeds: Sequence[int],
+    quotas: Sequence[int],
+    keep: bool,
+    bar: ProgressBar | None,
+    heartbeat_timeout_s: float,
+    deadline_s: float | None,
+) -> list[EnvRollout]:
+    """The rollouts of the envs ``envs`` (indices into ``seeds`` / ``quotas``): one env in this process,
+    several in worker processes, none when this rank has no env."""
+    if len(envs) == 1:
+        (i,) = envs
+        return [
+            roll_out_env(policy, config, i, seeds[i], quotas[i], keep, on_episodes=bar, deadline_s=deadline_s)
+        ]
+    if not envs:
+        return []
+    return roll_out_in_workers(
+        policy,
+        config,
+        [seeds[i] for i in envs],
+        [quotas[i] for i in envs],
+        keep,
+        bar,
+        heartbeat_timeout_s=heartbeat_timeout_s,
+        deadline_s=deadline_s,
+        env_indices=envs,
+    )
+
+
 def evaluate(
     policy: TensorDictModuleBase,
     task: str,
@@ -77,6 +119,7 @@ def evaluate(
     progress: bool = False,
     deadline_s: float | None = None,
     heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
+    distributed: DistributedContext | None = None,
 ) -> EvalResult:
     """Roll ``policy`` out until ``episodes`` episodes are counted and summarise them.
 
@@ -105,6 +148,11 @@ def evaluate(
             fewer episodes than asked.
         heartbeat_timeout_s: with ``num_envs > 1``, a worker silent this long (stopped, hung) ends the
             evaluation with :class:`~dm1.eval.workers.EvaluationWorkerError` naming its env and seed.
+        distributed: this process's rank among several evaluating processes (module docstring); every
+            rank must call ``evaluate`` with the same arguments. Rank 0 alone writes ``out``, shows the
+            progress bar (of its own envs) and calls ``episode_callback`` (with every rank's episodes);
+            every rank returns the same result. An error on any rank is raised on every rank
+            (:class:`~dm1.eval.sharding.ShardedEvaluationError`).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -125,26 +173,22 @@ def evaluate(
         act_steps=act_steps,
         chunk_len=chunk_len if chunk_len is not None else getattr(policy, "chunk_len", None),
     )
-    quotas, keep = _quotas(episodes, num_envs), episode_callback is not None
-    bar = ProgressBar(episodes, desc=f"eval {task} {method} nfe={nfe}") if progress else None
+    distributed = distributed if distributed is not None else DistributedContext()
+    quotas = _quotas(episodes, num_envs)
+    keep = distributed.all_gather_object(episode_callback is not None)[0]  # rank 0's callback decides
+    own = distributed.owned(range(num_envs))
+    bar = (
+        ProgressBar(sum(quotas[i] for i in own), desc=f"eval {task} {method} nfe={nfe}")
+        if progress and distributed.is_main
+        else None
+    )
     try:
-        if num_envs == 1:
-            rollouts = [
-                roll_out_env(
-                    policy, config, 0, seeds[0], quotas[0], keep, on_episodes=bar, deadline_s=deadline_s
-                )
-            ]
-        else:
-            rollouts = roll_out_in_workers(
-                policy,
-                config,
-                seeds,
-                quotas,
-                keep,
-                bar,
-                heartbeat_timeout_s=heartbeat_timeout_s,
-                deadline_s=deadline_s,
-            )
+        rollouts = gather_rollouts(
+            distributed,
+            own,
+            seeds,
+            lambda: _roll_out(policy, config, own, seeds, quotas, keep, bar, heartbeat_timeout_s, deadline_s),
+        )
     finally:
         if bar is not None:
             bar.close()
@@ -176,9 +220,9 @@ def evaluate(
         episode_return=[e.return_ for e in counted],
         episode_length=[e.length for e in counted],
     )
-    if out is not None:
+    if out is not None and distributed.is_main:
         write_json(result.to_dict(), out)  # before the callbacks: a crash while logging keeps the result
-    if episode_callback is not None:
+    if episode_callback is not None and distributed.is_main:
         for episode in counted:
             episode_callback(episode)
     return result

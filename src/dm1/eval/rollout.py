@@ -70,7 +70,8 @@ class EnvRollout:
     frames: int = 0
     """Control steps collected (counted or not)."""
     start: float = 0.0
-    """``time.monotonic()`` when collection started (comparable across processes on one machine)."""
+    """``time.monotonic()`` when collection started (comparable across processes on one machine; a sharded
+    evaluation makes it relative to an origin all ranks share, :mod:`dm1.eval.sharding`)."""
     end: float = 0.0
     """``time.monotonic()`` when the quota was complete."""
     chunk_len: int = 0

@@ -68,13 +68,14 @@ def _worker(
     barrier: threading.Barrier,
     payload: bytes,
     index: int,
+    env_index: int,
     seed: int,
     quota: int,
     keep_trajectories: bool,
     result_path: str,
     heartbeat_s: float,
 ) -> None:
-    """Worker entry point. Puts ``("alive", index, None)`` every ``heartbeat_s`` seconds and
+    """Worker entry point (worker ``index``, rolling out env ``env_index``). Puts ``("alive", index, None)`` every ``heartbeat_s`` seconds and
     ``("episodes", index, (successes, frames))`` as episodes are counted; at the end writes the pickled
     :class:`EnvRollout` to ``result_path`` and puts ``("done", index, None)``, or puts
     ``("error", index, traceback)``."""
@@ -85,12 +86,14 @@ def _worker(
         rollout = roll_out_env(
             policy,
             config,
-            index,
+            env_index,
             seed,
             quota,
             keep_trajectories,
             before_collection=lambda: barrier.wait(START_TIMEOUT_S),
-            on_episodes=lambda i, successes, frames: results.put(("episodes", i, (list(successes), frames))),
+            on_episodes=lambda _, successes, frames: results.put(
+                ("episodes", index, (list(successes), frames))
+            ),
         )
         with atomic_path(result_path) as tmp:
             tmp.write_bytes(pickle.dumps(rollout))
@@ -127,20 +130,21 @@ def _pickled(policy: TensorDictModuleBase, config: EnvConfig) -> bytes:
 def _gather(
     results: mp.Queue,
     processes: Sequence[mp.Process],
+    env_indices: Sequence[int],
     seeds: Sequence[int],
     result_paths: Sequence[Path],
     on_episodes: EpisodeProgress | None,
     heartbeat_timeout_s: float,
     deadline_s: float | None,
 ) -> list[EnvRollout]:
-    """One rollout per worker, in env order; raises :class:`EvaluationWorkerError` on a worker's failure,
+    """One rollout per worker, in worker order; raises :class:`EvaluationWorkerError` on a worker's failure,
     death or silence, or past the deadline. Progress messages go to ``on_episodes`` as they arrive."""
     start = time.monotonic()
     heard = [start] * len(processes)
     done: dict[int, EnvRollout] = {}
 
     def fail(i: int, what: str) -> EvaluationWorkerError:
-        return EvaluationWorkerError(f"evaluation worker for env {i} (seed {seeds[i]}) {what}")
+        return EvaluationWorkerError(f"evaluation worker for env {env_indices[i]} (seed {seeds[i]}) {what}")
 
     while len(done) < len(processes):
         try:
@@ -152,7 +156,7 @@ def _gather(
             heard[index] = now
         if kind == "episodes":
             if on_episodes is not None:
-                on_episodes(index, *data)
+                on_episodes(env_indices[index], *data)
         elif kind == "error":
             raise fail(index, f"failed:\n{data}")
         elif kind == "done":
@@ -179,9 +183,10 @@ def roll_out_in_workers(
     on_episodes: EpisodeProgress | None = None,
     heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
     deadline_s: float | None = None,
+    env_indices: Sequence[int] | None = None,
 ) -> list[EnvRollout]:
-    """:func:`~dm1.eval.rollout.roll_out_env` for env ``i`` (seed ``seeds[i]``, quota ``quotas[i]``) in
-    worker process ``i``; returns the rollouts in env order. ``on_episodes`` is called in this process
+    """:func:`~dm1.eval.rollout.roll_out_env` for env ``env_indices[i]`` (default ``i``; seed ``seeds[i]``,
+    quota ``quotas[i]``) in worker process ``i``; returns the rollouts in that order. ``on_episodes`` is called in this process
     as workers report counted episodes. A worker silent for ``heartbeat_timeout_s`` seconds, a worker
     that dies, or an evaluation longer than ``deadline_s`` (``None``: no limit) raises
     :class:`EvaluationWorkerError` naming the env and its seed; the workers are then terminated.
@@ -189,6 +194,7 @@ def roll_out_in_workers(
     Workers are started with the ``spawn`` method, so the policy (and ``config``) must be picklable and a
     script calling this must guard its entry point with ``if __name__ == "__main__":``.
     """
+    env_indices = list(range(len(seeds))) if env_indices is None else list(env_indices)
     payload = _pickled(policy, config)
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
@@ -198,17 +204,21 @@ def roll_out_in_workers(
     processes = [
         ctx.Process(
             target=_worker,
-            args=(results, barrier, payload, i, seed, quota, keep_trajectories, str(path), HEARTBEAT_S),
-            name=f"dm1-eval-env{i}",
+            args=(results, barrier, payload, i, env, seed, quota, keep_trajectories, str(path), HEARTBEAT_S),
+            name=f"dm1-eval-env{env}",
             daemon=True,
         )
-        for i, (seed, quota, path) in enumerate(zip(seeds, quotas, result_paths, strict=True))
+        for i, (env, seed, quota, path) in enumerate(
+            zip(env_indices, seeds, quotas, result_paths, strict=True)
+        )
     ]
     try:
         with _single_threaded_children():
             for process in processes:
                 process.start()
-        return _gather(results, processes, seeds, result_paths, on_episodes, heartbeat_timeout_s, deadline_s)
+        return _gather(
+            results, processes, env_indices, seeds, result_paths, on_episodes, heartbeat_timeout_s, deadline_s
+        )
     finally:
         for process in processes:
             if process.pid is not None:

@@ -22,13 +22,13 @@ from pathlib import Path
 import torch
 
 from dm1.cli_types import default_device
+from dm1.distributed import DistributedContext
 from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.recipe.config import Recipe
 from dm1.recipe.resume import RecipeError, check_resume, check_same_run
 from dm1.tasks import get_task
 from dm1.train import TrainConfig, Trainer
-from dm1.train.distributed import DistributedContext
 from dm1.train.trainer import CHECKPOINT_NAME
 
 __all__ = [
@@ -234,32 +234,36 @@ def run(
     trainer, spec = train(
         recipe, dataset, out, resume=resume, init_from=init_from, device=device, distributed=distributed
     )
-    distributed.close()  # training is the only collective work; evaluation, tables and MCAP are rank 0's
-    if not distributed.is_main:
-        return []
-    print(
-        f"trained {recipe.training.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
-    )
+    if distributed.is_main:
+        print(
+            f"trained {recipe.training.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
+        )
     net = trainer.ema.module if trainer.device.type == "cpu" else copy.deepcopy(trainer.ema.module).cpu()
     loaded = LoadedPolicy(build_policy(spec, net), spec, dataset.normalizer)
     results = []
-    for i, nfe in enumerate(recipe.evaluation.nfe):
-        recorder = (
-            _mcap_recorder(recipe, out, nfe, dataset.normalizer)
-            if i == 0 and recipe.evaluation.mcap_episodes
-            else None
-        )
-        result = loaded.evaluate(
-            episodes=recipe.evaluation.eval_episodes,
-            num_envs=recipe.evaluation.num_envs,
-            nfe=nfe,
-            seed=recipe.evaluation.eval_seed,
-            max_episode_steps=recipe.evaluation.max_episode_steps,
-            out=str(out / f"eval_nfe{nfe}.json"),
-            episode_callback=recorder,
-            progress=True,
-        )
-        results.append(result.to_dict())
+    try:
+        for i, nfe in enumerate(recipe.evaluation.nfe):
+            recorder = (
+                _mcap_recorder(recipe, out, nfe, dataset.normalizer)
+                if i == 0 and recipe.evaluation.mcap_episodes and distributed.is_main
+                else None
+            )
+            result = loaded.evaluate(
+                episodes=recipe.evaluation.eval_episodes,
+                num_envs=recipe.evaluation.num_envs,
+                nfe=nfe,
+                seed=recipe.evaluation.eval_seed,
+                max_episode_steps=recipe.evaluation.max_episode_steps,
+                out=str(out / f"eval_nfe{nfe}.json"),
+                episode_callback=recorder,
+                progress=True,
+                distributed=distributed,  # the envs are shared among the ranks; rank 0 writes
+            )
+            results.append(result.to_dict())
+    finally:
+        distributed.close()
+    if not distributed.is_main:
+        return []
     print_table(recipe, results)
     return results
 

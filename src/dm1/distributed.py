@@ -1,5 +1,6 @@
-"""Several training processes with ``torch.distributed`` (launched by ``torchrun``), the objective
-wrapped in :class:`~torch.nn.parallel.DistributedDataParallel`.
+"""Several processes with ``torch.distributed`` (launched by ``torchrun``): training with the objective
+wrapped in :class:`~torch.nn.parallel.DistributedDataParallel`, and evaluation with the envs shared
+among the ranks (:func:`dm1.eval.evaluate` with ``distributed=``).
 
 ``torchrun --nproc-per-node N script.py`` starts ``N`` processes with ``RANK``, ``WORLD_SIZE`` and
 ``LOCAL_RANK`` in their environment; :meth:`DistributedContext.from_env` joins the process group they
@@ -18,7 +19,9 @@ global batch (``tests/test_distributed.py``).
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -88,3 +91,23 @@ class DistributedContext:
             raise ValueError(f"batch size {batch_size} is not divisible by {self.world_size} processes")
         per_rank = batch_size // self.world_size
         return slice(self.rank * per_rank, (self.rank + 1) * per_rank)
+
+    def owned(self, indices: Sequence[int]) -> list[int]:
+        """This rank's share of ``indices``, dealt round robin (rank ``r`` takes items ``r, r + N, ...``);
+        a rank gets none when there are fewer items than ranks."""
+        return list(indices[self.rank :: self.world_size])
+
+    def all_gather_object(self, obj: Any) -> list[Any]:
+        """Every rank's picklable ``obj``, in rank order, on every rank (``[obj]`` with one process).
+
+        Runs over gloo whatever the training backend (a separate gloo group under NCCL), so CPU objects
+        such as evaluation rollouts travel without a GPU copy.
+        """
+        if self.world_size == 1:
+            return [obj]
+        group = (
+            None if torch.distributed.get_backend() == "gloo" else torch.distributed.new_group(backend="gloo")
+        )
+        gathered: list[Any] = [None] * self.world_size
+        torch.distributed.all_gather_object(gathered, obj, group=group)
+        return gathered

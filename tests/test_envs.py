@@ -251,17 +251,18 @@ def test_demonstration_and_evaluation_envs_agree_on_a_seed(task):
     eval_env.close()
 
 
-def test_expert_demonstration_replays_through_the_evaluation_env():
-    """A Lift demonstration's actions, played open loop in the evaluation env reset to the demonstration's
-    seed, reproduce its observations step for step and its success."""
+@pytest.mark.parametrize(("task", "seed"), [("lift", 5), ("transport", 6)])
+def test_expert_demonstration_replays_through_the_evaluation_env(task, seed):
+    """A demonstration's actions (Lift; Transport, both arms), played open loop in the evaluation env
+    reset to the demonstration's seed, reproduce its observations step for step and its success."""
     from dm1.envs.robosuite_gym import RobosuiteGymEnv
     from dm1.experts import make_env as make_expert_env
     from dm1.experts import make_expert
     from dm1.experts.rollout import run_episode
 
-    spec = get_task("lift")
-    expert_env = make_expert_env("lift")
-    episode = run_episode(expert_env, make_expert("lift", expert_env), 5, spec.low_dim_keys, 5)
+    spec = get_task(task)
+    expert_env = make_expert_env(task)
+    episode = run_episode(expert_env, make_expert(task, expert_env), seed, spec.low_dim_keys, 5)
     expert_env.close()
     assert episode.success
     demo_obs = np.concatenate(
@@ -269,7 +270,7 @@ def test_expert_demonstration_replays_through_the_evaluation_env():
     ).astype(np.float32)
 
     eval_env = RobosuiteGymEnv(spec, seed=99)
-    obs, _ = eval_env.reset(seed=5)
+    obs, _ = eval_env.reset(seed=seed)
     np.testing.assert_array_equal(obs["observation"], demo_obs[0])
     for t, action in enumerate(episode.actions):
         obs, _, success, _, _ = eval_env.step(action)
@@ -278,7 +279,7 @@ def test_expert_demonstration_replays_through_the_evaluation_env():
     eval_env.close()
 
 
-@pytest.mark.parametrize("task", ["lift", "can", "square"])
+@pytest.mark.parametrize("task", ["lift", "can", "square", "transport"])
 def test_task_obs_dim_is_what_the_env_observes(task):
     from dm1.envs.robosuite_gym import RobosuiteGymEnv
 

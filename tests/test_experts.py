@@ -93,8 +93,8 @@ def test_unimodal_config_fixes_knobs(envs):
 def test_transport_first_phases_follow_the_observation():
     """At reset robot0's phase is "grasp the lid" and robot1's "grasp the trash cube"; 14-dim action."""
     from dm1.experts.geometry import yaw_of_quat
-    from dm1.experts.primitives import grasp_command
     from dm1.experts.servo import ArmState
+    from dm1.experts.transport import _grasp_from_above
 
     env = make_env("transport")
     expert = make_expert("transport", env)
@@ -103,7 +103,7 @@ def test_transport_first_phases_follow_the_observation():
     lid_cmd, trash_cmd = expert.commands(obs)
     arm0 = ArmState.from_obs(obs, 0)
     lid_rot = expert._rot(0, expert._finger_angle(0, yaw_of_quat(obs["lid_handle_quat"])))
-    expected0 = grasp_command(arm0, obs["lid_handle_pos"], lid_rot, 0.02, expert.plans[0])
+    expected0 = _grasp_from_above(arm0, obs["lid_handle_pos"], lid_rot, 0.02, expert.plans[0])
     np.testing.assert_allclose(lid_cmd.pos, expected0.pos)
     assert lid_cmd.grip == trash_cmd.grip == -1.0
     assert np.linalg.norm(trash_cmd.pos[:2] - obs["trash_pos"][:2]) < 0.035  # hover over the cube
@@ -249,3 +249,25 @@ def test_reset_observation_has_no_zeroed_relative_entries():
     obs = reset_with_seed(env, 3)
     assert np.abs(obs["gripper_to_cube_pos"]).sum() > 0
     np.testing.assert_allclose(obs["object-state"], env._get_observations(force_update=True)["object-state"])
+
+
+def test_transport_approaches_objects_in_bins_from_straight_above():
+    """Far from the grasp point a low gripper rises straight up, a high one travels at the walls'
+    clearance height; within 3 cm in xy the ordinary grasp rule takes over (no diagonal descent)."""
+    from dm1.experts.geometry import top_down_grasp
+    from dm1.experts.primitives import GraspPlan, grasp_command
+    from dm1.experts.servo import ArmState
+    from dm1.experts.transport import _ABOVE_XY, _CLEAR_Z, _grasp_from_above
+
+    rot, plan = top_down_grasp(0.0), GraspPlan(hover=0.08, detour=np.zeros(2))
+    grasp = np.array([0.2, -0.45, 0.83])
+    low = ArmState(np.array([-0.2, -0.45, 0.9]), rot, 0.08)
+    up = _grasp_from_above(low, grasp, rot, 0.03, plan)
+    np.testing.assert_allclose(up.pos, [-0.2, -0.45, _CLEAR_Z])
+    high = ArmState(np.array([-0.2, -0.45, 1.1]), rot, 0.08)
+    across = _grasp_from_above(high, grasp, rot, 0.03, plan)
+    np.testing.assert_allclose(across.pos, [0.2, -0.45, _CLEAR_Z])
+    near = ArmState(grasp + np.array([0.9 * _ABOVE_XY, 0.0, 0.2]), rot, 0.08)
+    ordinary = grasp_command(near, grasp, rot, 0.03, plan)
+    np.testing.assert_allclose(_grasp_from_above(near, grasp, rot, 0.03, plan).pos, ordinary.pos)
+    assert ordinary.pos[2] < _CLEAR_Z  # the descent to the hover point starts only above the object

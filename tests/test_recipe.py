@@ -382,3 +382,34 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
     check_same_run(older, extra)
     with pytest.raises(RecipeError, match="vit_stride: checkpoint 2, asked 3"):
         check_resume(TINY.with_(vit_stride=3), older.parent)
+
+
+def test_transport_progress_reads_the_milestones_from_the_observation():
+    """recipes/transport_progress.py: lid lifted and off, trash lifted, hammer out of the bin and over
+    the gap, in-bin flags, read from the right places of the 59-value observation."""
+    import runpy
+    from pathlib import Path
+
+    milestones = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "transport_progress.py"))[
+        "milestones"
+    ]
+    obs = torch.zeros(3, 59)
+    obs[:, 18:21] = torch.tensor([0.2, -0.45, 0.83])  # hammer in the start bin
+    obs[:, 25:28] = torch.tensor([-0.2, 0.45, 0.83])  # trash in the target bin
+    obs[:, 32:35] = torch.tensor([0.2, -0.45, 0.96])  # lid on the start bin
+    assert not any(milestones(obs, False).values())
+    obs[1, 34] = 1.05  # lid lifted, then carried aside
+    obs[2, 32:35] = torch.tensor([-0.2, -0.45, 0.83])
+    obs[2, 18:21] = torch.tensor([0.0, 0.0, 1.05])  # hammer at the handover point
+    obs[2, 46] = 1.0  # trash_in_trash_bin (object-state starts at 18, flag at 28)
+    got = milestones(obs, True)
+    assert got == {
+        "lid_lifted": True,
+        "lid_off": True,
+        "trash_lifted": False,
+        "trash_in_bin": True,
+        "hammer_lifted": True,
+        "hammer_over_gap": True,
+        "hammer_in_bin": False,
+        "success": True,
+    }

@@ -1,4 +1,5 @@
-"""Test script for ``torchrun``: a tiny MF + Disp recipe on Lift trained by every process, evaluated by rank 0.
+"""Test script for ``torchrun``: a tiny MF + Disp recipe on Lift, trained and evaluated (sharded) by every
+process, written by rank 0.
 
 ``torchrun --nproc-per-node 2 tests/ddp_recipe.py OUT DATA_DIR``.
 """

@@ -23,14 +23,19 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+def _torchrun(script: str, *args: object, timeout: int) -> subprocess.CompletedProcess:
+    """``torchrun --nproc-per-node 2 tests/<script> args...`` on a free local port, one thread per rank."""
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2"]
+    command += ["--master-addr", "127.0.0.1", "--master-port", str(_free_port())]
+    command += [str(Path(__file__).with_name(script)), *map(str, args)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    return subprocess.run(command, check=True, env=env, timeout=timeout, capture_output=True, text=True)
+
+
 @pytest.fixture(scope="module")
 def two_process_weights(tmp_path_factory):
     out = tmp_path_factory.mktemp("ddp")
-    script = Path(__file__).with_name("ddp_equivalence.py")
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2"]
-    command += ["--master-addr", "127.0.0.1", "--master-port", str(_free_port()), str(script), str(out)]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run(command, check=True, env=env, timeout=240, capture_output=True)
+    _torchrun("ddp_equivalence.py", out, timeout=240)
     return {method: torch.load(out / f"{method}.pt", weights_only=True) for method in METHODS}
 
 
@@ -59,12 +64,7 @@ def test_trainer_with_two_processes_resumes_exactly_and_rank0_writes(tmp_path):
     from ddp_trainer import run
     from dm1.train import CheckpointError, load_checkpoint
 
-    script = Path(__file__).with_name("ddp_trainer.py")
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2"]
-    command += ["--master-addr", "127.0.0.1", "--master-port", str(_free_port()), str(script), str(tmp_path)]
-    subprocess.run(
-        command, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=240, capture_output=True
-    )
+    _torchrun("ddp_trainer.py", tmp_path, timeout=240)
     straight = torch.load(tmp_path / "straight.pt", weights_only=True)
     resumed = torch.load(tmp_path / "killed.pt", weights_only=True)
     for key, value in straight.items():
@@ -77,20 +77,16 @@ def test_trainer_with_two_processes_resumes_exactly_and_rank0_writes(tmp_path):
         run(tmp_path / "killed", DistributedContext(), resume=True)
 
 
-def test_a_recipe_under_torchrun_trains_on_every_rank_and_evaluates_on_rank0(tmp_path):
+def test_a_recipe_under_torchrun_trains_on_every_rank_and_rank0_writes(tmp_path):
     """``torchrun --nproc-per-node 2`` on a recipe: rank 0 generates the demonstrations (the other waits),
-    both train (global batch = the recipe's), rank 0 writes one checkpoint of world size 2 and one log,
-    and evaluates; the checkpoint loads for evaluation like a one-process one."""
+    both train (global batch = the recipe's) and evaluate (sharded), rank 0 writes one checkpoint of
+    world size 2, one log, the evaluation and one table; the checkpoint loads for evaluation like a
+    one-process one."""
     import csv
 
     from dm1.train import load_checkpoint, load_trained_policy
 
-    script = Path(__file__).with_name("ddp_recipe.py")
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2"]
-    command += ["--master-addr", "127.0.0.1", "--master-port", str(_free_port()), str(script)]
-    command += [str(tmp_path / "run"), str(tmp_path / "data")]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    done = subprocess.run(command, check=True, env=env, timeout=400, capture_output=True, text=True)
+    done = _torchrun("ddp_recipe.py", tmp_path / "run", tmp_path / "data", timeout=400)
     assert done.stdout.count("NFE  success") == 1  # one table: rank 0's
     assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["world_size"] == 2
     with (tmp_path / "run" / "train_log.csv").open() as handle:
@@ -103,11 +99,7 @@ def test_a_recipe_under_torchrun_trains_on_every_rank_and_evaluates_on_rank0(tmp
 def sharded_evaluation(tmp_path_factory):
     """``tests/ddp_eval.py`` under ``torchrun --nproc-per-node 2``: its per-rank records and output folder."""
     out = tmp_path_factory.mktemp("ddp_eval")
-    script = Path(__file__).with_name("ddp_eval.py")
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2"]
-    command += ["--master-addr", "127.0.0.1", "--master-port", str(_free_port()), str(script), str(out)]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    subprocess.run(command, check=True, env=env, timeout=300, capture_output=True)
+    _torchrun("ddp_eval.py", out, timeout=300)
     return [torch.load(out / f"rank{r}.pt", weights_only=True) for r in range(2)], out
 
 

@@ -78,13 +78,13 @@ def _roll_out(
 ) -> list[EnvRollout]:
     """The rollouts of the envs ``envs`` (indices into ``seeds`` / ``quotas``): one env in this process,
     several in worker processes, none when this rank has no env."""
+    if not envs:
+        return []
     if len(envs) == 1:
         (i,) = envs
         return [
             roll_out_env(policy, config, i, seeds[i], quotas[i], keep, on_episodes=bar, deadline_s=deadline_s)
         ]
-    if not envs:
-        return []
     return roll_out_in_workers(
         policy,
         config,

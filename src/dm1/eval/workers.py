@@ -75,10 +75,10 @@ def _worker(
     result_path: str,
     heartbeat_s: float,
 ) -> None:
-    """Worker entry point (worker ``index``, rolling out env ``env_index``). Puts ``("alive", index, None)`` every ``heartbeat_s`` seconds and
-    ``("episodes", index, (successes, frames))`` as episodes are counted; at the end writes the pickled
-    :class:`EnvRollout` to ``result_path`` and puts ``("done", index, None)``, or puts
-    ``("error", index, traceback)``."""
+    """Entry point of worker ``index``, rolling out env ``env_index``. Puts ``("alive", index, None)``
+    every ``heartbeat_s`` seconds and ``("episodes", index, (successes, frames))`` as episodes are
+    counted; at the end writes the pickled :class:`EnvRollout` to ``result_path`` and puts
+    ``("done", index, None)``, or puts ``("error", index, traceback)``."""
     torch.set_num_threads(1)
     threading.Thread(target=_heartbeat, args=(results, index, heartbeat_s), daemon=True).start()
     try:

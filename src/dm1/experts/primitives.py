@@ -41,6 +41,11 @@ class GraspPlan:
     descend_step: float = 0.03
     detour_radius: float = 0.15
 
+    def approach_xy(self, grasp_xy: np.ndarray, xy_err: float) -> np.ndarray:
+        """Where to head in xy ``(2,)`` while ``xy_err`` metres from the grasp point: the detour added,
+        fading linearly to zero within ``detour_radius``."""
+        return grasp_xy + min(1.0, xy_err / self.detour_radius) * self.detour
+
 
 def grasp_command(
     arm: ArmState, grasp_pos: np.ndarray, grasp_rot: np.ndarray, object_width: float, plan: GraspPlan
@@ -68,8 +73,7 @@ def grasp_command(
         return ArmCommand(grasp_pos, grasp_rot, -1.0, plan.descend_step)
     if xy_err > _CLEAR_XY and arm.pos[2] < hover_z - 0.03:
         return ArmCommand(np.array([*arm.pos[:2], hover_z]), arm.rot, -1.0)
-    fade = min(1.0, xy_err / plan.detour_radius)
-    target = np.array([*(grasp_pos[:2] + fade * plan.detour), hover_z])
+    target = np.array([*plan.approach_xy(grasp_pos[:2], xy_err), hover_z])
     return ArmCommand(target, grasp_rot, -1.0)
 
 

@@ -102,8 +102,7 @@ def _grasp_from_above(
         return grasp_command(arm, grasp_pos, grasp_rot, object_width, plan)
     if arm.pos[2] < _CLEAR_Z - 0.02:
         return ArmCommand(np.array([*arm.pos[:2], _CLEAR_Z]), arm.rot, -1.0)
-    fade = min(1.0, xy_err / plan.detour_radius)
-    return ArmCommand(np.array([*(grasp_pos[:2] + fade * plan.detour), _CLEAR_Z]), grasp_rot, -1.0)
+    return ArmCommand(np.array([*plan.approach_xy(grasp_pos[:2], xy_err), _CLEAR_Z]), grasp_rot, -1.0)
 
 
 def _clear_of(arm: ArmState, centre: np.ndarray) -> bool:

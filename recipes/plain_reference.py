@@ -10,7 +10,9 @@ next ``horizon`` actions (the last repeated past a demo's end); the velocity net
 ``[x_t, sin/cos(t) 64-d, sin/cos(t - r) 64-d, observation]`` through Linear(256), 3 pre-LayerNorm
 residual blocks (LN, SiLU, Linear, SiLU, Linear), LN, SiLU, Linear; AdamW lr 3e-4, wd 0.01, batch 256,
 EMA 0.999; MeanFlow with ``(r, t)`` from two logit-normal(-0.4, 1) draws, half the batch ``r = t``, JVP
-target with tangent ``(v, 0, 1)``, plain MSE; ReFlow with ``t ~ U(0, 1)``.
+target with tangent ``(v, 0, 1)``, plain MSE; ReFlow with ``t ~ U(0, 1)``. Both arms' observations
+when the file has a ``robot1``; on Transport the results also count the milestones of
+``recipes/transport_progress.py``.
 
     python recipes/plain_reference.py --data data/can_low_dim_100.hdf5 --method mf --nfe 1 5 \\
         --out runs/plain/mf.json
@@ -35,15 +37,23 @@ from torch.func import jvp
 from dm1.atomic import atomic_path
 from dm1.eval import evaluate
 from dm1.normalize import MinMaxNormalizer
+from transport_progress import milestones  # the same milestone counts as dm1's checkpoints get
 
-OBS_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
+ARM_KEYS = ["eef_pos", "eef_quat", "gripper_qpos"]
+
+
+def obs_keys(demo_obs) -> list[str]:
+    """The observation's keys in the env's order: each arm's end effector and gripper, then the objects."""
+    arms = [f"robot{i}" for i in range(2) if f"robot{i}_eef_pos" in demo_obs]
+    return [f"{arm}_{key}" for arm in arms for key in ARM_KEYS] + ["object"]
 
 
 def load(path: str, horizon: int):
     """(observations [N, D], action chunks [N, horizon, A], min-max stats), all demos, normalised."""
     with h5py.File(path) as f:
         names = sorted(f["data"].keys(), key=lambda s: int(s.split("_")[1]))
-        obs = [np.concatenate([f[f"data/{n}/obs/{k}"][()] for k in OBS_KEYS], 1) for n in names]
+        keys = obs_keys(f[f"data/{names[0]}/obs"])
+        obs = [np.concatenate([f[f"data/{n}/obs/{k}"][()] for k in keys], 1) for n in names]
         act = [f[f"data/{n}/actions"][()] for n in names]
     stats = {
         "observation": (np.concatenate(obs).min(0), np.concatenate(obs).max(0)),
@@ -137,6 +147,16 @@ class Policy(TensorDictModuleBase):
         return td
 
 
+def milestone_recorder(norm: MinMaxNormalizer, reached: list):
+    """An episode callback appending the Transport milestones each episode reached to ``reached``."""
+
+    def record(episode) -> None:
+        observation = episode.trajectory["next", "observation"][:, -1]  # last frame of the history
+        reached.append(milestones(norm.denormalize_tensor("observation", observation), episode.success))
+
+    return record
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True)
@@ -174,9 +194,20 @@ def main() -> None:
     )
     for nfe in args.nfe:
         policy = Policy(ema, nfe, args.method)
-        r = evaluate(policy, args.task, episodes=args.episodes, seed=args.eval_seed, normalizer=norm)
+        reached: list[dict[str, bool]] = []
+        callback = milestone_recorder(norm, reached) if args.task == "transport" else None
+        r = evaluate(
+            policy,
+            args.task,
+            episodes=args.episodes,
+            seed=args.eval_seed,
+            normalizer=norm,
+            episode_callback=callback,
+        )
         results[f"nfe{nfe}"] = {"success_rate": r.success_rate, "success_ci95": list(r.success_ci95)}
-        print(f"NFE {nfe}: success {r.success_rate:.2f} {r.success_ci95}", flush=True)
+        if reached:
+            results[f"nfe{nfe}"]["milestones"] = {key: sum(row[key] for row in reached) for key in reached[0]}
+        print(f"NFE {nfe}: {results[f'nfe{nfe}']}", flush=True)
     with atomic_path(args.out) as tmp:
         tmp.write_text(json.dumps(results, indent=1))
 

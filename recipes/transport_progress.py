@@ -10,13 +10,17 @@ above where it started; the lid more than 12 cm (in xy) from the hammer; the tra
 trash in its bin (robosuite's ``trash_in_trash_bin``); the hammer above 0.95 m (out of its bin); the hammer
 over the gap between the tables (y > -0.1 m) above 0.95 m; the hammer in the target bin
 (``payload_in_target_bin``); success. Prints one JSON line of counts and writes them with the
-per-episode flags to ``--out``.
+per-episode flags to ``--out``. Several checkpoints give a curve: one JSON next to each (kept, so that an
+interrupted curve resumes) and a markdown table of the counts::
+
+    python recipes/transport_progress.py --checkpoint runs/mf_disp_transport/snapshots/step_*.pt
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import torch
 
@@ -25,6 +29,17 @@ from dm1.eval import load_policy
 from dm1.logging.episodes import OBJECT_STATE_LAYOUTS, observation_pose_slices
 
 _IN_TARGET_BIN, _IN_TRASH_BIN = 27, 28  # offsets of robosuite's in-bin flags inside Transport's object-state
+#: milestone names, in the order the task reaches them
+MILESTONES = (
+    "lid_lifted",
+    "lid_off",
+    "trash_lifted",
+    "trash_in_bin",
+    "hammer_lifted",
+    "hammer_over_gap",
+    "hammer_in_bin",
+    "success",
+)
 
 
 def milestones(observation: torch.Tensor, success: bool) -> dict[str, bool]:
@@ -45,17 +60,11 @@ def milestones(observation: torch.Tensor, success: bool) -> dict[str, bool]:
     }
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--nfe", type=int, default=1)
-    p.add_argument("--seed", type=int, default=100, help="evaluation seed (the recipes' default)")
-    p.add_argument("--out", default=None, help="JSON path (default: <checkpoint>_progress_nfe<K>.json)")
-    args = p.parse_args()
-    loaded = load_policy(args.checkpoint)
+def progress(checkpoint: str, episodes: int, nfe: int, seed: int) -> dict:
+    """Evaluate ``checkpoint`` and return ``{"checkpoint", "counts", "episodes"}`` (per-episode flags)."""
+    loaded = load_policy(checkpoint)
     if loaded.spec.task != "transport":
-        p.error(f"{args.checkpoint}: trained on {loaded.spec.task!r}, not transport")
+        raise SystemExit(f"{checkpoint}: trained on {loaded.spec.task!r}, not transport")
     rows = []
 
     def record(episode) -> None:
@@ -64,14 +73,56 @@ def main() -> None:
             milestones(loaded.normalizer.denormalize_tensor("observation", observation), episode.success)
         )
 
-    loaded.evaluate(episodes=args.episodes, nfe=args.nfe, seed=args.seed, num_envs=1, episode_callback=record)
+    loaded.evaluate(episodes=episodes, nfe=nfe, seed=seed, num_envs=1, episode_callback=record)
     counts = {key: sum(row[key] for row in rows) for key in rows[0]}
-    out = args.out or args.checkpoint.removesuffix(".pt") + f"_progress_nfe{args.nfe}.json"
-    with atomic_path(out) as tmp:
-        tmp.write_text(
-            json.dumps({"checkpoint": args.checkpoint, "counts": counts, "episodes": rows}, indent=1)
+    return {"checkpoint": checkpoint, "nfe": nfe, "seed": seed, "counts": counts, "episodes": rows}
+
+
+def finished(out: Path, episodes: int, nfe: int, seed: int) -> dict | None:
+    """The result stored at ``out`` if it was made with these settings (a finished point of a curve)."""
+    if not out.exists():
+        return None
+    result = json.loads(out.read_text())
+    same = result.get("nfe") == nfe and result.get("seed") == seed
+    return result if same and len(result["episodes"]) == episodes else None
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", required=True, nargs="+", help="one or more checkpoints (a curve)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--nfe", type=int, default=1)
+    p.add_argument("--seed", type=int, default=100, help="evaluation seed (the recipes' default)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="JSON path, one checkpoint only (default: <checkpoint>_progress_nfe<K>.json)",
+    )
+    args = p.parse_args(argv)
+    if args.out and len(args.checkpoint) > 1:
+        p.error("--out names one file: give one --checkpoint, or leave --out out")
+    torch.set_num_threads(1)
+    table = [
+        "| checkpoint | episodes | " + " | ".join(MILESTONES) + " |",
+        "|---" * (len(MILESTONES) + 2) + "|",
+    ]
+    for checkpoint in args.checkpoint:
+        out = Path(args.out or checkpoint.removesuffix(".pt") + f"_progress_nfe{args.nfe}.json")
+        result = None if args.out else finished(out, args.episodes, args.nfe, args.seed)
+        if result is None:
+            result = progress(checkpoint, args.episodes, args.nfe, args.seed)
+            with atomic_path(out) as tmp:
+                tmp.write_text(json.dumps(result, indent=1))
+        counts = result["counts"]
+        print(
+            json.dumps({"checkpoint": checkpoint, "episodes": len(result["episodes"]), **counts}), flush=True
         )
-    print(json.dumps({"episodes": len(rows), **counts}))
+        table.append(
+            f"| {checkpoint} | {len(result['episodes'])} | "
+            + " | ".join(str(counts[k]) for k in MILESTONES)
+            + " |"
+        )
+    print("\n".join(table))
 
 
 if __name__ == "__main__":

@@ -7,12 +7,15 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from checkpoint_mutation import rewritten
 from dm1.recipe import QUICK_LOW_DIM, RecipeError, check_resume, configure, run
+from dm1.tasks import get_task
 from dm1.train import CheckpointError, load_trained_policy
+from robomimic_fixture import write_robomimic
 from tiny_recipe import TINY
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
@@ -413,3 +416,61 @@ def test_transport_progress_reads_the_milestones_from_the_observation():
         "hammer_in_bin": False,
         "success": True,
     }
+
+
+def test_transport_progress_curve_reuses_finished_points_and_tabulates(tmp_path, capsys):
+    """Several checkpoints: a stored point made with the same NFE, seed and episode count is read back
+    (no evaluation), other settings are not reused, and the table lists every milestone in order."""
+    import runpy
+
+    script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "transport_progress.py"))
+    names = script["MILESTONES"]
+    obs = torch.zeros(2, 59)
+    obs[:, 32:35] = torch.tensor([0.2, -0.45, 0.96])
+    assert tuple(script["milestones"](obs, False)) == names  # the table's columns are the milestones
+    checkpoints = [tmp_path / f"step_{k}.pt" for k in (10, 20)]
+    for k, checkpoint in enumerate(checkpoints):
+        counts = {name: k for name in names}
+        stored = {
+            "checkpoint": str(checkpoint),
+            "nfe": 1,
+            "seed": 100,
+            "counts": counts,
+            "episodes": [{}] * 3,
+        }
+        (tmp_path / f"{checkpoint.stem}_progress_nfe1.json").write_text(json.dumps(stored))
+    finished = script["finished"]
+    point = tmp_path / "step_20_progress_nfe1.json"
+    assert finished(point, 3, 1, 100)["counts"]["success"] == 1
+    assert finished(point, 10, 1, 100) is None  # another episode count
+    assert finished(point, 3, 5, 100) is None  # another NFE
+    assert finished(point, 3, 1, 7) is None  # another evaluation seed
+    assert finished(tmp_path / "missing.json", 3, 1, 100) is None
+    script["main"](["--checkpoint", *map(str, checkpoints), "--episodes", "3"])
+    table = capsys.readouterr().out.splitlines()[-4:]
+    assert table[0] == "| checkpoint | episodes | " + " | ".join(names) + " |"
+    assert table[3] == f"| {checkpoints[1]} | 3 | " + " | ".join(["1"] * len(names)) + " |"
+
+
+@pytest.mark.parametrize("task", ["can", "transport"])
+def test_plain_reference_concatenates_the_observation_in_the_env_order(task, tmp_path):
+    """recipes/plain_reference.py reads each arm's keys, then the objects, in the order of the env's
+    ``observation`` (dm1.tasks), and normalises every value into [-1, 1]."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "recipes"))
+    try:
+        import plain_reference
+    finally:
+        sys.path.pop(0)
+    spec = get_task(task)
+    widths = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2}
+    dims = {f"robot{i}_{k}": w for i in range(len(spec.robots)) for k, w in widths.items()}
+    dims["object"] = spec.obs_dim - sum(dims.values())
+    path = tmp_path / "demos.hdf5"
+    written = write_robomimic(path, (5, 3), obs_dims={**dims, "robot0_joint_pos": 7}, action_dim=7)
+    env_keys = [key.replace("object-state", "object") for key in spec.low_dim_keys]
+    obs, chunks, stats = plain_reference.load(str(path), horizon=2)
+    assert obs.shape == (8, spec.obs_dim) and chunks.shape == (8, 2, 7)
+    raw = np.concatenate([written["demo_0"][key] for key in env_keys], 1)
+    lo, hi = stats["observation"]
+    np.testing.assert_allclose(obs[:5].numpy(), 2 * (raw - lo) / (hi - lo) - 1, rtol=1e-5, atol=1e-6)
+    assert obs.abs().max() <= 1 + 1e-6

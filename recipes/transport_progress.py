@@ -61,7 +61,8 @@ def milestones(observation: torch.Tensor, success: bool) -> dict[str, bool]:
 
 
 def progress(checkpoint: str, episodes: int, nfe: int, seed: int) -> dict:
-    """Evaluate ``checkpoint`` and return ``{"checkpoint", "counts", "episodes"}`` (per-episode flags)."""
+    """Evaluate ``checkpoint``: its settings, success rate and 95% interval, the milestone ``counts`` and
+    the per-episode flags (``episodes``)."""
     loaded = load_policy(checkpoint)
     if loaded.spec.task != "transport":
         raise SystemExit(f"{checkpoint}: trained on {loaded.spec.task!r}, not transport")
@@ -73,9 +74,10 @@ def progress(checkpoint: str, episodes: int, nfe: int, seed: int) -> dict:
             milestones(loaded.normalizer.denormalize_tensor("observation", observation), episode.success)
         )
 
-    loaded.evaluate(episodes=episodes, nfe=nfe, seed=seed, num_envs=1, episode_callback=record)
+    result = loaded.evaluate(episodes=episodes, nfe=nfe, seed=seed, num_envs=1, episode_callback=record)
     counts = {key: sum(row[key] for row in rows) for key in rows[0]}
-    return {"checkpoint": checkpoint, "nfe": nfe, "seed": seed, "counts": counts, "episodes": rows}
+    success = {"success_rate": result.success_rate, "success_ci95": list(result.success_ci95)}
+    return {"checkpoint": checkpoint, "nfe": nfe, "seed": seed, **success, "counts": counts, "episodes": rows}
 
 
 def finished(out: Path, episodes: int, nfe: int, seed: int) -> dict | None:

@@ -11,7 +11,8 @@ trash in its bin (robosuite's ``trash_in_trash_bin``); the hammer above 0.95 m (
 over the gap between the tables (y > -0.1 m) above 0.95 m; the hammer in the target bin
 (``payload_in_target_bin``); success. Prints one JSON line of counts and writes them with the
 per-episode flags to ``--out``. Several checkpoints give a curve: one JSON next to each (kept, so that an
-interrupted curve resumes) and a markdown table of the counts::
+interrupted curve resumes; a point is reused only for the same checkpoint bytes, NFE, seed and
+episode count) and a markdown table of the counts::
 
     python recipes/transport_progress.py --checkpoint runs/mf_disp_transport/snapshots/step_*.pt
 """
@@ -19,6 +20,7 @@ interrupted curve resumes) and a markdown table of the counts::
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 from pathlib import Path
 
@@ -77,16 +79,23 @@ def progress(checkpoint: str, episodes: int, nfe: int, seed: int) -> dict:
     result = loaded.evaluate(episodes=episodes, nfe=nfe, seed=seed, num_envs=1, episode_callback=record)
     counts = {key: sum(row[key] for row in rows) for key in rows[0]}
     success = {"success_rate": result.success_rate, "success_ci95": list(result.success_ci95)}
-    return {"checkpoint": checkpoint, "nfe": nfe, "seed": seed, **success, "counts": counts, "episodes": rows}
+    run = {"checkpoint": checkpoint, "checkpoint_sha256": file_sha256(checkpoint), "nfe": nfe, "seed": seed}
+    return {**run, **success, "counts": counts, "episodes": rows}
 
 
-def finished(out: Path, episodes: int, nfe: int, seed: int) -> dict | None:
-    """The result stored at ``out`` if it was made with these settings (a finished point of a curve)."""
+def file_sha256(path: str) -> str:
+    """SHA-256 of the file at ``path``."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def finished(out: Path, checkpoint: str, episodes: int, nfe: int, seed: int) -> dict | None:
+    """The result stored at ``out`` if it was made from this checkpoint file (same bytes: a resumed
+    run's ``checkpoint.pt`` is not the one evaluated before) with these settings."""
     if not out.exists():
         return None
     result = json.loads(out.read_text())
-    same = result.get("nfe") == nfe and result.get("seed") == seed
-    return result if same and len(result["episodes"]) == episodes else None
+    same = result.get("nfe") == nfe and result.get("seed") == seed and len(result["episodes"]) == episodes
+    return result if same and result.get("checkpoint_sha256") == file_sha256(checkpoint) else None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -110,7 +119,7 @@ def main(argv: list[str] | None = None) -> None:
     ]
     for checkpoint in args.checkpoint:
         out = Path(args.out or checkpoint.removesuffix(".pt") + f"_progress_nfe{args.nfe}.json")
-        result = None if args.out else finished(out, args.episodes, args.nfe, args.seed)
+        result = None if args.out else finished(out, checkpoint, args.episodes, args.nfe, args.seed)
         if result is None:
             result = progress(checkpoint, args.episodes, args.nfe, args.seed)
             with atomic_path(out) as tmp:

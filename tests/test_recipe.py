@@ -419,8 +419,9 @@ def test_transport_progress_reads_the_milestones_from_the_observation():
 
 
 def test_transport_progress_curve_reuses_finished_points_and_tabulates(tmp_path, capsys):
-    """Several checkpoints: a stored point made with the same NFE, seed and episode count is read back
-    (no evaluation), other settings are not reused, and the table lists every milestone in order."""
+    """Several checkpoints: a stored point made from the same checkpoint bytes with the same NFE, seed
+    and episode count is read back (no evaluation); other settings or a rewritten checkpoint are not
+    reused; the table lists every milestone in order."""
     import runpy
 
     script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "transport_progress.py"))
@@ -430,26 +431,29 @@ def test_transport_progress_curve_reuses_finished_points_and_tabulates(tmp_path,
     assert tuple(script["milestones"](obs, False)) == names  # the table's columns are the milestones
     checkpoints = [tmp_path / f"step_{k}.pt" for k in (10, 20)]
     for k, checkpoint in enumerate(checkpoints):
-        counts = {name: k for name in names}
+        checkpoint.write_bytes(bytes([k]) * 64)
         stored = {
             "checkpoint": str(checkpoint),
+            "checkpoint_sha256": script["file_sha256"](checkpoint),
             "nfe": 1,
             "seed": 100,
-            "counts": counts,
+            "counts": {name: k for name in names},
             "episodes": [{}] * 3,
         }
         (tmp_path / f"{checkpoint.stem}_progress_nfe1.json").write_text(json.dumps(stored))
     finished = script["finished"]
-    point = tmp_path / "step_20_progress_nfe1.json"
-    assert finished(point, 3, 1, 100)["counts"]["success"] == 1
-    assert finished(point, 10, 1, 100) is None  # another episode count
-    assert finished(point, 3, 5, 100) is None  # another NFE
-    assert finished(point, 3, 1, 7) is None  # another evaluation seed
-    assert finished(tmp_path / "missing.json", 3, 1, 100) is None
+    point, later = tmp_path / "step_20_progress_nfe1.json", str(checkpoints[1])
+    assert finished(point, later, 3, 1, 100)["counts"]["success"] == 1
+    assert finished(point, later, 10, 1, 100) is None  # another episode count
+    assert finished(point, later, 3, 5, 100) is None  # another NFE
+    assert finished(point, later, 3, 1, 7) is None  # another evaluation seed
+    assert finished(tmp_path / "missing.json", later, 3, 1, 100) is None
     script["main"](["--checkpoint", *map(str, checkpoints), "--episodes", "3"])
     table = capsys.readouterr().out.splitlines()[-4:]
     assert table[0] == "| checkpoint | episodes | " + " | ".join(names) + " |"
     assert table[3] == f"| {checkpoints[1]} | 3 | " + " | ".join(["1"] * len(names)) + " |"
+    checkpoints[1].write_bytes(b"trained further")  # e.g. a resumed run's checkpoint.pt
+    assert finished(point, later, 3, 1, 100) is None
 
 
 @pytest.mark.parametrize("task", ["can", "transport"])

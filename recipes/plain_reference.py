@@ -37,7 +37,7 @@ from torch.func import jvp
 from dm1.atomic import atomic_path
 from dm1.eval import evaluate
 from dm1.normalize import MinMaxNormalizer
-from transport_progress import milestones  # the same milestone counts as dm1's checkpoints get
+from transport_progress import milestone_recorder  # the milestone counts dm1's checkpoints get
 
 ARM_KEYS = ["eef_pos", "eef_quat", "gripper_qpos"]
 
@@ -145,16 +145,6 @@ class Policy(TensorDictModuleBase):
         a = sample(self.net, o.reshape(-1, o.shape[-1]), self.nfe, self.method)
         td["action"] = a.reshape(*o.shape[:-2], *a.shape[1:])
         return td
-
-
-def milestone_recorder(norm: MinMaxNormalizer, reached: list):
-    """An episode callback appending the Transport milestones each episode reached to ``reached``."""
-
-    def record(episode) -> None:
-        observation = episode.trajectory["next", "observation"][:, -1]  # last frame of the history
-        reached.append(milestones(norm.denormalize_tensor("observation", observation), episode.success))
-
-    return record
 
 
 def main() -> None:

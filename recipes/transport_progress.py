@@ -29,6 +29,7 @@ import torch
 from dm1.atomic import atomic_path
 from dm1.eval import load_policy
 from dm1.logging.episodes import OBJECT_STATE_LAYOUTS, observation_pose_slices
+from dm1.normalize import MinMaxNormalizer
 
 _IN_TARGET_BIN, _IN_TRASH_BIN = 27, 28  # offsets of robosuite's in-bin flags inside Transport's object-state
 #: milestone names, in the order the task reaches them
@@ -62,20 +63,25 @@ def milestones(observation: torch.Tensor, success: bool) -> dict[str, bool]:
     }
 
 
+def milestone_recorder(normalizer: MinMaxNormalizer, rows: list):
+    """An evaluation episode callback appending the milestones each episode reached to ``rows``
+    (``normalizer`` maps the policy's observations back to the world frame)."""
+
+    def record(episode) -> None:
+        observation = episode.trajectory["next", "observation"][:, -1]  # last frame of the history
+        rows.append(milestones(normalizer.denormalize_tensor("observation", observation), episode.success))
+
+    return record
+
+
 def progress(checkpoint: str, episodes: int, nfe: int, seed: int) -> dict:
     """Evaluate ``checkpoint``: its settings, success rate and 95% interval, the milestone ``counts`` and
     the per-episode flags (``episodes``)."""
     loaded = load_policy(checkpoint)
     if loaded.spec.task != "transport":
         raise SystemExit(f"{checkpoint}: trained on {loaded.spec.task!r}, not transport")
-    rows = []
-
-    def record(episode) -> None:
-        observation = episode.trajectory["next", "observation"][:, -1]  # last frame of the history
-        rows.append(
-            milestones(loaded.normalizer.denormalize_tensor("observation", observation), episode.success)
-        )
-
+    rows: list[dict[str, bool]] = []
+    record = milestone_recorder(loaded.normalizer, rows)
     result = loaded.evaluate(episodes=episodes, nfe=nfe, seed=seed, num_envs=1, episode_callback=record)
     counts = {key: sum(row[key] for row in rows) for key in rows[0]}
     success = {"success_rate": result.success_rate, "success_ci95": list(result.success_ci95)}

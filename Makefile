@@ -3,9 +3,10 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
-# Small nets are 10-20x slower with 2 oversubscribed threads on 2 cores; tests pin 1 intra-op thread.
-export OMP_NUM_THREADS ?= 1
 export MUJOCO_GL ?= egl
+# Tests and benchmarks pin 1 intra-op thread (two pytest workers with 2 threads each oversubscribe 2 cores,
+# 10-20x slower for small nets); recipes (make demo) train on every core (--threads).
+test lint bench: export OMP_NUM_THREADS ?= 1
 
 .PHONY: setup demo toy test lint bench clean
 

@@ -35,8 +35,8 @@ from dm1.atomic import atomic_path
 from dm1.eval import read_result
 from dm1.presets import preset
 from dm1.recipe import Recipe, eval_paths, runner
+from dm1.train.logs import training_seconds
 from learner_ablation import final_mse
-from success_curve import training_seconds
 
 #: wave -> (row name, Recipe field changes from the preset); every wave starts with its own base
 WAVES: dict[int, list[tuple[str, dict]]] = {

@@ -14,28 +14,14 @@ are skipped. The table (steps, success, 95% interval, wall time of training to t
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import torch
 
 from dm1.atomic import atomic_path
 from dm1.eval import load_policy, read_result
+from dm1.train.logs import training_seconds
 from dm1.train.trainer import SNAPSHOT_DIR
-
-
-def training_seconds(run: Path) -> dict[int, float]:
-    """Cumulative training wall time at each logged step, from ``train_log.csv`` (steps/s per row)."""
-    path = run / "train_log.csv"
-    if not path.exists():
-        return {}
-    elapsed, last, out = 0.0, 0, {}
-    with path.open() as handle:
-        for row in csv.DictReader(handle):
-            step, rate = int(row["step"]), float(row["steps_per_s"])
-            elapsed += (step - last) / max(rate, 1e-9)
-            out[step], last = elapsed, step
-    return out
 
 
 def main(argv: list[str] | None = None) -> None:

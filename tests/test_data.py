@@ -438,3 +438,24 @@ def test_mutated_file_loads_or_raises_dataset_error(kind, pick, fraction):
         assert torch.isfinite(batch["observation"]).all() and torch.isfinite(batch["action"]).all()
         assert batch["action_mask"][:, 0].all()
         assert json.loads(json.dumps(ds.meta)) == ds.meta
+
+
+def test_observation_noise_touches_only_the_observation_and_is_reproducible():
+    from tensordict import TensorDict
+
+    from dm1.data import ObservationNoise
+
+    def batch():
+        return TensorDict({"observation": torch.zeros(4096, 2, 3), "action": torch.ones(4096, 4, 2)}, [4096])
+
+    noisy = ObservationNoise(0.05, torch.Generator().manual_seed(3))(batch())
+    assert noisy["observation"].std().item() == pytest.approx(0.05, rel=0.05)
+    assert torch.equal(noisy["action"], torch.ones(4096, 4, 2))
+    again = ObservationNoise(0.05, torch.Generator().manual_seed(3))(batch())
+    assert torch.equal(noisy["observation"], again["observation"])  # drawn from the given generator only
+    assert torch.equal(ObservationNoise(0.0)(batch())["observation"], torch.zeros(4096, 2, 3))
+    with pytest.raises(KeyError, match="'state'"):
+        ObservationNoise(0.1, key="state")(batch())
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="std"):
+            ObservationNoise(bad)

@@ -193,3 +193,22 @@ def test_dispersions_on_one_layer_are_refused():
         MeanFlowLoss(net, dispersion=[first, second])
     with pytest.raises(TypeError, match="InfoNCEL2"):
         MeanFlowLoss(net, dispersion=[InfoNCEL2()])
+
+
+def test_max_rows_regularizes_a_strided_subsample_and_still_puts_gradient_on_the_layers():
+    net = small_net()
+    full = Dispersion(net, LAYERS, InfoNCEL2(0.5), weight=0.5)
+    with full.capture() as features:
+        MeanFlowLoss(net)(batch(b=32))
+    sub = Dispersion(net, LAYERS, InfoNCEL2(0.5), weight=0.5, max_rows=8)
+    strided = {name: [f[::4] for f in values] for name, values in features.items()}
+    torch.testing.assert_close(sub(features)["loss_dispersive"], full(strided)["loss_dispersive"])
+    # MeanFlow's r = t rows come first: the subsample keeps half of them, so t - r still varies
+    assert sub._subsample(torch.arange(32.0)[:, None]).squeeze(1).tolist() == list(range(0, 32, 4))
+    net.zero_grad()
+    sub(features)["loss_dispersive"].backward()
+    for layer in LAYERS:
+        grads = [p.grad for p in dict(net.named_modules())[layer].parameters()]
+        assert any(g is not None and g.abs().sum() > 0 for g in grads), layer
+    with pytest.raises(ValueError, match="max_rows"):
+        Dispersion(net, LAYERS, max_rows=1)

@@ -24,6 +24,7 @@ NET_CONFIGS = {
         "activation": "mish",
         "layer_norm": False,
     },
+    "silu_embeddings": {"time_activation": "silu"},
 }
 
 
@@ -78,6 +79,10 @@ def test_velocity_net_time_derivative_equals_forward_mode_ad(seed, depth, config
     rows = torch.tensor([0, 3, 4, 11])
     torch.testing.assert_close(
         net.time_derivative(inputs, v[rows], rows), dudt_ref[rows], rtol=1e-9, atol=1e-11
+    )
+    block = slice(5, 9)  # the contiguous r < t block MeanFlow reads as a view
+    torch.testing.assert_close(
+        net.time_derivative(inputs, v[block], block), dudt_ref[block], rtol=1e-9, atol=1e-11
     )
 
 
@@ -175,7 +180,7 @@ def test_meanflow_split_uses_the_hand_written_jvp_on_the_r_below_t_rows(monkeypa
     original = FlowVelocityNet.time_derivative
 
     def counting(self, inputs, dx_t, idx=None):
-        rows.append(idx.numel())
+        rows.append(dx_t.shape[0])
         return original(self, inputs, dx_t, idx)
 
     monkeypatch.setattr(FlowVelocityNet, "time_derivative", counting)

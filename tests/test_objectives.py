@@ -12,10 +12,12 @@ from analytic_flows import gaussian_batch
 from dm1.losses import (
     Dispersion,
     InfoNCEL2,
+    LogitNormal,
     MeanFlowLoss,
     ReFlowLoss,
     ShortCutLoss,
     meanflow_target,
+    sample_interval,
     shortcut_target,
 )
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
@@ -231,6 +233,24 @@ def test_meanflow_time_pairs_and_flow_ratio():
     loss = MeanFlowLoss(small_net(), flow_ratio=0.25)
     out = loss(batch(b=64))
     assert out["frac_r_eq_t"] == 0.25
+
+
+def test_sample_interval_puts_the_r_equal_t_rows_first():
+    r, t = sample_interval(LogitNormal(), 64, 0.25, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(r[:16], t[:16]) and bool((r[16:] < t[16:]).all())
+    assert bool((r > 0).all() and (t < 1).all())
+
+
+def test_meanflow_target_is_the_same_for_scattered_and_contiguous_r_below_t_rows():
+    """The contiguous block (a slice, the default draws) and scattered rows (an index, given draws) give
+    the same per-sample losses, row for row."""
+    torch.manual_seed(0)
+    net, td = small_net(), batch(b=12)
+    r, t = sample_interval(LogitNormal(), 12, 0.5)
+    td.update({"given_noise": torch.randn(12, 4, 2), "given_t": t, "given_r": r})
+    perm = torch.randperm(12)
+    losses = [MeanFlowLoss(net, reduction="none")(x)["loss_meanflow"] for x in (td, td[perm])]
+    torch.testing.assert_close(losses[0][perm], losses[1], rtol=1e-5, atol=1e-7)
 
 
 def test_adaptive_weight_changes_the_loss_but_not_the_target():

@@ -478,3 +478,35 @@ def test_plain_reference_concatenates_the_observation_in_the_env_order(task, tmp
     lo, hi = stats["observation"]
     np.testing.assert_allclose(obs[:5].numpy(), 2 * (raw - lo) / (hi - lo) - 1, rtol=1e-5, atol=1e-6)
     assert obs.abs().max() <= 1 + 1e-6
+
+
+def test_training_threads_default_to_omp_num_threads_or_every_core(monkeypatch):
+    from dm1.cli_types import available_cores, default_threads, torch_threads
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert default_threads() == 3
+    for unset in ("", "0", "many"):
+        monkeypatch.setenv("OMP_NUM_THREADS", unset)
+        assert default_threads() == available_cores() >= 1
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+    _, args = configure(TINY, ["--threads", "2"])
+    assert args.threads == 2
+    with pytest.raises(SystemExit):
+        configure(TINY, ["--threads", "0"])
+
+
+def test_recipe_objective_takes_the_dispersion_subsample_and_obs_noise_is_checked():
+    from dm1.nn import build_velocity_net
+    from dm1.recipe import objective, policy_spec
+
+    recipe = TINY.with_(dispersion_rows=16, embed_activation="silu")
+    spec = policy_spec(recipe, {"obs_dim": 10, "action_dim": 7})
+    net = build_velocity_net(spec)
+    assert objective(recipe, net).dispersions[0].max_rows == 16
+    assert isinstance(net.time_embed[2], torch.nn.SiLU) and isinstance(net.cond_embed.mlp[1], torch.nn.SiLU)
+    for change in ({"obs_noise": -1.0}, {"dispersion_rows": 1}, {"embed_activation": "relu6"}):
+        with pytest.raises(ValueError):
+            policy_spec(TINY.with_(**change), {"obs_dim": 10, "action_dim": 7})

@@ -24,6 +24,7 @@ from dm1.train import (
     train,
     warmup_cosine,
 )
+from dm1.train.logs import CSVLog, read_csv_log, training_seconds
 
 
 def test_warmup_cosine_shape():
@@ -361,3 +362,44 @@ def test_bf16_forward_trains_close_to_fp32(tmp_path):
     assert fp32.step == bf16.step == 40
     with pytest.raises(ValueError, match="precision must be one of"):
         TrainConfig(train_steps=1, precision="fp16")
+
+
+def test_training_time_is_logged_and_carried_across_a_resume(tmp_path):
+    _run(tmp_path, kill_at=25)  # last checkpoint at step 20
+    first = load_checkpoint(tmp_path / "checkpoint.pt", required=("train_seconds",))["train_seconds"]
+    resumed = _run(tmp_path, resume=True)
+    seconds = training_seconds(tmp_path)
+    assert sorted(seconds) == list(range(1, 41))
+    steps = sorted(seconds)
+    assert all(seconds[a] <= seconds[b] for a, b in itertools.pairwise(steps))  # one clock over both runs
+    assert 0 < first <= seconds[21] and seconds[40] == pytest.approx(
+        resumed.train_seconds, rel=1e-6, abs=1e-3
+    )
+
+
+def test_a_log_resumed_by_a_newer_trainer_gains_the_new_column(tmp_path):
+    path = tmp_path / "train_log.csv"
+    path.write_text("step,lr,steps_per_s\n1,0.1,10.0\n2,0.1,10.0\n3,0.1,10.0\n")
+    log = CSVLog(tmp_path, start_step=2)  # the row past the checkpoint is dropped
+    log.append({"step": 3, "lr": 0.1, "steps_per_s": 10.0, "train_s": 0.3})
+    rows = read_csv_log(tmp_path)
+    assert [r["step"] for r in rows] == ["1", "2", "3"]
+    assert [r["train_s"] for r in rows] == ["", "", "0.3"] and rows[2]["steps_per_s"] == "10.0"
+
+
+def test_optimizer_is_fused_and_takes_the_per_tensor_optimizer_steps():
+    objective = _objective()
+    trainer = Trainer(objective, lambda: None, TrainConfig(train_steps=1))
+    assert trainer.optimizer.param_groups[0]["fused"]
+    torch.manual_seed(3)
+    reference = torch.optim.AdamW(
+        [p.detach().clone().requires_grad_() for p in trainer.params], lr=3e-4, weight_decay=0.01
+    )
+    for _ in range(5):
+        grads = [torch.randn_like(p) for p in trainer.params]
+        for p, q, g in zip(trainer.params, reference.param_groups[0]["params"], grads, strict=True):
+            p.grad, q.grad = g.clone(), g.clone()
+        trainer.optimizer.step()
+        reference.step()
+    for p, q in zip(trainer.params, reference.param_groups[0]["params"], strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-6, atol=1e-7)

@@ -5,10 +5,22 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from dm1.tasks import get_task
 
-__all__ = ["at_least", "default_device", "device_name", "task_name", "weight"]
+__all__ = [
+    "at_least",
+    "available_cores",
+    "default_device",
+    "default_threads",
+    "device_name",
+    "task_name",
+    "torch_threads",
+    "weight",
+]
 
 
 def default_device() -> str:
@@ -16,6 +28,38 @@ def default_device() -> str:
     import torch
 
     return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask; ``os.cpu_count()`` where there is none)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
+def default_threads() -> int:
+    """Training's torch intra-op threads when ``--threads`` is not given: ``OMP_NUM_THREADS`` when it is
+    set to a positive integer (``torchrun`` sets 1 per rank), else every core this process may run on.
+    One process with both threads of a 2-core machine trains 1.5x faster than with one, and faster than
+    two DDP processes of one thread each (``docs/scale.md``)."""
+    text = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if text.isdigit() and int(text) > 0:
+        return int(text)
+    return available_cores()
+
+
+@contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Run the block with ``torch.set_num_threads(threads)``, then restore the previous count."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def device_name(text: str) -> str:

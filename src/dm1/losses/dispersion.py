@@ -93,6 +93,11 @@ class Dispersion(nn.Module):
         layers: dotted names from ``module.named_modules()``, e.g. ``["time_embed", "cond_embed"]``.
         loss: the regularizer applied to each layer's output. Defaults to ``InfoNCEL2(tau=0.5)``.
         weight: ``alpha_disp``; ``loss_dispersive = weight * sum_l loss(H_l)``. Defaults to ``0.5``.
+        max_rows: the regularizer sees at most ``max_rows`` rows of each (global) batch of ``B`` feature
+            rows, every ``ceil(B / max_rows)``-th one: blocks of the batch (MeanFlow's ``r = t`` rows come
+            first; under DDP each rank's rows follow the previous rank's) keep their proportions, at
+            ``(max_rows / B)^2`` of the cost of the ``[B, B]`` pair terms. ``None``: every row. Defaults
+            to ``None``.
 
     Outputs of :meth:`forward` (a TensorDict with empty batch size): ``loss_dispersive`` (weighted sum,
     differentiable) and ``dispersive_<layer>`` (unweighted, detached; dots in names become ``_``). A layer
@@ -121,6 +126,7 @@ class Dispersion(nn.Module):
         layers: Sequence[str],
         loss: DispersiveLoss | None = None,
         weight: float = 0.5,
+        max_rows: int | None = None,
     ) -> None:
         super().__init__()
         if isinstance(layers, str):
@@ -133,6 +139,13 @@ class Dispersion(nn.Module):
             raise KeyError(_unknown_layers_message(module, unknown))
         if weight < 0:
             raise ValueError(f"weight must be >= 0, got {weight}")
+        if max_rows is not None and (
+            isinstance(max_rows, bool) or not isinstance(max_rows, int) or max_rows < 2
+        ):
+            raise ValueError(
+                f"max_rows must be an integer >= 2 (pairs need two rows) or None, got {max_rows!r}"
+            )
+        self.max_rows = max_rows
         self.layers = list(dict.fromkeys(layers))
         self.loss = loss if loss is not None else InfoNCEL2()
         self.weight = weight
@@ -185,7 +198,7 @@ class Dispersion(nn.Module):
             )
         out = TensorDict({}, batch_size=[])
         recorded = [f for name in self.layers for f in features[name]]
-        values = self.loss.dispersion_many([gather_batch(f) for f in recorded])
+        values = self.loss.dispersion_many([self._subsample(gather_batch(f)) for f in recorded])
         total, start = 0.0, 0
         for name in self.layers:
             count = len(features[name])
@@ -196,6 +209,12 @@ class Dispersion(nn.Module):
         out.set("loss_dispersive", self.weight * total)
         return out
 
+    def _subsample(self, features: Tensor) -> Tensor:
+        """Every ``ceil(B / max_rows)``-th row (``max_rows=None``: all ``B``)."""
+        if self.max_rows is None or features.shape[0] <= self.max_rows:
+            return features
+        return features[:: -(-features.shape[0] // self.max_rows)]
+
     def remove(self) -> None:
         """Detach the hooks; the module behaves as if this object had never existed."""
         for handle in self._handles:
@@ -203,4 +222,5 @@ class Dispersion(nn.Module):
         self._handles.clear()
 
     def extra_repr(self) -> str:
-        return f"layers={self.layers}, weight={self.weight}"
+        rows = f", max_rows={self.max_rows}" if self.max_rows is not None else ""
+        return f"layers={self.layers}, weight={self.weight}{rows}"

@@ -51,6 +51,15 @@ def target_from_derivative(v: Tensor, r: Tensor, t: Tensor, dudt: Tensor) -> Ten
     return (v - gap * dudt).detach()
 
 
+def _rows_below(r: Tensor, t: Tensor) -> Tensor | slice:
+    """The rows with ``r < t`` (those whose target needs ``du/dt``): a ``slice`` when they form one
+    contiguous block (:func:`sample_interval` puts them last), else their indices ``[R]`` (empty: none)."""
+    idx = (r < t).nonzero().squeeze(-1)
+    if idx.numel() and int(idx[-1]) - int(idx[0]) + 1 == idx.numel():
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
+
+
 class MeanFlowLoss(FlowLoss):
     r"""MeanFlow: regress the average velocity on a stop-gradient target from the MeanFlow identity.
 
@@ -142,8 +151,8 @@ class MeanFlowLoss(FlowLoss):
         with self._capture() as features, net.record_primal() if hand_written else nullcontext() as primal:
             u = self._velocity(td, x_t, r, t)
         target = v.clone()
-        idx = (r < t).nonzero().squeeze(-1)
-        if not idx.numel():
+        idx = _rows_below(r, t)
+        if isinstance(idx, Tensor) and not idx.numel():
             return u, target, features
         with torch.no_grad():
             if hand_written:

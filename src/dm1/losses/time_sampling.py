@@ -50,14 +50,14 @@ def sample_interval(
     """MeanFlow's ``(r, t)`` pairs with ``0 < r <= t < 1``, each of shape ``[n]``.
 
     Two independent draws; ``t`` is the larger, ``r`` the smaller. Then exactly ``round(flow_ratio * n)``
-    samples, chosen at random, get ``r = t`` (instantaneous velocity, plain flow matching).
+    samples get ``r = t`` (instantaneous velocity, plain flow matching): the first ones. The pairs are
+    i.i.d., so which rows get ``r = t`` changes nothing in distribution; the first ones leave the
+    ``r < t`` rows as one contiguous block, which MeanFlow's target reads as a view (no gather, no
+    scatter).
     """
     if not 0.0 <= flow_ratio <= 1.0:
         raise ValueError(f"flow_ratio must be in [0, 1], got {flow_ratio}")
     pair = torch.stack([sampler(n, device=device, generator=generator) for _ in range(2)])
     t, r = pair.max(0).values, pair.min(0).values
     n_equal = round(flow_ratio * n)
-    if n_equal:
-        idx = torch.randperm(n, device=device, generator=generator)[:n_equal]
-        r = r.index_copy(0, idx, t[idx])
-    return r, t
+    return torch.cat([t[:n_equal], r[n_equal:]]), t

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 
 from dm1.nn.image_encoder import ImageObsEncoder
+from dm1.nn.mlp import ACTIVATIONS
 from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
 from dm1.nn.policy import FlowPolicy
 from dm1.nn.velocity import FlowVelocityNet
@@ -41,6 +42,8 @@ class PolicySpec:
         interval, time_dim, time_hidden: time conditioning (:class:`~dm1.nn.FlowVelocityNet`).
         cond_hidden, cond_dim: low-dim condition encoder (``MLPObsEncoder``) sizes; ``cond_hidden=None``
             feeds the flattened observation to the trunk (``FlatObsEncoder``, no parameters).
+        embed_activation: the activation of the time MLPs and of the low-dim condition MLP (``"mish"``,
+            DM1's and the default of checkpoints written before the field; ``"silu"``).
         vit_embed, vit_depth, vit_heads, vit_stem, vit_stride, shift_pad: the image encoder
             (``ImageObsEncoder``, with ``cameras``; ``cond_dim`` is its output size; ``vit_stem`` and
             ``vit_stride`` are the ViT's first-convolution channels, ``None``: ``vit_embed``, and its
@@ -68,6 +71,7 @@ class PolicySpec:
     time_hidden: int | None = 128
     cond_hidden: int | None = 128
     cond_dim: int = 64
+    embed_activation: str = "mish"
     vit_embed: int = 128
     vit_depth: int = 1
     vit_heads: int = 4
@@ -76,6 +80,11 @@ class PolicySpec:
     shift_pad: int = 4
 
     def __post_init__(self) -> None:
+        for name in ("activation", "embed_activation"):
+            if getattr(self, name) not in ACTIVATIONS:
+                raise ValueError(
+                    f"PolicySpec.{name} must be one of {sorted(ACTIVATIONS)}, got {getattr(self, name)!r}"
+                )
         if self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose from {sorted(SAMPLERS)}")
         for name in ("chunk_len", "action_dim", "obs_dim", "obs_horizon", "nfe", "image_size"):
@@ -124,13 +133,16 @@ def build_velocity_net(spec: PolicySpec) -> FlowVelocityNet:
     elif spec.cond_hidden is None:
         encoder = FlatObsEncoder(spec.obs_dim, spec.obs_horizon)
     else:
-        encoder = MLPObsEncoder(spec.obs_dim, spec.obs_horizon, spec.cond_hidden, spec.cond_dim)
+        encoder = MLPObsEncoder(
+            spec.obs_dim, spec.obs_horizon, spec.cond_hidden, spec.cond_dim, activation=spec.embed_activation
+        )
     return FlowVelocityNet(
         (spec.chunk_len, spec.action_dim),
         encoder,
         interval=spec.interval,
         time_dim=spec.time_dim,
         time_hidden=spec.time_hidden,
+        time_activation=spec.embed_activation,
         width=spec.width,
         depth=spec.depth,
         activation=spec.activation,

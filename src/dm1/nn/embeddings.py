@@ -7,6 +7,8 @@ import math
 import torch
 from torch import Tensor, nn
 
+from dm1.nn.mlp import make_activation
+
 __all__ = ["SinusoidalEmbedding", "TimeEmbedding"]
 
 
@@ -38,16 +40,19 @@ class TimeEmbedding(nn.Sequential):
     """``[B]`` times -> ``[B, dim]``: sinusoidal features, optionally followed by an MLP.
 
     ``hidden=None`` gives the sinusoidal features themselves (no parameters); an integer adds DM1's
-    ``Linear(dim, hidden) -> Mish -> Linear(hidden, dim)``.
+    ``Linear(dim, hidden) -> act -> Linear(hidden, dim)``.
 
     Args:
         dim: even embedding size. Defaults to ``64``.
         hidden: hidden width of the MLP, or ``None`` for none. Defaults to ``None``.
+        activation: the MLP's activation, a key of :data:`~dm1.nn.mlp.ACTIVATIONS` (``"mish"``, DM1's,
+            or ``"silu"``, about half its cost on a CPU). Defaults to ``"mish"``.
     """
 
-    def __init__(self, dim: int = 64, hidden: int | None = None) -> None:
+    def __init__(self, dim: int = 64, hidden: int | None = None, activation: str = "mish") -> None:
         if hidden is not None and hidden < 1:
             raise ValueError(f"hidden must be >= 1 or None, got {hidden}")
-        mlp = () if hidden is None else (nn.Linear(dim, hidden), nn.Mish(), nn.Linear(hidden, dim))
+        act = make_activation(activation)
+        mlp = () if hidden is None else (nn.Linear(dim, hidden), act, nn.Linear(hidden, dim))
         super().__init__(SinusoidalEmbedding(dim), *mlp)
         self.dim = dim

@@ -126,21 +126,24 @@ def _layer_norm_tangent(norm: nn.LayerNorm, x: Tensor, dx: Tensor) -> Tensor:
     return d_hat * norm.weight if norm.weight is not None else d_hat
 
 
-def _primal(layer: nn.Module, inputs: PrimalInputs, rows: Tensor | None) -> Tensor:
+def _primal(layer: nn.Module, inputs: PrimalInputs, rows: Tensor | slice | None) -> Tensor:
     if layer not in inputs:
         raise RuntimeError(f"no recorded input for {type(layer).__name__}: run the forward pass first")
     x = inputs[layer]
     return x if rows is None else x[rows]
 
 
-def tangent(module: nn.Module, dx: Tensor, inputs: PrimalInputs, rows: Tensor | None = None) -> Tensor:
+def tangent(
+    module: nn.Module, dx: Tensor, inputs: PrimalInputs, rows: Tensor | slice | None = None
+) -> Tensor:
     """The tangent of ``module``'s output for the tangent ``dx`` of its input.
 
     Args:
         module: a module :func:`supports_tangent` accepts, run inside :func:`record_primal` before.
         dx: input tangent ``[R, ...]`` for the ``R`` chosen rows of the recorded batch.
         inputs: what :func:`record_primal` recorded.
-        rows: indices ``[R]`` of the chosen rows in the recorded batch (``None``: all rows).
+        rows: indices ``[R]`` of the chosen rows in the recorded batch, or a ``slice`` of them (``None``:
+            all rows).
     """
     if not _has_rule(module):
         raise NotImplementedError(f"no hand-written JVP for {type(module).__name__}; use torch.func.jvp")

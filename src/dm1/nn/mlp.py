@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
-__all__ = ["ACTIVATIONS", "ResidualMLP"]
+__all__ = ["ACTIVATIONS", "ResidualMLP", "make_activation"]
 
 #: activation name -> class (``ResidualMLP(activation=...)``)
 ACTIVATIONS: dict[str, type[nn.Module]] = {"mish": nn.Mish, "silu": nn.SiLU}
 
 
-def _activation(name: str) -> nn.Module:
+def make_activation(name: str) -> nn.Module:
+    """A new activation module for a key of :data:`ACTIVATIONS`."""
     if name not in ACTIVATIONS:
         raise ValueError(f"unknown activation {name!r}; choose from {sorted(ACTIVATIONS)}")
     return ACTIVATIONS[name]()
@@ -18,7 +19,7 @@ def _activation(name: str) -> nn.Module:
 
 def _pre(width: int, activation: str, layer_norm: bool) -> list[nn.Module]:
     """``[LayerNorm,] act``: what precedes every linear layer that reads the residual stream."""
-    return [*([nn.LayerNorm(width)] if layer_norm else []), _activation(activation)]
+    return [*([nn.LayerNorm(width)] if layer_norm else []), make_activation(activation)]
 
 
 class ResidualBlock(nn.Module):
@@ -29,7 +30,7 @@ class ResidualBlock(nn.Module):
         self.body = nn.Sequential(
             *_pre(width, activation, layer_norm),
             nn.Linear(width, width),
-            _activation(activation),
+            make_activation(activation),
             nn.Linear(width, width),
         )
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
+from dm1.nn.mlp import make_activation
+
 __all__ = ["FlatObsEncoder", "MLPObsEncoder"]
 
 
@@ -34,7 +36,7 @@ class FlatObsEncoder(nn.Module):
 
 
 class MLPObsEncoder(nn.Module):
-    """Flattened observation history through an MLP (Mish).
+    """Flattened observation history through an MLP ``Linear -> act -> Linear``.
 
     Args:
         obs_dim: features per observation step.
@@ -42,6 +44,7 @@ class MLPObsEncoder(nn.Module):
         hidden: hidden width. Defaults to ``128``.
         out_dim: condition size. Defaults to ``64``.
         key: TensorDict key of the observation. Defaults to ``"observation"``.
+        activation: a key of :data:`~dm1.nn.mlp.ACTIVATIONS`. Defaults to ``"mish"`` (DM1's).
 
     Attributes:
         in_keys: the keys :class:`~dm1.nn.FlowVelocityNet` passes to :meth:`forward`, in order.
@@ -55,13 +58,14 @@ class MLPObsEncoder(nn.Module):
         hidden: int = 128,
         out_dim: int = 64,
         key: NestedKey = "observation",
+        activation: str = "mish",
     ) -> None:
         super().__init__()
         self.in_keys = [key]
         self.obs_shape = (obs_horizon, obs_dim)
         self.out_dim = out_dim
         self.mlp = nn.Sequential(
-            nn.Linear(obs_horizon * obs_dim, hidden), nn.Mish(), nn.Linear(hidden, out_dim)
+            nn.Linear(obs_horizon * obs_dim, hidden), make_activation(activation), nn.Linear(hidden, out_dim)
         )
 
     def forward(self, observation: Tensor) -> Tensor:

@@ -41,6 +41,7 @@ class FlowVelocityNet(TensorDictModuleBase):
         time_dim: size of each time embedding. Defaults to ``64``.
         time_hidden: hidden width of an MLP after each sinusoidal time embedding, or ``None`` for none
             (:class:`~dm1.nn.TimeEmbedding`). Defaults to ``128``.
+        time_activation: that MLP's activation. Defaults to ``"mish"``.
         width, depth, activation, layer_norm: the trunk (:class:`~dm1.nn.ResidualMLP`). Defaults to
             ``256``, ``3``, ``"silu"``, ``True``.
         noisy_action_key, interval_start_key, time_key, velocity_key: TensorDict keys. Defaults to
@@ -63,6 +64,7 @@ class FlowVelocityNet(TensorDictModuleBase):
         interval: str = "length",
         time_dim: int = 64,
         time_hidden: int | None = 128,
+        time_activation: str = "mish",
         width: int = 256,
         depth: int = 3,
         activation: str = "silu",
@@ -92,8 +94,8 @@ class FlowVelocityNet(TensorDictModuleBase):
         if interval not in INTERVALS:
             raise ValueError(f"interval must be one of {INTERVALS}, got {interval!r}")
         self.interval = interval
-        self.time_embed = TimeEmbedding(time_dim, time_hidden)
-        self.interval_embed = TimeEmbedding(time_dim, time_hidden)
+        self.time_embed = TimeEmbedding(time_dim, time_hidden, time_activation)
+        self.interval_embed = TimeEmbedding(time_dim, time_hidden, time_activation)
         self.cond_embed = cond_encoder
         chunk = self.action_shape[0] * self.action_shape[1]
         self.trunk = ResidualMLP(
@@ -190,7 +192,7 @@ class FlowVelocityNet(TensorDictModuleBase):
             yield inputs
 
     def time_derivative(
-        self, inputs: PrimalInputs, dx_t: torch.Tensor, rows: torch.Tensor | None = None
+        self, inputs: PrimalInputs, dx_t: torch.Tensor, rows: torch.Tensor | slice | None = None
     ) -> torch.Tensor:
         """``du/dt = dx_t . grad_x u + d_t u``, the JVP with tangent ``(dx_t, 0, 1)`` on ``(x_t, r, t)``
         that MeanFlow's target needs, for ``rows`` of a forward pass recorded by :meth:`record_primal`.
@@ -198,7 +200,7 @@ class FlowVelocityNet(TensorDictModuleBase):
         Args:
             inputs: the recording.
             dx_t: tangent of ``x_t`` for the chosen rows, ``[R, H, A]``.
-            rows: their indices ``[R]`` in the recorded batch (``None``: all rows).
+            rows: their indices ``[R]`` in the recorded batch, or a ``slice`` (``None``: all rows).
 
         Returns ``[R, H, A]``; equal to ``torch.func.jvp`` of :meth:`forward` to float rounding, for about
         the cost of one forward pass's matrix products over ``R`` rows (no second primal pass).

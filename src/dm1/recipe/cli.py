@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from dm1.cli_types import at_least, default_device, device_name, task_name, weight
+from dm1.cli_types import at_least, default_device, default_threads, device_name, task_name, weight
 from dm1.data.errors import DatasetError
 from dm1.recipe import runner
 from dm1.recipe.config import Recipe
@@ -96,6 +96,13 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
         help=f"where training runs (default here: {default_device()}; cuda when available); evaluation runs on the CPU",
     )
     p.add_argument(
+        "--threads",
+        type=at_least(1),
+        default=None,
+        help=f"torch threads for training (default: OMP_NUM_THREADS if set, else every core: here {default_threads()}); "
+        "evaluation runs one thread per env",
+    )
+    p.add_argument(
         "--data",
         default=None,
         metavar="PATH",
@@ -166,7 +173,7 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
 def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
     """Command-line entry of a recipe file."""
     recipe, args = configure(recipe, argv)
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads or default_threads())
     out = Path(args.out) if args.out else Path("runs") / f"{recipe.name}_{recipe.task}"
     init_from = Path(args.init_from) if args.init_from else None
     data = Path(args.data) if args.data else None

@@ -62,7 +62,8 @@ class DataConfig:
     """Demonstrations: ``demos`` scripted ones of seed ``demo_seed`` (the same data for every training
     seed), the file's ``split`` mask trained on (``None``: every demo); observations ``obs``
     (``"low_dim"``/``"image"`` with ``cameras`` of ``image_size`` pixels) with ``obs_horizon`` frames of
-    history; action chunks of ``chunk_len`` steps."""
+    history; action chunks of ``chunk_len`` steps; ``obs_noise``: the standard deviation of Gaussian noise
+    added to the normalised training observations (:class:`~dm1.data.ObservationNoise`, ``0``: none)."""
 
     demos: int = 200
     demo_seed: int = 0
@@ -72,8 +73,11 @@ class DataConfig:
     image_size: int = 84
     chunk_len: int = 4
     obs_horizon: int = 1
+    obs_noise: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.obs_noise) and self.obs_noise >= 0):
+            raise ValueError(f"obs_noise must be finite and >= 0, got {self.obs_noise}")
         if self.obs not in OBS_MODES:
             raise ValueError(f"obs must be one of {list(OBS_MODES)}, got {self.obs!r}")
         if self.split not in (None, "train", "valid"):
@@ -86,7 +90,8 @@ class DataConfig:
 class PolicyConfig:
     """The velocity network (:class:`~dm1.nn.PolicySpec`: residual trunk ``width`` x ``depth`` with
     ``activation`` and ``layer_norm``; time conditioning ``interval``, ``time_dim``, ``time_hidden``;
-    observation encoder ``cond_hidden``, ``None``: the flat observation; image encoder ``vit_embed``,
+    observation encoder ``cond_hidden``, ``None``: the flat observation; ``embed_activation`` of the
+    time and observation MLPs; image encoder ``vit_embed``,
     ``vit_depth``, ``vit_heads``, ``vit_stem``, ``vit_stride``) and ``act_steps``, the actions executed
     per chunk (``None``: the whole chunk)."""
 
@@ -98,6 +103,7 @@ class PolicyConfig:
     time_dim: int = _SPEC_DEFAULTS["time_dim"]
     time_hidden: int | None = _SPEC_DEFAULTS["time_hidden"]
     cond_hidden: int | None = _SPEC_DEFAULTS["cond_hidden"]
+    embed_activation: str = _SPEC_DEFAULTS["embed_activation"]
     vit_embed: int = _SPEC_DEFAULTS["vit_embed"]
     vit_depth: int = _SPEC_DEFAULTS["vit_depth"]
     vit_heads: int = _SPEC_DEFAULTS["vit_heads"]
@@ -129,7 +135,8 @@ class ObjectiveConfig:
     """``method``, a key of :data:`dm1.losses.OBJECTIVES` (its objective names the policy's sampler), with
     ``options`` for that objective (e.g. ``{"jvp": "fused"}``; :func:`dm1.losses.objective_options` lists
     them); ``dispersion``, a key of :data:`dm1.losses.REGULARIZERS` or ``None``, weighted by ``alpha``,
-    built with ``dispersion_kwargs`` and hooked on ``layers``."""
+    built with ``dispersion_kwargs`` and hooked on ``layers``, computed on the first ``dispersion_rows``
+    rows of each batch (``None``: all; :class:`~dm1.losses.Dispersion`'s ``max_rows``)."""
 
     method: str = "mf"
     options: dict = field(default_factory=dict)
@@ -137,8 +144,10 @@ class ObjectiveConfig:
     alpha: float = 0.5
     dispersion_kwargs: dict = field(default_factory=dict)
     layers: tuple[str, ...] = ("time_embed", "interval_embed", "cond_embed")
+    dispersion_rows: int | None = None
 
     def __post_init__(self) -> None:
+        _at_least(self, ("dispersion_rows",), 2)
         check_objective_options(self.method, self.options)  # also: an unknown method
         for name, value in self.options.items():
             if not isinstance(value, (str, int, float, bool, type(None), list, tuple)):

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from dm1.cli_types import default_device
+from dm1.cli_types import default_device, torch_threads
 from dm1.distributed import DistributedContext
 from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
@@ -63,7 +63,13 @@ def objective(recipe: Recipe, net):
     dispersion = None
     if recipe.objective.dispersion is not None:
         regularizer = REGULARIZERS[recipe.objective.dispersion](**recipe.objective.dispersion_kwargs)
-        dispersion = Dispersion(net, list(recipe.objective.layers), regularizer, recipe.objective.alpha)
+        dispersion = Dispersion(
+            net,
+            list(recipe.objective.layers),
+            regularizer,
+            recipe.objective.alpha,
+            max_rows=recipe.objective.dispersion_rows,
+        )
     return OBJECTIVES[recipe.objective.method](net, dispersion=dispersion, **recipe.objective.options)
 
 
@@ -159,6 +165,8 @@ def train(
     rows per step from its own generator (seed ``seed + rank``), so the global batch is the recipe's;
     rank 0 writes (:class:`~dm1.train.Trainer`).
     """
+    from dm1.data import ObservationNoise
+
     distributed = distributed if distributed is not None else DistributedContext()
     if resume and init_from is not None:
         raise RecipeError(
@@ -170,6 +178,7 @@ def train(
     shard = distributed.shard(recipe.training.batch_size)
     buffer = dataset.replay_buffer(shard.stop - shard.start)
     buffer.set_rng(generator)
+    noise = ObservationNoise(recipe.data.obs_noise, generator)
     spec = policy_spec(recipe, dataset.meta)
     net = build_velocity_net(spec)
     extra = {
@@ -183,7 +192,7 @@ def train(
         check_same_run(out / CHECKPOINT_NAME, extra)
     trainer = Trainer(
         objective(recipe, net),
-        buffer.sample,
+        (lambda: noise(buffer.sample())) if recipe.data.obs_noise else buffer.sample,
         train_config(recipe, progress),
         out_dir=out,
         batch_generator=generator,
@@ -248,17 +257,18 @@ def run(
                 if i == 0 and recipe.evaluation.mcap_episodes and distributed.is_main
                 else None
             )
-            result = loaded.evaluate(
-                episodes=recipe.evaluation.eval_episodes,
-                num_envs=recipe.evaluation.num_envs,
-                nfe=nfe,
-                seed=recipe.evaluation.eval_seed,
-                max_episode_steps=recipe.evaluation.max_episode_steps,
-                out=str(out / f"eval_nfe{nfe}.json"),
-                episode_callback=recorder,
-                progress=True,
-                distributed=distributed,  # the envs are shared among the ranks; rank 0 writes
-            )
+            with torch_threads(1):  # a batch-1 policy call is fastest on one thread; workers use one too
+                result = loaded.evaluate(
+                    episodes=recipe.evaluation.eval_episodes,
+                    num_envs=recipe.evaluation.num_envs,
+                    nfe=nfe,
+                    seed=recipe.evaluation.eval_seed,
+                    max_episode_steps=recipe.evaluation.max_episode_steps,
+                    out=str(out / f"eval_nfe{nfe}.json"),
+                    episode_callback=recorder,
+                    progress=True,
+                    distributed=distributed,  # the envs are shared among the ranks; rank 0 writes
+                )
             results.append(result.to_dict())
     finally:
         distributed.close()

@@ -3,7 +3,7 @@ CSV and TensorBoard logs."""
 
 from dm1.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 from dm1.train.ema import EMA
-from dm1.train.export import TrainedPolicy, load_trained_policy
+from dm1.train.export import TrainedPolicy, load_trained_policy, save_policy_checkpoint
 from dm1.train.logs import CSVLog, TensorBoardLog
 from dm1.train.schedule import warmup_cosine
 from dm1.train.trainer import NonFiniteLossError, TrainConfig, Trainer, TrainResult, total_loss, train
@@ -22,6 +22,7 @@ __all__ = [
     "load_checkpoint",
     "load_trained_policy",
     "save_checkpoint",
+    "save_policy_checkpoint",
     "total_loss",
     "train",
     "warmup_cosine",

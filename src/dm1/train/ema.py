@@ -57,9 +57,7 @@ class EMA(nn.Module):
         return min(self.decay, (1 + n) / (10 + n)) if self.warmup else self.decay
 
     def _lerp(self, averaged: list[Tensor], current: list[Tensor], num_averaged: Tensor) -> None:
-        weight = 1.0 - self.decay_at(int(num_averaged) + 1)
-        for shadow, param in zip(averaged, current, strict=True):
-            shadow.lerp_(param, weight)
+        torch._foreach_lerp_(averaged, current, 1.0 - self.decay_at(int(num_averaged) + 1))
 
     @torch.no_grad()
     def update(self, module: nn.Module) -> None:

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from dm1.nn import FlowPolicy, PolicySpec, build_policy, build_velocity_net
 from dm1.normalize import MinMaxNormalizer
-from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint
+from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
 
-__all__ = ["TrainedPolicy", "load_trained_policy", "stored_spec"]
+__all__ = ["POLICY_ENTRIES", "TrainedPolicy", "load_trained_policy", "save_policy_checkpoint", "stored_spec"]
+
+#: the ``extra`` entries an inference-only checkpoint keeps (what the policy and its evaluation need,
+#: and where it came from)
+POLICY_ENTRIES = ("policy_spec", "normalizer", "recipe", "data", "init_from")
 
 #: :class:`~dm1.nn.PolicySpec` fields under their names of checkpoints written before 2026-12-16
 _LEGACY_SPEC_NAMES = {"horizon": "chunk_len", "steps": "nfe"}
@@ -47,13 +52,14 @@ def stored_spec(extra: dict) -> dict:
 
 def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> TrainedPolicy:
     """The (EMA, by default) policy of a checkpoint written by :class:`~dm1.train.Trainer` with
-    ``extra_state={"policy_spec": spec.to_dict(), "normalizer": normalizer.state(), ...}``.
+    ``extra_state={"policy_spec": spec.to_dict(), "normalizer": normalizer.state(), ...}``, or of an
+    inference-only one written by :func:`save_policy_checkpoint`.
 
     Raises :class:`CheckpointError` naming the file for what would otherwise run wrong without a word:
     no EMA weights when ``use_ema`` (``use_ema=False`` reads the raw weights deliberately), no normaliser
     (the policy would act in raw units), weights that are not finite, or a spec the weights do not fit.
     """
-    state = load_checkpoint(path, required=("model", "ema", "extra"))
+    state = load_checkpoint(path, required=("ema" if use_ema else "model", "extra"))
     extra = state["extra"]
     if not isinstance(extra, dict) or "policy_spec" not in extra:
         raise CheckpointError(f"{path}: checkpoint has no 'policy_spec' in its extra state")
@@ -81,3 +87,22 @@ def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> Traine
     except RuntimeError as err:
         raise CheckpointError(f"{path}: weights do not match the stored policy spec: {err}") from err
     return TrainedPolicy(build_policy(spec, net).eval(), spec, normalizer, extra)
+
+
+def save_policy_checkpoint(
+    source: str | os.PathLike, path: str | os.PathLike, info: dict | None = None
+) -> Path:
+    """Write the inference-only checkpoint of the training checkpoint ``source`` to ``path`` (atomically):
+    its EMA weights, step, the :data:`POLICY_ENTRIES` of its extra state and ``info`` (plain data, e.g.
+    where it was published), and no raw weights, optimizer, schedule or RNG states. It loads like a
+    training checkpoint with :func:`load_trained_policy` (``python -m dm1.eval --checkpoint``), with
+    ``torch.load(weights_only=True)``; ``load_trained_policy(use_ema=False)`` and ``--resume`` refuse it.
+
+    ``source`` is checked first as :func:`load_trained_policy` checks it (spec, normaliser, finite
+    weights that fit), so a file that would not evaluate is never written."""
+    load_trained_policy(source)
+    state = load_checkpoint(source, required=("ema", "extra"))
+    extra = {key: state["extra"][key] for key in POLICY_ENTRIES if key in state["extra"]}
+    return save_checkpoint(
+        {"step": state.get("step"), "ema": state["ema"], "extra": extra, "info": info or {}}, path
+    )

@@ -111,6 +111,16 @@ def _to_cpu(state: object) -> object:
     return state
 
 
+def _fusable(params: list[torch.Tensor]) -> bool:
+    """Whether torch's fused AdamW takes ``params``: floating point, all on one CPU or CUDA device."""
+    devices = {p.device for p in params}
+    return (
+        len(devices) == 1
+        and next(iter(devices)).type in ("cpu", "cuda")
+        and all(p.is_floating_point() for p in params)
+    )
+
+
 def total_loss(losses: TensorDictBase) -> torch.Tensor:
     """Sum of the ``loss_*`` entries (torchrl's convention)."""
     terms = [v for k, v in losses.items() if isinstance(k, str) and k.startswith("loss")]
@@ -183,12 +193,17 @@ class Trainer:
         self.extra_state = extra_state or {}
         self.net = objective.velocity_net
         self.params = [p for p in objective.parameters() if p.requires_grad]
-        self.optimizer = torch.optim.AdamW(self.params, lr=config.lr, weight_decay=config.weight_decay)
+        # fused: one kernel for all parameters (the same update; 4x cheaper than the per-tensor loop here)
+        self.optimizer = torch.optim.AdamW(
+            self.params, lr=config.lr, weight_decay=config.weight_decay, fused=_fusable(self.params)
+        )
         self.scheduler = warmup_cosine(
             self.optimizer, config.train_steps, config.warmup_steps, config.min_lr_ratio
         )
         self.ema = EMA(self.net, config.ema_decay) if config.ema_decay is not None else None
         self.step = 0
+        #: training wall time so far, over every resumed segment (checkpointed; the log's ``train_s``)
+        self.train_seconds = 0.0
         if resume and self.checkpoint_path is not None and self.checkpoint_path.exists():
             self.load(self.checkpoint_path)
 
@@ -204,6 +219,7 @@ class Trainer:
         return _to_cpu(
             {
                 "step": self.step,
+                "train_seconds": self.train_seconds,
                 "model": self.net.state_dict(),
                 "ema": self.ema.module.state_dict() if self.ema is not None else None,
                 "ema_updates": self.ema.updates if self.ema is not None else 0,
@@ -274,6 +290,7 @@ class Trainer:
                 f"{path}: malformed scheduler or RNG state: {type(err).__name__}: {err}"
             ) from err
         self.step = step
+        self.train_seconds = float(state.get("train_seconds", 0.0))  # absent before 2026-12-18
         self.extra_state = state.get("extra", {})
 
     def load_weights(self, path: str | os.PathLike) -> None:
@@ -347,7 +364,7 @@ class Trainer:
         on_log: Callable[[dict], None] | None,
     ) -> None:
         config = self.config
-        start, tic = self.step, time.perf_counter()
+        start, tic, before = self.step, time.perf_counter(), self.train_seconds
         while self.step < config.train_steps:
             with torch.autocast(
                 self.device.type, PRECISIONS[config.precision], enabled=config.precision != "fp32"
@@ -364,9 +381,15 @@ class Trainer:
             if self.ema is not None and self.step % config.ema_every == 0:
                 self.ema.update(self.net)
             bar.update(1)
+            self.train_seconds = before + time.perf_counter() - tic
             if self.step % config.log_every == 0 or self.step == config.train_steps:
                 rate = (self.step - start) / max(time.perf_counter() - tic, 1e-9)
-                row = {"step": self.step, "lr": self.scheduler.get_last_lr()[0], "steps_per_s": rate}
+                row = {
+                    "step": self.step,
+                    "lr": self.scheduler.get_last_lr()[0],
+                    "steps_per_s": rate,
+                    "train_s": self.train_seconds,
+                }
                 row.update({k: float(v.detach()) for k, v in losses.items() if v.numel() == 1})
                 result.history.append(row)
                 for log in logs:

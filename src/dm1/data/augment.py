@@ -1,0 +1,51 @@
+"""Training-time observation noise: Gaussian noise on the normalised low-dim observations of a batch."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+__all__ = ["ObservationNoise"]
+
+
+class ObservationNoise:
+    """``observation <- observation + std * N(0, I)`` on a training batch; TensorDict in, TensorDict out.
+
+    The observations are min-max normalised to ``[-1, 1]``, so ``std`` is in units of half a feature's
+    range in the demonstrations (``0.01``: 0.5% of the range). Only the low-dim key is touched; images,
+    actions and masks pass through. The noise is drawn from ``generator`` (the batch generator a
+    :class:`~dm1.train.Trainer` checkpoints, so a resumed run draws the same noise), on the batch's
+    device.
+
+    Args:
+        std: noise standard deviation, finite and >= 0 (``0``: the batch is returned unchanged).
+        generator: where the noise is drawn from (``None``: torch's global generator).
+        key: the observation key. Defaults to ``"observation"``.
+    """
+
+    def __init__(self, std: float, generator: torch.Generator | None = None, key: NestedKey = "observation"):
+        if not (math.isfinite(std) and std >= 0):
+            raise ValueError(f"ObservationNoise std must be finite and >= 0, got {std}")
+        self.std = std
+        self.generator = generator
+        self.key = key
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.std == 0:
+            return batch
+        observation = batch.get(self.key, None)
+        if observation is None:
+            raise KeyError(
+                f"ObservationNoise: the batch has no key {self.key!r} (keys: {list(batch.keys())})"
+            )
+        noise = torch.randn(
+            observation.shape, generator=self.generator, device=observation.device, dtype=observation.dtype
+        )
+        batch.set(self.key, observation + self.std * noise)
+        return batch
+
+    def __repr__(self) -> str:
+        return f"ObservationNoise(std={self.std}, key={self.key!r})"

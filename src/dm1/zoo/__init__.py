@@ -1,0 +1,180 @@
+"""Pretrained policies: inference-only checkpoints in a ``zoo/`` folder, described by its manifest.
+
+A zoo entry is ``<zoo>/<name>.pt``, written by :func:`~dm1.train.save_policy_checkpoint` (EMA weights,
+normaliser and policy spec; no optimizer state; it loads with ``torch.load(weights_only=True)`` and
+evaluates with ``python -m dm1.eval --checkpoint <zoo>/<name>.pt`` like a training checkpoint), and one
+row of ``<zoo>/manifest.json``:
+
+- ``name``, ``file``, ``sha256`` (of the file's bytes), ``bytes``;
+- ``task``, ``method``, ``sampler``, ``train_steps`` (from the checkpoint);
+- ``command``: what trained it; ``commit``: the dm1 commit it was trained at;
+- ``training_minutes``: the training wall time (the run's ``train_log.csv``), with the machine in ``machine``;
+- ``results``: per evaluation, ``nfe``, ``episodes``, ``seed``, ``successes``, ``success_rate``,
+  ``success_ci95`` (Wilson), from the evaluation JSON files given.
+
+``<zoo>/README.md`` is the manifest as a table, rewritten with it. :func:`verify` checks every row
+against its file (present, the recorded hash, at most :data:`MAX_BYTES`, loadable).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from dm1.atomic import atomic_path
+
+__all__ = ["MANIFEST_NAME", "MAX_BYTES", "add_policy", "manifest_table", "read_manifest", "verify"]
+
+MANIFEST_NAME = "manifest.json"
+#: the largest zoo file accepted (inference-only checkpoints of dm1's low-dim policies are ~2 MB)
+MAX_BYTES = 5 * 2**20
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def read_manifest(zoo: str | os.PathLike) -> list[dict]:
+    """The rows of ``<zoo>/manifest.json`` (``[]`` when there is none)."""
+    path = Path(zoo) / MANIFEST_NAME
+    if not path.exists():
+        return []
+    try:
+        rows = json.loads(path.read_text())["policies"]
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(f"{path}: not a dm1 zoo manifest ({type(err).__name__}: {err})") from err
+    return rows
+
+
+def _result_entry(path: Path, task: str | None) -> dict:
+    from dm1.eval import read_result
+
+    result = read_result(path)
+    if task is not None and result["task"] != task:
+        raise ValueError(
+            f"{path}: an evaluation on {result['task']!r}, but the policy was trained on {task!r}"
+        )
+    return {
+        "nfe": result["nfe"],
+        "episodes": result["episodes"],
+        "seed": result["seed"],
+        "successes": int(sum(result["episode_success"])),
+        "success_rate": result["success_rate"],
+        "success_ci95": list(result["success_ci95"]),
+    }
+
+
+def add_policy(
+    zoo: str | os.PathLike,
+    name: str,
+    checkpoint: str | os.PathLike,
+    *,
+    command: str,
+    commit: str,
+    results: list[str | os.PathLike],
+    machine: str,
+    training_minutes: float | None = None,
+) -> dict:
+    """Write ``<zoo>/<name>.pt`` from the training checkpoint ``checkpoint`` and its manifest row (which
+    replaces an earlier row of the same name); returns the row.
+
+    ``results``: evaluation JSON files of this policy (``dm1.eval`` / the recipes' ``eval_nfe<K>.json``);
+    ``training_minutes``: default, the training wall time in ``train_log.csv`` beside the checkpoint.
+    ``ValueError`` for a name that is not a plain file stem, a result of another task, or a file over
+    :data:`MAX_BYTES` (nothing is kept then)."""
+    from dm1.train import load_trained_policy, save_policy_checkpoint
+    from dm1.train.logs import training_seconds
+
+    if not name or Path(name).name != name or name.startswith(".") or name.endswith(".pt"):
+        raise ValueError(f"zoo name must be a plain file stem like 'square_mf_disp', got {name!r}")
+    zoo, checkpoint = Path(zoo), Path(checkpoint)
+    trained = load_trained_policy(checkpoint)
+    entries = [_result_entry(Path(p), trained.spec.task) for p in results]
+    if not entries:
+        raise ValueError("a zoo row needs at least one evaluation result (results=[...eval_nfe1.json])")
+    if training_minutes is None:
+        seconds = training_seconds(checkpoint.parent)
+        training_minutes = max(seconds.values()) / 60 if seconds else None
+    zoo.mkdir(parents=True, exist_ok=True)
+    target = zoo / f"{name}.pt"
+    save_policy_checkpoint(checkpoint, target, info={"name": name, "command": command, "commit": commit})
+    size = target.stat().st_size
+    if size > MAX_BYTES:
+        target.unlink()
+        raise ValueError(
+            f"{checkpoint}: its inference-only checkpoint is {size} bytes, over the zoo's {MAX_BYTES}"
+        )
+    spec = trained.spec
+    row = {
+        "name": name,
+        "file": target.name,
+        "sha256": _sha256(target),
+        "bytes": size,
+        "task": spec.task,
+        "method": spec.method,
+        "sampler": spec.sampler,
+        "train_steps": (trained.extra.get("recipe") or {}).get("train_steps"),
+        "command": command,
+        "commit": commit,
+        "machine": machine,
+        "training_minutes": None if training_minutes is None else round(training_minutes, 1),
+        "results": sorted(entries, key=lambda e: (e["nfe"], e["seed"])),
+    }
+    rows = [r for r in read_manifest(zoo) if r["name"] != name] + [row]
+    _write(zoo, sorted(rows, key=lambda r: r["name"]))
+    return row
+
+
+def _write(zoo: Path, rows: list[dict]) -> None:
+    with atomic_path(zoo / MANIFEST_NAME) as tmp:
+        Path(tmp).write_text(json.dumps({"policies": rows}, indent=1) + "\n")
+    with atomic_path(zoo / "README.md") as tmp:
+        Path(tmp).write_text(
+            "# dm1 zoo\n\nInference-only policies (`python -m dm1.eval --checkpoint zoo/<file>`); generated from "
+            "`manifest.json` by `python -m dm1.zoo`, do not edit.\n\n" + manifest_table(rows) + "\n"
+        )
+
+
+def manifest_table(rows: list[dict]) -> str:
+    """The manifest as a markdown table: one line per (policy, evaluation)."""
+    lines = [
+        "| file | task | method | NFE | success | 95% CI | episodes (seed) | training min | steps | commit | command |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        for e in row["results"]:
+            lo, hi = e["success_ci95"]
+            lines.append(
+                f"| {row['file']} | {row['task']} | {row['method']} | {e['nfe']} | "
+                f"{e['success_rate']:.2f} ({e['successes']}/{e['episodes']}) | [{lo:.2f}, {hi:.2f}] | "
+                f"{e['episodes']} ({e['seed']}) | {row['training_minutes']} | {row['train_steps']} | "
+                f"{row['commit']} | `{row['command']}` |"
+            )
+    return "\n".join(lines)
+
+
+def verify(zoo: str | os.PathLike) -> list[str]:
+    """Problems of ``zoo`` (empty: none): a row whose file is missing, differs from its recorded hash,
+    exceeds :data:`MAX_BYTES` or does not load as a policy; a ``.pt`` file without a row."""
+    from dm1.train import CheckpointError, load_trained_policy
+
+    zoo, problems = Path(zoo), []
+    rows = read_manifest(zoo)
+    for row in rows:
+        path = zoo / row["file"]
+        if not path.is_file():
+            problems.append(f"{path}: listed in the manifest, missing")
+            continue
+        if _sha256(path) != row["sha256"]:
+            problems.append(f"{path}: sha256 differs from the manifest's")
+        if path.stat().st_size > MAX_BYTES:
+            problems.append(f"{path}: {path.stat().st_size} bytes, over {MAX_BYTES}")
+        try:
+            load_trained_policy(path)
+        except CheckpointError as err:
+            problems.append(str(err))
+    listed = {row["file"] for row in rows}
+    problems += [f"{p}: not in the manifest" for p in sorted(zoo.glob("*.pt")) if p.name not in listed]
+    return problems

@@ -1,0 +1,161 @@
+"""dm1.zoo and inference-only checkpoints: what `zoo/` ships loads and evaluates like a training run."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from dm1.eval import load_policy
+from dm1.losses import MeanFlowLoss
+from dm1.nn import PolicySpec, build_velocity_net
+from dm1.normalize import MinMaxNormalizer
+from dm1.train import (
+    CheckpointError,
+    TrainConfig,
+    Trainer,
+    load_checkpoint,
+    load_trained_policy,
+    save_checkpoint,
+)
+from dm1.train.export import POLICY_ENTRIES, save_policy_checkpoint
+from dm1.zoo import MANIFEST_NAME, MAX_BYTES, add_policy, read_manifest, verify
+from dm1.zoo.__main__ import main as zoo_main
+
+SPEC = PolicySpec(chunk_len=4, action_dim=7, obs_dim=19, task="lift", method="mf_disp", width=32, depth=1)
+
+
+def _training_checkpoint(path):
+    """What a recipe writes: raw and EMA weights, optimizer, schedule, RNG and the policy's extra state."""
+    torch.manual_seed(0)
+    normalizer = MinMaxNormalizer(
+        {"observation": (-torch.ones(19), torch.ones(19)), "action": (-torch.ones(7), torch.ones(7))}
+    )
+    extra = {
+        "policy_spec": SPEC.to_dict(),
+        "normalizer": normalizer.state(),
+        "recipe": {"name": "mf_disp", "task": "lift", "train_steps": 3},
+        "data": {"file": "x.hdf5"},
+        "init_from": None,
+    }
+
+    def batch():
+        return TensorDict({"observation": torch.randn(8, 1, 19), "action": torch.rand(8, 4, 7) * 2 - 1}, [8])
+
+    trainer = Trainer(
+        MeanFlowLoss(build_velocity_net(SPEC)),
+        batch,
+        TrainConfig(train_steps=3, log_every=1),
+        out_dir=path,
+        extra_state=extra,
+    )
+    trainer.run()
+    return trainer.checkpoint_path
+
+
+def _result(path, nfe, successes, episodes=4, task="lift"):
+    path.write_text(
+        json.dumps(
+            {
+                "task": task,
+                "nfe": nfe,
+                "episodes": episodes,
+                "seed": 7,
+                "success_rate": successes / episodes,
+                "success_ci95": [0.1, 0.9],
+                "episode_success": [True] * successes + [False] * (episodes - successes),
+            }
+        )
+    )
+    return path
+
+
+def test_policy_checkpoint_keeps_the_policy_and_nothing_to_train_with(tmp_path):
+    source = _training_checkpoint(tmp_path / "run")
+    target = save_policy_checkpoint(source, tmp_path / "p.pt", info={"name": "p"})
+    state = torch.load(target, weights_only=True)  # plain weights_only load
+    assert {"optimizer", "scheduler", "rng", "model"}.isdisjoint(state)
+    assert set(load_checkpoint(target)["extra"]) == set(POLICY_ENTRIES)
+    assert target.stat().st_size < source.stat().st_size / 2
+    a, b = load_trained_policy(source), load_policy(str(target))
+    assert b.spec == a.spec
+    obs, noise = torch.randn(5, 1, 19), torch.randn(5, 4, 7)
+    torch.testing.assert_close(
+        b.policy.sample(obs, noise=noise), a.policy.sample(obs, noise=noise), rtol=0, atol=0
+    )
+    with pytest.raises(CheckpointError, match="lacks"):
+        load_trained_policy(target, use_ema=False)  # the raw weights are not shipped
+    trainer = Trainer(MeanFlowLoss(build_velocity_net(SPEC)), lambda: None, TrainConfig(train_steps=3))
+    with pytest.raises(CheckpointError, match="lacks"):
+        trainer.load(target)  # nor is anything a resume needs
+
+
+def test_add_writes_the_entry_and_its_manifest_row_and_check_finds_tampering(tmp_path, capsys):
+    source = _training_checkpoint(tmp_path / "run")
+    results = [_result(tmp_path / "e1.json", 1, 3), _result(tmp_path / "e5.json", 5, 4)]
+    zoo = tmp_path / "zoo"
+    row = add_policy(
+        zoo,
+        "lift_tiny",
+        source,
+        command="python recipes/x.py",
+        commit="abc1234",
+        results=results,
+        machine="test",
+    )
+    assert read_manifest(zoo) == [row]
+    assert row["file"] == "lift_tiny.pt" and row["bytes"] <= MAX_BYTES and row["task"] == "lift"
+    assert [(e["nfe"], e["successes"], e["episodes"]) for e in row["results"]] == [(1, 3, 4), (5, 4, 4)]
+    assert row["training_minutes"] is not None and row["train_steps"] == 3
+    assert "lift_tiny.pt | lift | mf_disp | 1 | 0.75 (3/4)" in (zoo / "README.md").read_text()
+    assert verify(zoo) == [] and zoo_main(["--zoo", str(zoo), "check"]) == 0
+    # the same name again replaces its row
+    add_policy(
+        zoo, "lift_tiny", source, command="again", commit="abc1234", results=results[:1], machine="test"
+    )
+    assert [r["command"] for r in read_manifest(zoo)] == ["again"]
+    blob = bytearray((zoo / "lift_tiny.pt").read_bytes())
+    blob[-100] ^= 0xFF
+    (zoo / "lift_tiny.pt").write_bytes(bytes(blob))
+    (zoo / "stray.pt").write_bytes(b"x")
+    problems = verify(zoo)
+    assert any("sha256 differs" in p for p in problems) and any(
+        "stray.pt: not in the manifest" in p for p in problems
+    )
+    assert zoo_main(["--zoo", str(zoo), "check"]) == 1
+    assert "problem(s)" in capsys.readouterr().out
+
+
+def test_add_refuses_what_would_mislead(tmp_path):
+    source = _training_checkpoint(tmp_path / "run")
+    zoo = tmp_path / "zoo"
+    kw = {"command": "c", "commit": "x", "machine": "m"}
+    with pytest.raises(ValueError, match="trained on 'lift'"):
+        add_policy(zoo, "p", source, results=[_result(tmp_path / "s.json", 1, 1, task="square")], **kw)
+    with pytest.raises(ValueError, match="plain file stem"):
+        add_policy(zoo, "../p", source, results=[_result(tmp_path / "e.json", 1, 1)], **kw)
+    state = load_checkpoint(source)
+    state["ema"] = {k: v.new_full(v.shape, float("nan")) for k, v in state["ema"].items()}
+    save_checkpoint({k: v for k, v in state.items() if k != "format"}, tmp_path / "nan.pt")
+    with pytest.raises(CheckpointError, match="non-finite"):
+        add_policy(zoo, "p", tmp_path / "nan.pt", results=[_result(tmp_path / "e.json", 1, 1)], **kw)
+    assert not (zoo / MANIFEST_NAME).exists() and not list(zoo.glob("*.pt"))
+    with pytest.raises(SystemExit, match="error: "):
+        zoo_main(
+            [
+                "--zoo",
+                str(zoo),
+                "add",
+                "p",
+                "--checkpoint",
+                str(tmp_path / "missing.pt"),
+                "--command",
+                "c",
+                "--commit",
+                "x",
+                "--results",
+                str(tmp_path / "e.json"),
+            ]
+        )

@@ -25,6 +25,7 @@ from dm1.train import (
     warmup_cosine,
 )
 from dm1.train.logs import CSVLog, read_csv_log, training_seconds
+from dm1.train.trainer import FiniteGuard
 
 
 def test_warmup_cosine_shape():
@@ -403,3 +404,18 @@ def test_optimizer_is_fused_and_takes_the_per_tensor_optimizer_steps():
         reference.step()
     for p, q in zip(trainer.params, reference.param_groups[0]["params"], strict=True):
         torch.testing.assert_close(p, q, rtol=1e-6, atol=1e-7)
+
+
+def test_deferred_nan_guard_raises_at_the_next_log_row_before_anything_is_written(tmp_path):
+    """On an accelerator the guard reads the device once per log row / checkpoint, not per step."""
+    objective = ReFlowLoss(
+        FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1), action_bounds=None
+    )
+    config = TrainConfig(train_steps=30, warmup_steps=1, checkpoint_every=10, log_every=5)
+    trainer = Trainer(objective, _batches_with_nan("action", 13), config, out_dir=tmp_path)
+    assert not trainer.finite_guard.deferred  # the CPU checks every step
+    trainer.finite_guard = FiniteGuard(deferred=True)
+    with pytest.raises(NonFiniteLossError, match=r"steps 10-14: a loss term became NaN or inf"):
+        trainer.run()
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 10
+    assert max(training_seconds(tmp_path)) == 10  # the row of step 15 was not logged

@@ -16,13 +16,12 @@ class ObservationNoise:
 
     The observations are min-max normalised to ``[-1, 1]``, so ``std`` is in units of half a feature's
     range in the demonstrations (``0.01``: 0.5% of the range). Only the low-dim key is touched; images,
-    actions and masks pass through. The noise is drawn from ``generator`` (the batch generator a
-    :class:`~dm1.train.Trainer` checkpoints, so a resumed run draws the same noise), on the batch's
-    device.
+    actions and masks pass through.
 
     Args:
         std: noise standard deviation, finite and >= 0 (``0``: the batch is returned unchanged).
-        generator: where the noise is drawn from (``None``: torch's global generator).
+        generator: where the noise is drawn from, on the batch's device (``None``: torch's default
+            generator of that device, which :class:`~dm1.train.Trainer` checkpoints, CUDA's included).
         key: the observation key. Defaults to ``"observation"``.
     """
 

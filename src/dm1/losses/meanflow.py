@@ -144,15 +144,15 @@ class MeanFlowLoss(FlowLoss):
         self.jvp = jvp
 
     def _split_target(
-        self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor
+        self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor, idx: Tensor | slice
     ) -> tuple[Tensor, Tensor, list[FeatureStore] | None]:
+        """``idx``: the rows with ``r < t`` (a slice, or indices)."""
         net = self.velocity_net
         hand_written = getattr(net, "has_time_derivative", False)
         with self._capture() as features, net.record_primal() if hand_written else nullcontext() as primal:
             u = self._velocity(td, x_t, r, t)
         target = v.clone()
-        idx = _rows_below(r, t)
-        if isinstance(idx, Tensor) and not idx.numel():
+        if not (idx.stop > idx.start if isinstance(idx, slice) else idx.numel()):
             return u, target, features
         with torch.no_grad():
             if hand_written:
@@ -171,7 +171,7 @@ class MeanFlowLoss(FlowLoss):
         return u, target, features
 
     def _fused_target(
-        self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor
+        self, td: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor, v: Tensor, idx: Tensor | slice
     ) -> tuple[Tensor, Tensor, list[FeatureStore] | None]:
         def velocity_and_features(x, r_, t_):
             with self._capture() as features:
@@ -185,14 +185,17 @@ class MeanFlowLoss(FlowLoss):
         action, mask = self._read_batch(tensordict)
         noise = self._given(tensordict, "given_noise", lambda: torch.randn_like(action))
         t = tensordict.get(self.tensor_keys.given_time, None)
-        if t is None:
-            r, t = sample_interval(self.time_sampler, action.shape[0], self.flow_ratio, device=action.device)
+        batch = action.shape[0]
+        if t is None:  # the r < t rows come last (sample_interval), known without reading r, t back
+            r, t = sample_interval(self.time_sampler, batch, self.flow_ratio, device=action.device)
+            rows = slice(round(self.flow_ratio * batch), batch)
         else:  # a given t without a given r means r = t
             r = self._given(tensordict, "given_interval_start", lambda: t)
+            rows = _rows_below(r, t)
         x_t = self._interpolate(action, noise, t)
         v = noise - action
         compute = self._split_target if self.jvp == "split" else self._fused_target
-        u, target, features = compute(tensordict, x_t, r, t, v)
+        u, target, features = compute(tensordict, x_t, r, t, v, rows)
         sq_error = self._per_sample_sq_error(u, target, mask)
         if self.adaptive_p > 0:
             weight = (sq_error.detach() + self.adaptive_c).pow(-self.adaptive_p)

@@ -160,7 +160,8 @@ def train(
     ``resume``: continue ``out``'s checkpoint, refused if it was trained on other data (the dataset's
     :meth:`~dm1.data.RobomimicDataset.fingerprint`). ``init_from``: start a new run from the weights of
     another checkpoint (any configuration whose network they fit), with a fresh optimizer and step 0.
-    ``device``: where the network trains (batches are drawn on the CPU, as on every device, and moved).
+    ``device``: where the network trains. The demonstrations' step tensors are moved there once and
+    every batch is gathered there (only the sampled indices cross from the host each step).
     ``distributed``: with several processes (``torchrun``) each rank draws ``batch_size / world_size``
     rows per step from its own generator (seed ``seed + rank``), so the global batch is the recipe's;
     rank 0 writes (:class:`~dm1.train.Trainer`).
@@ -176,9 +177,9 @@ def train(
     torch.manual_seed(rank_seed)
     generator = torch.Generator().manual_seed(rank_seed)
     shard = distributed.shard(recipe.training.batch_size)
-    buffer = dataset.replay_buffer(shard.stop - shard.start)
+    buffer = dataset.replay_buffer(shard.stop - shard.start, device=device)  # batches gathered on the device
     buffer.set_rng(generator)
-    noise = ObservationNoise(recipe.data.obs_noise, generator)
+    noise = ObservationNoise(recipe.data.obs_noise)  # torch's RNG on the device: checkpointed by the trainer
     spec = policy_spec(recipe, dataset.meta)
     net = build_velocity_net(spec)
     extra = {

@@ -19,7 +19,15 @@ from dm1.train.ema import EMA
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.schedule import warmup_cosine
 
-__all__ = ["NonFiniteLossError", "TrainConfig", "TrainResult", "Trainer", "total_loss", "train"]
+__all__ = [
+    "FiniteGuard",
+    "NonFiniteLossError",
+    "TrainConfig",
+    "TrainResult",
+    "Trainer",
+    "total_loss",
+    "train",
+]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 #: folder (under ``out_dir``) of the checkpoints kept every ``TrainConfig.keep_every`` steps
@@ -135,6 +143,41 @@ def _check_finite(losses: TensorDictBase, step: int) -> None:
             raise NonFiniteLossError(f"step {step}: loss term {key!r} is {value.detach().tolist()}")
 
 
+class FiniteGuard:
+    """The NaN guard: :class:`NonFiniteLossError` before a non-finite loss reaches a log or a checkpoint.
+
+    ``deferred=False`` (the CPU): every step's ``loss_*`` terms are checked before its optimizer step, and
+    the error names the step and the term. ``deferred=True`` (an accelerator, where reading a value back
+    every step would stall the host on the device): each step's verdict is folded into one flag on the
+    device, read by :meth:`settle` at every log row and checkpoint, before anything is written; the error
+    then names the window of steps. Either way the last checkpoint on disk is the last good one.
+    """
+
+    def __init__(self, deferred: bool) -> None:
+        self.deferred = deferred
+        self._ok: torch.Tensor | None = None
+        self._since: int | None = None
+
+    def check(self, losses: TensorDictBase, step: int) -> None:
+        """Check (or, deferred, record) the loss terms of ``step`` (the optimizer steps already taken)."""
+        if not self.deferred:
+            _check_finite(losses, step)
+            return
+        terms = [v for k, v in losses.items() if isinstance(k, str) and k.startswith("loss")]
+        ok = torch.stack([torch.isfinite(v).all() for v in terms]).all()
+        self._ok = ok if self._ok is None else self._ok & ok
+        self._since = step if self._since is None else self._since
+
+    def settle(self, step: int) -> None:
+        """Raise if any step recorded since the last settle had a non-finite term; ``step``: steps taken."""
+        if self._ok is not None and not bool(self._ok):
+            raise NonFiniteLossError(
+                f"steps {self._since}-{step - 1}: a loss term became NaN or inf (checked at log rows and "
+                "checkpoints on this device; the last checkpoint on disk is from before them)"
+            )
+        self._ok = self._since = None
+
+
 class Trainer:
     """AdamW + warmup/cosine + gradient clipping + EMA of ``objective.velocity_net``.
 
@@ -163,8 +206,9 @@ class Trainer:
             ``world_size`` and every rank's RNG states, so that each rank resumes exactly (a checkpoint
             of another ``world_size`` is refused). Default: one process.
 
-    A NaN or inf loss term raises :class:`NonFiniteLossError` naming the step and the term before the
-    optimizer step, so the last checkpoint on disk is the last good one.
+    A NaN or inf loss term raises :class:`NonFiniteLossError` (:class:`FiniteGuard`: on the CPU naming the
+    step and the term, before that step's update; on an accelerator at the next log row or checkpoint,
+    without a host round trip per step), so the last checkpoint on disk is the last good one.
     """
 
     def __init__(
@@ -201,6 +245,7 @@ class Trainer:
             self.optimizer, config.train_steps, config.warmup_steps, config.min_lr_ratio
         )
         self.ema = EMA(self.net, config.ema_decay) if config.ema_decay is not None else None
+        self.finite_guard = FiniteGuard(deferred=self.device.type != "cpu")
         self.step = 0
         #: training wall time so far, over every resumed segment (checkpointed; the log's ``train_s``)
         self.train_seconds = 0.0
@@ -370,7 +415,7 @@ class Trainer:
                 self.device.type, PRECISIONS[config.precision], enabled=config.precision != "fp32"
             ):
                 losses = self.model(self.next_batch().to(self.device))
-            _check_finite(losses, self.step)
+            self.finite_guard.check(losses, self.step)
             self.optimizer.zero_grad(set_to_none=True)
             total_loss(losses).backward()
             if config.grad_clip is not None:
@@ -382,7 +427,12 @@ class Trainer:
                 self.ema.update(self.net)
             bar.update(1)
             self.train_seconds = before + time.perf_counter() - tic
-            if self.step % config.log_every == 0 or self.step == config.train_steps:
+            keep = config.keep_every is not None and self.step % config.keep_every == 0
+            save = keep or self.step % config.checkpoint_every == 0 or self.step == config.train_steps
+            log = self.step % config.log_every == 0 or self.step == config.train_steps
+            if log or save:
+                self.finite_guard.settle(self.step)
+            if log:
                 rate = (self.step - start) / max(time.perf_counter() - tic, 1e-9)
                 row = {
                     "step": self.step,
@@ -397,8 +447,7 @@ class Trainer:
                 bar.set_postfix(loss=f"{float(total_loss(losses).detach()):.4f}", it_s=f"{rate:.1f}")
                 if on_log is not None:
                     on_log(row)
-            keep = config.keep_every is not None and self.step % config.keep_every == 0
-            if keep or self.step % config.checkpoint_every == 0 or self.step == config.train_steps:
+            if save:
                 self.save()
 
     @staticmethod

@@ -273,3 +273,15 @@ def test_each_objective_names_its_sampler_and_options():
     assert "dispersion" not in objective_options("sc") and "bootstrap_fraction" in objective_options("sc")
     with pytest.raises(ValueError, match="unknown method 'ddpm'"):
         objective_options("ddpm")
+
+
+def test_time_samplers_named_as_recipes_store_them():
+    from dm1.losses import Uniform, as_time_sampler
+
+    sampler = MeanFlowLoss(small_net(), time_sampler="logit_normal:0.5,2.0").time_sampler
+    assert isinstance(sampler, LogitNormal) and (sampler.mean, sampler.std) == (0.5, 2.0)
+    assert isinstance(ReFlowLoss(small_net(), time_sampler="uniform").time_sampler, Uniform)
+    assert as_time_sampler(None, Uniform()).__class__ is Uniform
+    for bad in ("logit_normal", "logit_normal:1", "logit_normal:0,-1", "beta:1,1", "uniform:0", 3.0):
+        with pytest.raises(ValueError, match="time_sampler must be"):
+            MeanFlowLoss(small_net(), time_sampler=bad)

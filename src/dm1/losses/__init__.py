@@ -11,7 +11,7 @@ from dm1.losses.meanflow import MeanFlowLoss, meanflow_target
 from dm1.losses.reflow import ReFlowLoss
 from dm1.losses.registry import OBJECTIVES, REGULARIZERS, check_objective_options, objective_options
 from dm1.losses.shortcut import ShortCutLoss, shortcut_target
-from dm1.losses.time_sampling import LogitNormal, TimeSampler, Uniform, sample_interval
+from dm1.losses.time_sampling import LogitNormal, TimeSampler, Uniform, as_time_sampler, sample_interval
 
 __all__ = [
     "OBJECTIVES",
@@ -30,6 +30,7 @@ __all__ = [
     "ShortCutLoss",
     "TimeSampler",
     "Uniform",
+    "as_time_sampler",
     "check_objective_options",
     "meanflow_target",
     "objective_options",

@@ -14,7 +14,7 @@ from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from dm1.losses.dispersion import Dispersion, FeatureStore
 from dm1.losses.flow_base import FlowLoss
-from dm1.losses.time_sampling import LogitNormal, TimeSampler, sample_interval
+from dm1.losses.time_sampling import LogitNormal, TimeSampler, as_time_sampler, sample_interval
 
 __all__ = ["MeanFlowLoss", "meanflow_target"]
 
@@ -91,7 +91,8 @@ class MeanFlowLoss(FlowLoss):
 
     Keyword Args:
         flow_ratio: fraction of the batch with ``r = t``. Defaults to ``0.5`` (DM1).
-        time_sampler: distribution of the two time draws. Defaults to ``LogitNormal(-0.4, 1.0)``.
+        time_sampler: distribution of the two time draws. A string names one as recipes store it
+            (:func:`~dm1.losses.time_sampling.as_time_sampler`). Defaults to ``LogitNormal(-0.4, 1.0)``.
         adaptive_p: power of the adaptive weight; 0 disables it. Defaults to ``0.0``.
         adaptive_c: its offset ``c``. Defaults to ``1e-3``.
         jvp: ``"split"`` or ``"fused"``. Defaults to ``"split"``.
@@ -120,7 +121,7 @@ class MeanFlowLoss(FlowLoss):
         mean_velocity_net: TensorDictModuleBase,
         *,
         flow_ratio: float = 0.5,
-        time_sampler: TimeSampler | None = None,
+        time_sampler: TimeSampler | str | None = None,
         adaptive_p: float = 0.0,
         adaptive_c: float = 1e-3,
         jvp: str = "split",
@@ -138,7 +139,7 @@ class MeanFlowLoss(FlowLoss):
         if jvp not in _JVP_MODES:
             raise ValueError(f"jvp must be one of {_JVP_MODES}, got {jvp!r}")
         self.flow_ratio = flow_ratio
-        self.time_sampler = time_sampler if time_sampler is not None else LogitNormal(-0.4, 1.0)
+        self.time_sampler = as_time_sampler(time_sampler, LogitNormal(-0.4, 1.0))
         self.adaptive_p = adaptive_p
         self.adaptive_c = adaptive_c
         self.jvp = jvp

@@ -10,7 +10,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from dm1.losses.dispersion import Dispersion
 from dm1.losses.flow_base import FlowLoss
-from dm1.losses.time_sampling import TimeSampler, Uniform
+from dm1.losses.time_sampling import TimeSampler, Uniform, as_time_sampler
 
 __all__ = ["ReFlowLoss"]
 
@@ -28,7 +28,8 @@ class ReFlowLoss(FlowLoss):
         velocity_net: see :class:`~dm1.losses.flow_base.FlowLoss`.
 
     Keyword Args:
-        time_sampler: distribution of ``t``. Defaults to ``Uniform()``.
+        time_sampler: distribution of ``t`` (or its name, :func:`~dm1.losses.time_sampling.as_time_sampler`).
+            Defaults to ``Uniform()``.
         dispersion, action_bounds, reduction: see :class:`~dm1.losses.flow_base.FlowLoss`.
 
     Output keys: ``loss_reflow``, ``loss_dispersive`` (with dispersion), ``dispersive_<layer>``, ``mse``.
@@ -50,7 +51,7 @@ class ReFlowLoss(FlowLoss):
         self,
         velocity_net: TensorDictModuleBase,
         *,
-        time_sampler: TimeSampler | None = None,
+        time_sampler: TimeSampler | str | None = None,
         dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
@@ -58,7 +59,7 @@ class ReFlowLoss(FlowLoss):
         super().__init__(
             velocity_net, dispersion=dispersion, action_bounds=action_bounds, reduction=reduction
         )
-        self.time_sampler = time_sampler if time_sampler is not None else Uniform()
+        self.time_sampler = as_time_sampler(time_sampler, Uniform())
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         action, mask = self._read_batch(tensordict)

@@ -12,7 +12,7 @@ from torch import Tensor
 
 from dm1.losses.dispersion import Dispersion
 from dm1.losses.flow_base import FlowLoss
-from dm1.losses.time_sampling import TimeSampler, Uniform
+from dm1.losses.time_sampling import TimeSampler, Uniform, as_time_sampler
 
 __all__ = ["ShortCutLoss", "shortcut_target"]
 
@@ -48,7 +48,8 @@ class ShortCutLoss(FlowLoss):
     Keyword Args:
         bootstrap_fraction: share of the batch with the self-consistency target. Defaults to ``0.25``.
         max_steps: finest step count (a power of two). Defaults to ``128``.
-        time_sampler: distribution of ``t`` for the flow-matching part. Defaults to ``Uniform()``.
+        time_sampler: distribution of ``t`` for the flow-matching part (or its name,
+            :func:`~dm1.losses.time_sampling.as_time_sampler`). Defaults to ``Uniform()``.
         dispersion, action_bounds, reduction: see :class:`~dm1.losses.flow_base.FlowLoss`.
 
     Output keys: ``loss_shortcut``, optional dispersion terms, ``mse_flow``, ``mse_bootstrap``.
@@ -63,7 +64,7 @@ class ShortCutLoss(FlowLoss):
         *,
         bootstrap_fraction: float = 0.25,
         max_steps: int = 128,
-        time_sampler: TimeSampler | None = None,
+        time_sampler: TimeSampler | str | None = None,
         dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
@@ -77,7 +78,7 @@ class ShortCutLoss(FlowLoss):
             raise ValueError(f"max_steps must be a power of two >= 2, got {max_steps}")
         self.bootstrap_fraction = bootstrap_fraction
         self.max_steps = max_steps
-        self.time_sampler = time_sampler if time_sampler is not None else Uniform()
+        self.time_sampler = as_time_sampler(time_sampler, Uniform())
 
     def _bootstrap_times(self, n: int, device) -> tuple[Tensor, Tensor]:
         """``(t, d)`` of shape ``[n]``: dyadic ``d``, ``t`` on the grid of ``d``."""

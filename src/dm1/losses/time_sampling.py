@@ -7,7 +7,7 @@ import abc
 import torch
 from torch import Tensor
 
-__all__ = ["LogitNormal", "TimeSampler", "Uniform", "sample_interval"]
+__all__ = ["LogitNormal", "TimeSampler", "Uniform", "as_time_sampler", "sample_interval"]
 
 
 class TimeSampler(abc.ABC):
@@ -61,3 +61,26 @@ def sample_interval(
     t, r = pair.max(0).values, pair.min(0).values
     n_equal = round(flow_ratio * n)
     return torch.cat([t[:n_equal], r[n_equal:]]), t
+
+
+def as_time_sampler(value: TimeSampler | str | None, default: TimeSampler) -> TimeSampler:
+    """A :class:`TimeSampler` from an objective's ``time_sampler`` option: a sampler, ``None`` (the
+    objective's ``default``), or a plain string, as recipes store options: ``"uniform"`` or
+    ``"logit_normal:MEAN,STD"`` (e.g. ``"logit_normal:-0.4,1.0"``, DM1's)."""
+    if value is None:
+        return default
+    if isinstance(value, TimeSampler):
+        return value
+    if isinstance(value, str):
+        name, _, args = value.partition(":")
+        try:
+            if name == "uniform" and not args:
+                return Uniform()
+            if name == "logit_normal":
+                mean, std = (float(x) for x in args.split(","))
+                return LogitNormal(mean, std)
+        except ValueError:
+            pass
+    raise ValueError(
+        f"time_sampler must be a TimeSampler, 'uniform' or 'logit_normal:MEAN,STD' (STD > 0), got {value!r}"
+    )

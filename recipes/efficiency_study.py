@@ -2,10 +2,12 @@
 
 Every row is a set of :class:`~dm1.recipe.Recipe` field changes on top of a preset (default ``mf_disp``
 on ``square``) and gets the same **training wall time** (``--budget-min``), not the same number of
-steps: before training, the row's own step rate is measured over a short probe run in this process
-(``--probe-steps``, on the same threads), and its ``train_steps`` is that rate times the budget. A
-row whose step is cheaper therefore trains for more steps, which is the point of ranking by minutes.
-Its learning-rate schedule (``min_lr_ratio`` below 1: cosine) ends at that step count.
+steps: the row's own step rate is measured over a short probe run (``--probe-steps``, on the same
+threads), and its ``train_steps`` is that rate times the budget. A row whose step is cheaper therefore
+trains for more steps, which is the point of ranking by minutes. Its learning-rate schedule
+(``min_lr_ratio`` below 1: cosine) ends at that step count. ``--calibrate`` probes every row of the
+wave, one after another, and stores the plans (``<row>/plan.json``): run it alone on the machine
+first, so that no probe is slowed by another job (a row without a plan probes when it starts).
 
 Each row is evaluated at 1 and 5 NFE (``--nfe``) over ``--eval-episodes`` episodes; the table ranks
 rows by 1-NFE successes and gives the 1-NFE / 5-NFE ratio, the steps trained, the measured training
@@ -76,18 +78,23 @@ def training_minutes(run_dir: Path) -> float | None:
     return max(seconds.values()) / 60 if seconds else None
 
 
+def planned_steps(recipe: Recipe, run_dir: Path, data: Path, budget_s: float, probe_steps: int) -> int:
+    """The row's step count: stored in ``<run_dir>/plan.json`` (a resumed row keeps its plan), else its
+    probed step rate times ``budget_s``, stored."""
+    plan = run_dir / "plan.json"
+    if plan.exists():
+        return json.loads(plan.read_text())["train_steps"]
+    rate = measured_rate(recipe, runner.load_dataset(recipe, data), probe_steps)
+    steps = max(1, round(rate * budget_s))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(plan) as tmp:
+        Path(tmp).write_text(json.dumps({"probe_steps_per_s": rate, "train_steps": steps}) + "\n")
+    return steps
+
+
 def run_row(recipe: Recipe, run_dir: Path, data: Path, budget_s: float, probe_steps: int, resume: bool):
     """Train ``recipe`` for ``budget_s`` seconds' worth of its own measured steps, then evaluate it."""
-    plan = run_dir / "plan.json"
-    if plan.exists():  # a resumed row keeps the step count it was planned with
-        steps = json.loads(plan.read_text())["train_steps"]
-    else:
-        rate = measured_rate(recipe, runner.load_dataset(recipe, data), probe_steps)
-        steps = max(1, round(rate * budget_s))
-        run_dir.mkdir(parents=True, exist_ok=True)
-        with atomic_path(plan) as tmp:
-            Path(tmp).write_text(json.dumps({"probe_steps_per_s": rate, "train_steps": steps}) + "\n")
-    recipe = recipe.with_(train_steps=steps)
+    recipe = recipe.with_(train_steps=planned_steps(recipe, run_dir, data, budget_s, probe_steps))
     if all(p.exists() for p in eval_paths(recipe, run_dir)):
         return
     runner.run(
@@ -147,6 +154,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--only", nargs="+", default=None, help="run only these row names")
     p.add_argument("--shard", default="0/1", help="K/N: run every N-th row starting at K")
     p.add_argument("--collect", action="store_true", help="run nothing; tabulate the finished rows")
+    p.add_argument("--calibrate", action="store_true", help="only plan every row's steps (run alone)")
     p.add_argument("--resume", action="store_true", help="continue unfinished rows from their checkpoints")
     p.add_argument("--out", default=None, help="default runs/study_<task>/wave<N>")
     args = p.parse_args(argv)
@@ -157,9 +165,15 @@ def main(argv: list[str] | None = None) -> None:
     )
     out = Path(args.out) if args.out else Path("runs") / f"study_{args.task}" / f"wave{args.wave}"
     rows = WAVES[args.wave]
+    budget_s = args.budget_min * 60
     for i, (name, changes) in enumerate(rows):
         mine = i % shards == shard and (args.only is None or name in args.only)
-        if mine and not args.collect:
+        if args.calibrate:
+            steps = planned_steps(
+                base.with_(**changes), out / name, Path(args.data), budget_s, args.probe_steps
+            )
+            print(f"{name}: {steps} steps", flush=True)
+        elif mine and not args.collect:
             run_row(
                 base.with_(**changes),
                 out / name,

@@ -40,6 +40,14 @@ from dm1.recipe import Recipe, eval_paths, runner
 from dm1.train.logs import training_seconds
 from learner_ablation import final_mse
 
+_FAST_COS = {
+    "embed_activation": "silu",
+    "dispersion_rows": 64,
+    "warmup_steps": 500,
+    "min_lr_ratio": 0.0,
+    "lr": 1e-3,
+}
+
 #: wave -> (row name, Recipe field changes from the preset); every wave starts with its own base
 WAVES: dict[int, list[tuple[str, dict]]] = {
     1: [
@@ -51,6 +59,22 @@ WAVES: dict[int, list[tuple[str, dict]]] = {
         ("cosine_lr1e3", {"warmup_steps": 500, "min_lr_ratio": 0.0, "lr": 1e-3}),
         ("batch128", {"batch_size": 128}),
         ("width512", {"width": 512}),
+    ],
+    # cumulative from wave 1's leads; "fast": the two cheaper-step changes (SiLU time/observation MLPs,
+    # dispersion on 64 of the 256 rows); "cos": warm-up 500 and cosine decay to 0 from lr 1e-3
+    2: [
+        ("fast_cos", _FAST_COS),
+        ("fast_cos_h2", _FAST_COS | {"obs_horizon": 2}),
+        ("fast_cos_h2_c8a4", _FAST_COS | {"obs_horizon": 2, "chunk_len": 8, "act_steps": 4}),
+        ("fast_cos_h2_c16a8", _FAST_COS | {"obs_horizon": 2, "chunk_len": 16, "act_steps": 8}),
+        (
+            "fast_cos_h2_c8a4_w512",
+            _FAST_COS | {"obs_horizon": 2, "chunk_len": 8, "act_steps": 4, "width": 512},
+        ),
+        (
+            "fast_cos_h2_c8a4_fr025",
+            _FAST_COS | {"obs_horizon": 2, "chunk_len": 8, "act_steps": 4, "options": {"flow_ratio": 0.25}},
+        ),
     ],
 }
 

@@ -6,10 +6,12 @@ same scenes), so when dm1 and this page disagree on the same data and budget, th
 dm1. Keep it small and obvious rather than configurable.
 
 Learner: min-max normalisation of observations and actions to [-1, 1] over every demo; chunks of the
-next ``horizon`` actions (the last repeated past a demo's end); the velocity net sees
-``[x_t, sin/cos(t) 64-d, sin/cos(t - r) 64-d, observation]`` through Linear(256), 3 pre-LayerNorm
-residual blocks (LN, SiLU, Linear, SiLU, Linear), LN, SiLU, Linear; AdamW lr 3e-4, wd 0.01, batch 256,
-EMA 0.999; MeanFlow with ``(r, t)`` from two logit-normal(-0.4, 1) draws, half the batch ``r = t``, JVP
+next ``horizon`` actions (the last repeated past a demo's end), of which ``--act-steps`` are executed;
+the last ``--obs-horizon`` observations (the first repeated before a demo's start); the velocity net sees
+``[x_t, sin/cos(t) 64-d, sin/cos(t - r) 64-d, observations]`` through Linear(256), 3 pre-LayerNorm
+residual blocks (LN, SiLU, Linear, SiLU, Linear), LN, SiLU, Linear; AdamW lr ``--lr`` (3e-4), wd 0.01,
+batch 256, constant or (``--cosine``) a linear warm-up of ``--warmup`` steps and a cosine decay to 0 at
+the last step; EMA 0.999; MeanFlow with ``(r, t)`` from two logit-normal(-0.4, 1) draws, half the batch ``r = t``, JVP
 target with tangent ``(v, 0, 1)``, plain MSE; ReFlow with ``t ~ U(0, 1)``. Both arms' observations
 when the file has a ``robot1``; on Transport the results also count the milestones of
 ``recipes/transport_progress.py``.
@@ -48,8 +50,9 @@ def obs_keys(demo_obs) -> list[str]:
     return [f"{arm}_{key}" for arm in arms for key in ARM_KEYS] + ["object"]
 
 
-def load(path: str, horizon: int):
-    """(observations [N, D], action chunks [N, horizon, A], min-max stats), all demos, normalised."""
+def load(path: str, horizon: int, history: int = 1):
+    """(observation histories [N, history, D], action chunks [N, horizon, A], min-max stats), all demos,
+    normalised."""
     with h5py.File(path) as f:
         names = sorted(f["data"].keys(), key=lambda s: int(s.split("_")[1]))
         keys = obs_keys(f[f"data/{names[0]}/obs"])
@@ -68,7 +71,10 @@ def load(path: str, horizon: int):
     for a in act:
         a = norm(a, *stats["action"])
         chunks.append(a[np.minimum(np.arange(len(a))[:, None] + np.arange(horizon), len(a) - 1)])
-    observations = np.concatenate([norm(o, *stats["observation"]) for o in obs])
+    past = np.arange(history - 1, -1, -1)  # history-1 steps back ... now
+    observations = np.concatenate(
+        [norm(o, *stats["observation"])[np.maximum(np.arange(len(o))[:, None] - past, 0)] for o in obs]
+    )
     return torch.from_numpy(observations), torch.from_numpy(np.concatenate(chunks)), stats
 
 
@@ -132,7 +138,7 @@ def sample(net: Net, o: torch.Tensor, steps: int, method: str) -> torch.Tensor:
 
 
 class Policy(TensorDictModuleBase):
-    """``observation [*B, 1, D]`` -> ``action [*B, H, A]`` with ``nfe`` network evaluations."""
+    """``observation [*B, T, D]`` -> ``action [*B, H, A]`` with ``nfe`` network evaluations."""
 
     in_keys, out_keys = ["observation"], ["action"]
 
@@ -142,7 +148,7 @@ class Policy(TensorDictModuleBase):
 
     def forward(self, td):
         o = td["observation"]
-        a = sample(self.net, o.reshape(-1, o.shape[-1]), self.nfe, self.method)
+        a = sample(self.net, o.reshape(-1, o.shape[-2] * o.shape[-1]), self.nfe, self.method)
         td["action"] = a.reshape(*o.shape[:-2], *a.shape[1:])
         return td
 
@@ -154,18 +160,35 @@ def main() -> None:
     p.add_argument("--method", choices=["mf", "rf"], default="mf")
     p.add_argument("--train-steps", type=int, default=10_000)
     p.add_argument("--chunk-len", type=int, default=4)
+    p.add_argument("--act-steps", type=int, default=None, help="actions executed per chunk (default: all)")
+    p.add_argument("--obs-horizon", type=int, default=1)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--cosine", action="store_true", help="warm-up, then cosine decay to 0")
+    p.add_argument("--warmup", type=int, default=500)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--nfe", type=int, nargs="+", default=[1])
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-seed", type=int, default=100)
     p.add_argument("--out", required=True, help="results JSON")
     args = p.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    obs, chunks, stats = load(args.data, args.chunk_len)
+    obs, chunks, stats = load(args.data, args.chunk_len, args.obs_horizon)
+    obs = obs.flatten(1)
     net = Net(obs.shape[1], args.chunk_len, chunks.shape[2])
     ema = copy.deepcopy(net).requires_grad_(False)
-    opt = torch.optim.AdamW(net.parameters(), lr=3e-4, weight_decay=0.01)
+    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=0.01)
+    steps, warm = args.train_steps, args.warmup
+
+    def lr_factor(step: int) -> float:
+        if not args.cosine:
+            return 1.0
+        if step < warm:
+            return (step + 1) / warm
+        return 0.5 * (1 + math.cos(math.pi * (step - warm) / max(1, steps - warm)))
+
+    schedule = torch.optim.lr_scheduler.LambdaLR(opt, lr_factor)
     tic = time.time()
     for step in range(args.train_steps):
         i = torch.randint(len(obs), (256,))
@@ -173,6 +196,7 @@ def main() -> None:
         opt.zero_grad()
         loss.backward()
         opt.step()
+        schedule.step()
         with torch.no_grad():
             for pe, pn in zip(ema.parameters(), net.parameters(), strict=True):
                 pe.lerp_(pn, 0.001)
@@ -192,6 +216,8 @@ def main() -> None:
             episodes=args.episodes,
             seed=args.eval_seed,
             normalizer=norm,
+            obs_horizon=args.obs_horizon,
+            act_steps=args.act_steps,
             episode_callback=callback,
         )
         results[f"nfe{nfe}"] = {"success_rate": r.success_rate, "success_ci95": list(r.success_ci95)}

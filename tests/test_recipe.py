@@ -473,11 +473,15 @@ def test_plain_reference_concatenates_the_observation_in_the_env_order(task, tmp
     written = write_robomimic(path, (5, 3), obs_dims={**dims, "robot0_joint_pos": 7}, action_dim=7)
     env_keys = [key.replace("object-state", "object") for key in spec.low_dim_keys]
     obs, chunks, stats = plain_reference.load(str(path), horizon=2)
-    assert obs.shape == (8, spec.obs_dim) and chunks.shape == (8, 2, 7)
+    assert obs.shape == (8, 1, spec.obs_dim) and chunks.shape == (8, 2, 7)
     raw = np.concatenate([written["demo_0"][key] for key in env_keys], 1)
     lo, hi = stats["observation"]
-    np.testing.assert_allclose(obs[:5].numpy(), 2 * (raw - lo) / (hi - lo) - 1, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(obs[:5, 0].numpy(), 2 * (raw - lo) / (hi - lo) - 1, rtol=1e-5, atol=1e-6)
     assert obs.abs().max() <= 1 + 1e-6
+    history, _, _ = plain_reference.load(str(path), horizon=2, history=2)  # [previous, current]
+    assert history.shape == (8, 2, spec.obs_dim) and torch.equal(history[:, 1], obs[:, 0])
+    assert torch.equal(history[1:5, 0], obs[:4, 0]) and torch.equal(history[0, 0], obs[0, 0])
+    assert torch.equal(history[5, 0], obs[5, 0])  # the second demo starts with its own first frame
 
 
 def test_training_threads_default_to_omp_num_threads_or_every_core(monkeypatch):

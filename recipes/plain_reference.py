@@ -14,7 +14,7 @@ batch 256, constant or (``--cosine``) a linear warm-up of ``--warmup`` steps and
 the last step; EMA 0.999; MeanFlow with ``(r, t)`` from two logit-normal(-0.4, 1) draws, half the batch ``r = t``, JVP
 target with tangent ``(v, 0, 1)``, plain MSE; ReFlow with ``t ~ U(0, 1)``. Both arms' observations
 when the file has a ``robot1``; on Transport the results also count the milestones of
-``recipes/transport_progress.py``.
+``recipes/task_progress.py``.
 
     python recipes/plain_reference.py --data data/can_low_dim_100.hdf5 --method mf --nfe 1 5 \\
         --out runs/plain/mf.json
@@ -39,7 +39,7 @@ from torch.func import jvp
 from dm1.atomic import atomic_path
 from dm1.eval import evaluate
 from dm1.normalize import MinMaxNormalizer
-from transport_progress import milestone_recorder  # the milestone counts dm1's checkpoints get
+from task_progress import MILESTONES, milestone_recorder  # the milestone counts dm1's checkpoints get
 
 ARM_KEYS = ["eef_pos", "eef_quat", "gripper_qpos"]
 
@@ -209,7 +209,7 @@ def main() -> None:
     for nfe in args.nfe:
         policy = Policy(ema, nfe, args.method)
         reached: list[dict[str, bool]] = []
-        callback = milestone_recorder(norm, reached) if args.task == "transport" else None
+        callback = milestone_recorder(args.task, norm, reached) if args.task in MILESTONES else None
         r = evaluate(
             policy,
             args.task,

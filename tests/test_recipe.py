@@ -387,15 +387,17 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
         check_resume(TINY.with_(vit_stride=3), older.parent)
 
 
-def test_transport_progress_reads_the_milestones_from_the_observation():
-    """recipes/transport_progress.py: lid lifted and off, trash lifted, hammer out of the bin and over
+def test_task_progress_reads_the_transport_milestones_from_the_observation():
+    """recipes/task_progress.py: lid lifted and off, trash lifted, hammer out of the bin and over
     the gap, in-bin flags, read from the right places of the 59-value observation."""
     import runpy
     from pathlib import Path
 
-    milestones = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "transport_progress.py"))[
-        "milestones"
-    ]
+    script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "task_progress.py"))
+
+    def milestones(obs, success):
+        return script["milestones"]("transport", obs, success)
+
     obs = torch.zeros(3, 59)
     obs[:, 18:21] = torch.tensor([0.2, -0.45, 0.83])  # hammer in the start bin
     obs[:, 25:28] = torch.tensor([-0.2, 0.45, 0.83])  # trash in the target bin
@@ -418,17 +420,34 @@ def test_transport_progress_reads_the_milestones_from_the_observation():
     }
 
 
-def test_transport_progress_curve_reuses_finished_points_and_tabulates(tmp_path, capsys):
+def test_task_progress_reads_the_square_milestones_from_the_observation():
+    """Square: a grasp that closed on nothing, the nut lifted, over the peg, down on it."""
+    import runpy
+
+    script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "task_progress.py"))
+    obs = torch.zeros(4, 23)
+    obs[:, 7:9] = torch.tensor([0.04, -0.04])  # fingers open
+    obs[:, 16:19] = torch.tensor([-0.11, 0.15, 0.83])  # the nut on the table
+    assert not any(script["milestones"]("square", obs, False).values())
+    obs[1, 7:9] = torch.tensor([0.001, -0.001])  # closed, the nut still down: missed
+    obs[2, 16:19] = torch.tensor([0.22, 0.11, 0.95])  # lifted, over the peg
+    obs[3, 16:19] = torch.tensor([0.23, 0.10, 0.84])  # down on it
+    assert script["milestones"]("square", obs, True) == dict.fromkeys(script["MILESTONES"]["square"], True)
+    obs[1, 7:9] = torch.tensor([0.015, -0.015])  # closed on the handle's width: not a miss
+    assert not script["milestones"]("square", obs, True)["grasp_missed"]
+
+
+def test_task_progress_curve_reuses_finished_points_and_tabulates(tmp_path, capsys):
     """Several checkpoints: a stored point made from the same checkpoint bytes with the same NFE, seed
     and episode count is read back (no evaluation); other settings or a rewritten checkpoint are not
     reused; the table lists every milestone in order."""
     import runpy
 
-    script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "transport_progress.py"))
-    names = script["MILESTONES"]
+    script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "task_progress.py"))
+    names = script["MILESTONES"]["transport"]
     obs = torch.zeros(2, 59)
     obs[:, 32:35] = torch.tensor([0.2, -0.45, 0.96])
-    assert tuple(script["milestones"](obs, False)) == names  # the table's columns are the milestones
+    assert tuple(script["milestones"]("transport", obs, False)) == names  # the table's columns
     checkpoints = [tmp_path / f"step_{k}.pt" for k in (10, 20)]
     for k, checkpoint in enumerate(checkpoints):
         checkpoint.write_bytes(bytes([k]) * 64)

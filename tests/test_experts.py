@@ -22,6 +22,7 @@ from dm1.experts import (
 from dm1.experts.__main__ import main
 from dm1.experts.geometry import finger_angle, quat_to_mat, yaw_of_quat
 from dm1.experts.rollout import _select
+from dm1.experts.seeds import expert_rng
 from dm1.seeds import EVAL_SEED_OFFSET
 from dm1.tasks import get_task
 
@@ -271,3 +272,40 @@ def test_transport_approaches_objects_in_bins_from_straight_above():
     ordinary = grasp_command(near, grasp, rot, 0.03, plan)
     np.testing.assert_allclose(_grasp_from_above(near, grasp, rot, 0.03, plan).pos, ordinary.pos)
     assert ordinary.pos[2] < _CLEAR_Z  # the descent to the hover point starts only above the object
+
+
+def test_action_noise_perturbs_what_runs_and_records_the_experts_labels(envs):
+    """DART-style demonstrations: the env executes action + noise on the arm dims, the demo records the
+    expert's action for each visited state, the same seed gives the same noise, and the knobs and scene
+    are those of the noise-free episode."""
+    env, expert = envs("square")
+    keys = get_task("square").low_dim_keys
+    seed = demo_seed(3, 0)
+    clean = run_episode(env, expert, seed, keys, steps_after_success=2)
+    noisy = run_episode(env, expert, seed, keys, steps_after_success=2, action_noise=0.1)
+    again = run_episode(env, expert, seed, keys, steps_after_success=2, action_noise=0.1)
+    np.testing.assert_array_equal(clean.executed_actions, clean.actions)
+    np.testing.assert_array_equal(noisy.executed_actions, again.executed_actions)
+    np.testing.assert_array_equal(noisy.obs["object"][0], clean.obs["object"][0])  # the same scene
+    step = noisy.executed_actions - noisy.actions
+    assert np.all(step[:, 6] == 0) and 0.05 < np.abs(step[:, :6]).mean() < 0.1  # grippers untouched
+    assert np.all(np.abs(noisy.executed_actions) <= 1.0)
+    # the recorded label is the expert's action for the state it saw
+    expert.reset(expert_rng(seed))
+    first = reset_with_seed(env, seed)
+    np.testing.assert_array_equal(noisy.actions[0], expert.act(first))
+    with pytest.raises(ValueError, match="action_noise"):
+        ExpertConfig(action_noise=0.9)
+
+
+def test_cli_action_noise_stores_what_the_env_executed(tmp_path):
+    out = tmp_path / "lift_noisy.hdf5"
+    assert main(["--task", "lift", "--episodes", "1", "--out", str(out), "--action-noise", "0.1"]) == 0
+    with h5py.File(out, "r") as f:
+        demo = f["data/demo_0"]
+        executed, actions = demo["executed_actions"][()], demo["actions"][()]
+        assert executed.shape == actions.shape and not np.array_equal(executed, actions)
+    clean = tmp_path / "lift.hdf5"
+    assert main(["--task", "lift", "--episodes", "1", "--out", str(clean)]) == 0
+    with h5py.File(clean, "r") as f:
+        assert "executed_actions" not in f["data/demo_0"]  # noise-free files keep robomimic's layout

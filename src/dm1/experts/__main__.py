@@ -2,7 +2,8 @@
 
 Options: ``--obs {low_dim,image}``, ``--cameras CAM [CAM ...]`` (default: the task's first camera),
 ``--image-size PX``, ``--seed BASE`` (see :mod:`dm1.experts.seeds`), ``--workers N``,
-``--max-attempts N``, ``--valid-fraction F``, ``--unimodal`` (all knobs off).
+``--max-attempts N``, ``--valid-fraction F``, ``--unimodal`` (all knobs off), ``--action-noise STD``
+(DART-style noise on the executed arm actions; :class:`~dm1.experts.ExpertConfig`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-attempts", type=_positive, default=None)
     parser.add_argument("--valid-fraction", type=float, default=0.1)
     parser.add_argument("--unimodal", action="store_true", help="turn every diversity knob off")
+    parser.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        help="std of noise on the executed arm actions; the demos record the expert's clean actions",
+    )
     return parser
 
 
@@ -50,7 +57,11 @@ def main(argv: list[str] | None = None) -> int:
         task = get_task(args.task)
         cameras = tuple(args.cameras or (task.cameras[0],)) if args.obs == "image" else ()
         spec = CollectSpec(
-            args.task, args.obs, cameras, args.image_size, ExpertConfig(multimodal=not args.unimodal)
+            args.task,
+            args.obs,
+            cameras,
+            args.image_size,
+            ExpertConfig(multimodal=not args.unimodal, action_noise=args.action_noise),
         )
         spec.env_args()
     except (KeyError, ValueError) as error:

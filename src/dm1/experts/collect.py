@@ -78,7 +78,10 @@ class _Roller:
         self.keys = spec.obs_keys()
 
     def __call__(self, seed: int) -> Episode:
-        return run_episode(self.env, self.expert, seed, self.keys, self.spec.config.steps_after_success)
+        config = self.spec.config
+        return run_episode(
+            self.env, self.expert, seed, self.keys, config.steps_after_success, config.action_noise
+        )
 
 
 _WORKER: _Roller | None = None

@@ -33,6 +33,13 @@ class ExpertConfig:
             task's success region). Defaults to ``0.02``.
         steps_after_success: control steps recorded after ``env._check_success()`` first holds; the
             episode ends after them (robomimic demonstrations end at success). Defaults to ``2``.
+        action_noise: standard deviation of Gaussian noise added to the arm part of every action the
+            env *executes* (each arm's 6 pose dims in ``[-1, 1]`` units; grippers untouched), while the
+            demonstration records the expert's own action for the state it saw: DART-style noise
+            injection (Laskey et al. 2017), so the demonstrations show the corrections back to the
+            expert's path, and re-grasps after a slip, that a learned policy's own errors call for.
+            Kept by :attr:`~dm1.experts.rollout.Episode.executed_actions`. Not a diversity knob: it
+            applies with ``multimodal=False`` too. Defaults to ``0.0`` (none).
     """
 
     multimodal: bool = True
@@ -42,8 +49,11 @@ class ExpertConfig:
     detour: float = 0.03
     goal_jitter: float = 0.02
     steps_after_success: int = 2
+    action_noise: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.action_noise <= 0.5:
+            raise ValueError(f"action_noise must be in [0, 0.5], got {self.action_noise}")
         if not 0.0 <= self.height_jitter <= 0.05:
             raise ValueError(f"height_jitter must be in [0, 0.05] m, got {self.height_jitter}")
         low, high = self.speed_range

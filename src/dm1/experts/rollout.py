@@ -24,7 +24,10 @@ class Episode:
             steps before it).
         obs: dataset key -> array ``(N + 1, ...)``: the observation before each step plus the last one
             (``obs[:-1]`` are robomimic's ``obs``, ``obs[1:]`` its ``next_obs``). Images are upright uint8.
-        actions: ``(N, A)`` float64 in ``[-1, 1]``.
+        actions: ``(N, A)`` float64 in ``[-1, 1]``: the expert's action for the state before each step
+            (the label a policy learns).
+        executed_actions: ``(N, A)``: what the env executed (``actions`` plus the
+            :attr:`~dm1.experts.ExpertConfig.action_noise`, clipped to ``[-1, 1]``; ``actions`` without it).
         rewards: ``(N,)`` robosuite's sparse reward (1.0 at success).
         dones: ``(N,)`` int64, 1 at the last step of a successful episode.
         states: ``(N, D)`` MuJoCo states (``env.sim.get_state().flatten()``) before each step.
@@ -35,6 +38,7 @@ class Episode:
     success: bool
     obs: dict[str, np.ndarray]
     actions: np.ndarray
+    executed_actions: np.ndarray
     rewards: np.ndarray
     dones: np.ndarray
     states: np.ndarray
@@ -57,7 +61,12 @@ def _select(raw: dict[str, np.ndarray], keys: tuple[str, ...]) -> dict[str, np.n
 
 
 def run_episode(
-    env, expert: Expert, seed: int, obs_keys: tuple[str, ...], steps_after_success: int
+    env,
+    expert: Expert,
+    seed: int,
+    obs_keys: tuple[str, ...],
+    steps_after_success: int,
+    action_noise: float = 0.0,
 ) -> Episode:
     """Roll ``expert`` out in ``env`` from the scene of ``seed``.
 
@@ -69,19 +78,28 @@ def run_episode(
         seed: scene seed.
         obs_keys: robosuite observation keys to keep (``<camera>_image`` for images).
         steps_after_success: extra steps recorded once successful.
+        action_noise: std of the noise on the executed arm actions (:class:`~dm1.experts.ExpertConfig`),
+            drawn from a generator of its own for ``seed`` (the scene and the expert's knobs are those of
+            the noise-free episode).
     """
     raw = reset_with_seed(env, seed)
     expert.reset(expert_rng(seed))
     model_file = env.sim.model.get_xml()
-    frames, actions, rewards, states = [_select(raw, obs_keys)], [], [], []
+    noise_rng = np.random.default_rng(np.random.SeedSequence([seed, 0xDA27]))
+    frames, actions, executed, rewards, states = [_select(raw, obs_keys)], [], [], [], []
     first_success = None
     done = False
     while not done:
         states.append(env.sim.get_state().flatten())
         action = expert.act(raw)
-        raw, reward, done, _ = env.step(action)
+        run = action
+        if action_noise:
+            arm = (np.arange(len(action)) % 7) < 6  # each arm: 6 pose dims, then its gripper
+            run = np.clip(action + action_noise * noise_rng.standard_normal(len(action)) * arm, -1.0, 1.0)
+        raw, reward, done, _ = env.step(run)
         frames.append(_select(raw, obs_keys))
         actions.append(action)
+        executed.append(run)
         rewards.append(reward)
         if first_success is None and env._check_success():
             first_success = len(actions)
@@ -95,6 +113,7 @@ def run_episode(
         success=success,
         obs={key: np.stack([f[key] for f in frames]) for key in frames[0]},
         actions=np.asarray(actions, dtype=np.float64),
+        executed_actions=np.asarray(executed, dtype=np.float64),
         rewards=np.asarray(rewards, dtype=np.float64),
         dones=dones,
         states=np.asarray(states),

@@ -6,6 +6,7 @@ Layout (``N`` = steps of one demo)::
       demo_<i>/                 attrs: num_samples, model_file (MJCF string), seed (scene seed)
         actions    (N, A) float64      rewards (N,) float64      dones (N,) int64
         states     (N, D) float64
+        executed_actions (N, A) float64   only with action noise: what the env ran (``actions``: the labels)
         obs/<key>       (N, ...)       next_obs/<key> (N, ...)   (images: uint8 (N, H, W, 3))
     mask/train, mask/valid      arrays of demo names as bytes (``b"demo_0"``...)
 
@@ -85,6 +86,8 @@ class RobomimicWriter:
         group.attrs["seed"] = episode.seed
         for key in ("actions", "rewards", "dones", "states"):
             group.create_dataset(key, data=getattr(episode, key))
+        if not np.array_equal(episode.executed_actions, episode.actions):  # noise-injected demonstrations
+            group.create_dataset("executed_actions", data=episode.executed_actions)
         for key, frames in episode.obs.items():
             compression = "gzip" if frames.dtype == np.uint8 else None
             group.create_dataset(f"obs/{key}", data=frames[:-1], compression=compression)

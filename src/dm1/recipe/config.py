@@ -62,7 +62,9 @@ class DataConfig:
     """Demonstrations: ``demos`` scripted ones of seed ``demo_seed`` (the same data for every training
     seed), the file's ``split`` mask trained on (``None``: every demo); observations ``obs``
     (``"low_dim"``/``"image"`` with ``cameras`` of ``image_size`` pixels) with ``obs_horizon`` frames of
-    history; action chunks of ``chunk_len`` steps; ``obs_noise``: the standard deviation of Gaussian noise
+    history; action chunks of ``chunk_len`` steps; ``demo_action_noise``: the scripted expert's
+    DART-style noise on the actions it executes (:class:`~dm1.experts.ExpertConfig`, ``0``: none);
+    ``obs_noise``: the standard deviation of Gaussian noise
     added to the normalised training observations (:class:`~dm1.data.ObservationNoise`, ``0``: none)."""
 
     demos: int = 200
@@ -74,8 +76,11 @@ class DataConfig:
     chunk_len: int = 4
     obs_horizon: int = 1
     obs_noise: float = 0.0
+    demo_action_noise: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.demo_action_noise <= 0.5:
+            raise ValueError(f"demo_action_noise must be in [0, 0.5], got {self.demo_action_noise}")
         if not (math.isfinite(self.obs_noise) and self.obs_noise >= 0):
             raise ValueError(f"obs_noise must be finite and >= 0, got {self.obs_noise}")
         if self.obs not in OBS_MODES:

@@ -47,12 +47,15 @@ __all__ = [
 
 def demonstrations(recipe: Recipe, data_dir: Path) -> Path:
     """The recipe's demonstration file, generated with the scripted expert if it does not exist."""
-    suffix = f"_seed{recipe.data.demo_seed}" if recipe.data.demo_seed else ""
-    path = data_dir / f"{recipe.task}_{recipe.data.obs}_{recipe.data.demos}{suffix}.hdf5"
+    data = recipe.data
+    suffix = f"_seed{data.demo_seed}" if data.demo_seed else ""
+    suffix += f"_noise{data.demo_action_noise:g}" if data.demo_action_noise else ""
+    path = data_dir / f"{recipe.task}_{data.obs}_{data.demos}{suffix}.hdf5"
     if not path.exists():
-        from dm1.experts import CollectSpec, collect
+        from dm1.experts import CollectSpec, ExpertConfig, collect
 
-        spec = CollectSpec(recipe.task, recipe.data.obs, tuple(recipe.data.cameras), recipe.data.image_size)
+        config = ExpertConfig(action_noise=data.demo_action_noise)
+        spec = CollectSpec(recipe.task, data.obs, tuple(data.cameras), data.image_size, config)
         print(f"generating {recipe.data.demos} {recipe.task} demonstrations -> {path}")
         collect(spec, recipe.data.demos, path, seed=recipe.data.demo_seed, workers=min(2, recipe.data.demos))
     return path

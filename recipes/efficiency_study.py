@@ -76,6 +76,13 @@ WAVES: dict[int, list[tuple[str, dict]]] = {
             _FAST_COS | {"obs_horizon": 2, "chunk_len": 8, "act_steps": 4, "options": {"flow_ratio": 0.25}},
         ),
     ],
+    # the data, on wave 2's best: 500 demonstrations instead of 200; DART-style noise (std 0.1) on the
+    # expert's executed actions; Gaussian noise (std 0.01) on the normalised training observations
+    3: [
+        ("fast_cos_demos500", _FAST_COS | {"demos": 500}),
+        ("fast_cos_dart01", _FAST_COS | {"demo_action_noise": 0.1}),
+        ("fast_cos_obsnoise001", _FAST_COS | {"obs_noise": 0.01}),
+    ],
 }
 
 
@@ -121,9 +128,8 @@ def run_row(recipe: Recipe, run_dir: Path, data: Path, budget_s: float, probe_st
     recipe = recipe.with_(train_steps=planned_steps(recipe, run_dir, data, budget_s, probe_steps))
     if all(p.exists() for p in eval_paths(recipe, run_dir)):
         return
-    runner.run(
-        recipe, run_dir, data.parent, resume=resume and (run_dir / "checkpoint.pt").exists(), data=data
-    )
+    resume = resume and (run_dir / "checkpoint.pt").exists()
+    runner.run(recipe, run_dir, data.parent, resume=resume, data=data)
 
 
 def _cell(result: dict | None) -> str:
@@ -168,7 +174,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--wave", type=int, choices=sorted(WAVES), required=True)
     p.add_argument("--recipe", default="mf_disp", help="preset (dm1.presets); default mf_disp")
     p.add_argument("--task", default="square")
-    p.add_argument("--data", required=True, help="the demonstrations (robomimic HDF5) every row trains on")
+    p.add_argument(
+        "--data",
+        default=None,
+        help="the demonstrations every row trains on (default: each row's own, as its recipe names them "
+        "in --data-dir: rows may change demos or demo_action_noise; missing files are generated first)",
+    )
+    p.add_argument("--data-dir", default="data")
     p.add_argument("--budget-min", type=float, default=12.0, help="training wall time per row (minutes)")
     p.add_argument("--probe-steps", type=int, default=100, help="steps timed to plan a row's step count")
     p.add_argument("--nfe", type=int, nargs="+", default=[1, 5])
@@ -192,20 +204,15 @@ def main(argv: list[str] | None = None) -> None:
     budget_s = args.budget_min * 60
     for i, (name, changes) in enumerate(rows):
         mine = i % shards == shard and (args.only is None or name in args.only)
+        if not (args.calibrate or (mine and not args.collect)):
+            continue
+        recipe = base.with_(**changes)
+        data = Path(args.data) if args.data else runner.demonstrations(recipe, Path(args.data_dir))
         if args.calibrate:
-            steps = planned_steps(
-                base.with_(**changes), out / name, Path(args.data), budget_s, args.probe_steps
-            )
+            steps = planned_steps(recipe, out / name, data, budget_s, args.probe_steps)
             print(f"{name}: {steps} steps", flush=True)
-        elif mine and not args.collect:
-            run_row(
-                base.with_(**changes),
-                out / name,
-                Path(args.data),
-                args.budget_min * 60,
-                args.probe_steps,
-                args.resume,
-            )
+        else:
+            run_row(recipe, out / name, data, budget_s, args.probe_steps, args.resume)
     text = table(rows, out, tuple(args.nfe))
     print(text)
     if args.collect:

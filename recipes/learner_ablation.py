@@ -5,7 +5,7 @@ batch 256) and evaluates it at 1 and 5 NFE over 50 episodes. The rows start from
 (:data:`FORMER_DEFAULTS`) and switch the :data:`FACTORS`, the ways an independent page-of-torch learner
 (``plain``, which reaches 0.98 on this data) differs from them, each alone (``single``) and then one
 after another (``cumulative``, whose last row, ``plain``, has them all); ``variants`` change one thing
-of ``plain`` (:data:`VARIANTS`), among them ``default``, today's defaults of :class:`~dm1.recipe.Recipe`.
+of ``plain`` (:data:`VARIANTS`), among them ``study_default``, today's defaults of :class:`~dm1.recipe.Recipe`.
 
 Examples::
 
@@ -47,6 +47,9 @@ FORMER_DEFAULTS = {
     "weight_decay": 1e-6,
     "grad_clip": 1.0,
     "split": "train",
+    "lr": 3e-4,
+    "embed_activation": "mish",
+    "dispersion_rows": None,
 }
 
 #: (row name, what it switches) in cumulative order; together they give the plain learner
@@ -62,11 +65,24 @@ FACTORS: list[tuple[str, dict]] = [
     ("all_demos", {"split": None}),
 ]
 
-#: (row name, change from the plain learner); ``default`` is today's ``Recipe`` defaults: the plain
-#: learner with DM1's embedding MLPs kept, so that dispersion has parameters to act on
+#: (row name, change from the plain learner); ``default`` is issue 8's ``Recipe`` defaults: the plain
+#: learner with DM1's embedding MLPs kept, so that dispersion has parameters to act on; ``study_default``
+#: is today's, with the Square study's cheaper step and schedule (``docs/results.md``)
 VARIANTS: list[tuple[str, dict]] = [
     ("default", {"time_hidden": 128, "cond_hidden": 128}),
     ("default_t_r", {"time_hidden": 128, "cond_hidden": 128, "interval": "start"}),
+    (
+        "study_default",
+        {
+            "time_hidden": 128,
+            "cond_hidden": 128,
+            "embed_activation": "silu",
+            "dispersion_rows": 64,
+            "lr": 1e-3,
+            "warmup_steps": 500,
+            "min_lr_ratio": 0.0,
+        },
+    ),
 ]
 
 ROW_KINDS = ("single", "cumulative", "variants")

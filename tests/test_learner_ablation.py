@@ -11,10 +11,10 @@ from dm1.losses import objective_options
 from dm1.recipe import Recipe
 
 
-def test_default_row_is_the_recipe_defaults_and_former_row_differs_in_every_factor():
+def test_study_default_row_is_the_recipe_defaults_and_former_row_differs_in_every_factor():
     recipe = Recipe("x")
     rows = dict(learner_ablation.rows(["single", "cumulative", "variants"]))
-    default = learner_ablation.with_row(recipe, rows["default"])
+    default = learner_ablation.with_row(recipe, rows["study_default"])
     assert default.with_(options={}) == recipe
     options = objective_options("mf")
     assert options | default.objective.options == options  # the objective's own defaults

@@ -5,8 +5,8 @@ learner ablation) while every unit test passed. This trains the recipes' default
 objective, optimiser, EMA; width and data shrunk to a CPU budget) for 800 steps on a fixed synthetic
 task, an observation-to-chunk map of Can's shape, and bounds the 1-NFE error of its samples. The former
 learner, trained the same way, is the negative control: measured median RMS errors over seeds 0-2 are
-0.108-0.110 for the default and 0.178-0.198 for the former learner, so the threshold 0.14 has a margin
-on both sides.
+0.108-0.110 for issue 8's defaults (0.099 at seed 0 for today's, with the Square study's schedule and
+step) and 0.178-0.198 for the former learner, so the threshold 0.14 has a margin on both sides.
 """
 
 from __future__ import annotations

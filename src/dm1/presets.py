@@ -14,7 +14,8 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
 - ``mf_disp_image``: one 84x84 eye-in-hand camera (ViT) plus proprioception; InfoNCE-cosine, because
   L2 without positive pairs is unbounded below and the ViT condition inflated its output to minimise it;
   the ViT patchifies to 36 patches through a 32-channel stem (``vit_stem=32, vit_stride=3``: half the
-  encoder's latency of the 81-patch one at equal success, ``docs/results.md``).
+  encoder's latency of the 81-patch one at equal success, ``docs/results.md``); it trains with the
+  constant lr 3e-4 it was measured with.
 """
 
 from __future__ import annotations
@@ -30,22 +31,41 @@ from dm1.recipe.config import (
     ObjectiveConfig,
     PolicyConfig,
     Recipe,
+    TrainingConfig,
 )
 
-__all__ = ["PRESETS", "preset"]
+__all__ = ["PRESETS", "TASK_TRAIN_STEPS", "preset"]
 
+#: the optimiser image Lift was measured with (constant lr 3e-4); the low-dim schedule is not tried on images
+_IMAGE_TRAINING = TrainingConfig(lr=3e-4, warmup_steps=0, min_lr_ratio=1.0)
 _RF_NFE = (1, 2, 5, 128)
 _SC_NFE = (1, 2, 5, 32)
 
 
+#: low-dim tasks whose training budget is not :class:`~dm1.recipe.TrainingConfig`'s ``train_steps``:
+#: Square's is 30 minutes of training on the project's 2-core CPU at MeanFlow's step rate
+#: (``docs/results.md``, "Square in 30 minutes")
+TASK_TRAIN_STEPS = {"square": 42_000}
+
+
+def _on_task(recipe: Recipe, task: str) -> Recipe:
+    """``recipe`` on ``task``; a low-dim preset takes the task's training budget (it fixes no step count
+    itself), an image preset keeps its own."""
+    recipe = replace(recipe, task=task)
+    if recipe.data.obs != "low_dim":
+        return recipe
+    return recipe.with_(train_steps=TASK_TRAIN_STEPS.get(task, TrainingConfig.train_steps))
+
+
 def _preset(name: str, method: str, nfe=(1, 2, 5), task: str = "square", quick=QUICK_LOW_DIM, **objective):
-    return Recipe(
+    recipe = Recipe(
         name=name,
         task=task,
         objective=ObjectiveConfig(method=method, **objective),
         evaluation=EvalConfig(nfe=nfe),
         quick=quick,
     )
+    return _on_task(recipe, task)
 
 
 #: preset name -> recipe (its ``task`` is the default one; :func:`preset` moves it to another)
@@ -75,6 +95,7 @@ PRESETS: dict[str, Recipe] = {
             ),
             data=DataConfig(obs="image", cameras=("robot0_eye_in_hand",), image_size=84),
             policy=PolicyConfig(vit_stem=32, vit_stride=3),
+            training=_IMAGE_TRAINING,
         ),
     )
 }
@@ -88,4 +109,4 @@ def preset(name: str, task: str | None = None) -> Recipe:
         hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
         raise ValueError(f"unknown preset {name!r}{hint}; presets: {sorted(PRESETS)}")
     recipe = PRESETS[name]
-    return recipe if task is None else replace(recipe, task=task)
+    return recipe if task is None else _on_task(recipe, task)

@@ -19,6 +19,10 @@ from dm1.samplers import SAMPLERS
 __all__ = ["PolicySpec", "build_policy", "build_velocity_net"]
 
 
+#: fields added after checkpoints were written without them -> the value those checkpoints were trained with
+_BEFORE_THE_FIELD = {"embed_activation": "mish"}
+
+
 @dataclass(frozen=True)
 class PolicySpec:
     """A policy's contract (what it reads, writes and was trained for) and its architecture, as plain
@@ -42,8 +46,8 @@ class PolicySpec:
         interval, time_dim, time_hidden: time conditioning (:class:`~dm1.nn.FlowVelocityNet`).
         cond_hidden, cond_dim: low-dim condition encoder (``MLPObsEncoder``) sizes; ``cond_hidden=None``
             feeds the flattened observation to the trunk (``FlatObsEncoder``, no parameters).
-        embed_activation: the activation of the time MLPs and of the low-dim condition MLP (``"mish"``,
-            DM1's and the default of checkpoints written before the field; ``"silu"``).
+        embed_activation: the activation of the time MLPs and of the low-dim condition MLP (``"silu"``,
+            the default: a cheaper training step than DM1's ``"mish"``, ``docs/results.md``; a checkpoint written before the field existed is read as ``"mish"``).
         vit_embed, vit_depth, vit_heads, vit_stem, vit_stride, shift_pad: the image encoder
             (``ImageObsEncoder``, with ``cameras``; ``cond_dim`` is its output size; ``vit_stem`` and
             ``vit_stride`` are the ViT's first-convolution channels, ``None``: ``vit_embed``, and its
@@ -71,7 +75,7 @@ class PolicySpec:
     time_hidden: int | None = 128
     cond_hidden: int | None = 128
     cond_dim: int = 64
-    embed_activation: str = "mish"
+    embed_activation: str = "silu"
     vit_embed: int = 128
     vit_depth: int = 1
     vit_heads: int = 4
@@ -111,7 +115,7 @@ class PolicySpec:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown PolicySpec fields {unknown}; known: {sorted(known)}")
-        return cls(**data)
+        return cls(**(_BEFORE_THE_FIELD | data))
 
 
 def build_velocity_net(spec: PolicySpec) -> FlowVelocityNet:

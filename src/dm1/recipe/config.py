@@ -140,8 +140,9 @@ class ObjectiveConfig:
     """``method``, a key of :data:`dm1.losses.OBJECTIVES` (its objective names the policy's sampler), with
     ``options`` for that objective (e.g. ``{"jvp": "fused"}``; :func:`dm1.losses.objective_options` lists
     them); ``dispersion``, a key of :data:`dm1.losses.REGULARIZERS` or ``None``, weighted by ``alpha``,
-    built with ``dispersion_kwargs`` and hooked on ``layers``, computed on the first ``dispersion_rows``
-    rows of each batch (``None``: all; :class:`~dm1.losses.Dispersion`'s ``max_rows``)."""
+    built with ``dispersion_kwargs`` and hooked on ``layers``, computed on ``dispersion_rows`` rows of each
+    batch, every ``ceil(B / dispersion_rows)``-th (``None``: all; :class:`~dm1.losses.Dispersion`'s
+    ``max_rows``; 64 of 256 costs less and gave equal success on Square, ``docs/results.md``)."""
 
     method: str = "mf"
     options: dict = field(default_factory=dict)
@@ -149,7 +150,7 @@ class ObjectiveConfig:
     alpha: float = 0.5
     dispersion_kwargs: dict = field(default_factory=dict)
     layers: tuple[str, ...] = ("time_embed", "interval_embed", "cond_embed")
-    dispersion_rows: int | None = None
+    dispersion_rows: int | None = 64
 
     def __post_init__(self) -> None:
         _at_least(self, ("dispersion_rows",), 2)
@@ -169,17 +170,18 @@ class ObjectiveConfig:
 @dataclass(frozen=True)
 class TrainingConfig:
     """Optimisation (:class:`~dm1.train.TrainConfig`): ``train_steps`` AdamW steps at ``batch_size``,
-    ``lr``, ``weight_decay``, ``warmup_steps``, ``min_lr_ratio`` (``1.0``: constant after warmup),
+    ``lr``, ``weight_decay``, ``warmup_steps``, ``min_lr_ratio`` (``1.0``: constant after warmup; the
+    default, a linear warm-up then a cosine to 0 at ``train_steps`` from lr 1e-3, is the Square study's),
     ``grad_clip``, ``ema_decay``; ``seed`` (weights, batches, noise); ``keep_every``: keep a checkpoint
     every this many steps under ``<out>/snapshots/`` (``None``: only the latest); ``precision``:
     ``"fp32"`` or ``"bf16"`` autocast of the forward pass (:class:`~dm1.train.TrainConfig`)."""
 
     train_steps: int = 30_000
     batch_size: int = 256
-    lr: float = 3e-4
+    lr: float = 1e-3
     weight_decay: float = 0.01
-    warmup_steps: int = 0
-    min_lr_ratio: float = 1.0
+    warmup_steps: int = 500
+    min_lr_ratio: float = 0.0
     grad_clip: float | None = None
     ema_decay: float = 0.999
     seed: int = 0

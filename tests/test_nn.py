@@ -215,3 +215,12 @@ def test_policy_restored_without_init_still_samples():
     bare = FlowPolicy.__new__(FlowPolicy)
     bare.__dict__.update({k: v for k, v in state.items() if k not in ("_features_key", "_features")})
     assert torch.equal(bare.sample(obs, noise=noise), expected)
+
+
+def test_a_spec_stored_before_embed_activation_existed_reads_as_mish():
+    from dm1.nn import PolicySpec
+
+    stored = PolicySpec(chunk_len=4, action_dim=7, obs_dim=19).to_dict()
+    assert stored.pop("embed_activation") == "silu"  # today's default
+    assert PolicySpec.from_dict(stored).embed_activation == "mish"  # what such checkpoints trained with
+    assert PolicySpec.from_dict(stored | {"embed_activation": "silu"}).embed_activation == "silu"

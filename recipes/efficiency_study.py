@@ -151,21 +151,23 @@ def table(rows: list[tuple[str, dict]], out: Path, nfe: tuple[int, ...]) -> str:
             results[result["nfe"]] = result
         plan = json.loads((run_dir / "plan.json").read_text()) if (run_dir / "plan.json").exists() else {}
         found.append((name, changes, results, plan))
-    first = nfe[0]
+    first, ratio_head = nfe[0], [f"NFE {nfe[0]} / NFE {nfe[-1]}"] if len(nfe) > 1 else []
     found.sort(key=lambda row: -(row[2][first]["success_rate"] if first in row[2] else -1))
-    head = "| row | changes | " + " | ".join(f"NFE {k}" for k in nfe)
-    lines = [head + f" | NFE {nfe[0]} / NFE {nfe[-1]} | steps | training min | final mse |"]
-    lines.append("|" + "---|" * (6 + len(nfe)))
+    head = ["row", "changes", *(f"NFE {k}" for k in nfe), *ratio_head, "steps", "training min", "final mse"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, changes, results, plan in found:
-        cells = " | ".join(_cell(results.get(k)) for k in nfe)
-        a, b = results.get(nfe[0]), results.get(nfe[-1])
-        ratio = f"{a['success_rate'] / b['success_rate']:.2f}" if a and b and b["success_rate"] else "-"
+        cells = [_cell(results.get(k)) for k in nfe]
+        if ratio_head:
+            a, b = results.get(nfe[0]), results.get(nfe[-1])
+            cells.append(f"{a['success_rate'] / b['success_rate']:.2f}" if a and b and b["success_rate"] else "-")
         minutes, mse = training_minutes(out / name), final_mse(out / name)
         switched = ", ".join(f"{k}={v}" for k, v in changes.items()) or "-"
-        lines.append(
-            f"| {name} | {switched} | {cells} | {ratio} | {plan.get('train_steps', '-')} | "
-            f"{'-' if minutes is None else f'{minutes:.1f}'} | {'-' if mse is None else f'{mse:.4f}'} |"
-        )
+        cells += [
+            str(plan.get("train_steps", "-")),
+            "-" if minutes is None else f"{minutes:.1f}",
+            "-" if mse is None else f"{mse:.4f}",
+        ]
+        lines.append(f"| {name} | {switched} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -48,3 +48,5 @@ def test_plans_are_kept_and_the_table_ranks_by_one_step_success(tmp_path, monkey
     assert [line.split(" | ")[0] for line in table[2:]] == ["| b", "| a", "| c"]
     assert "3/20" in table[3] and "0.50" in table[3] and "| 600 |" in table[3]  # 3/20 over 6/20
     assert table[4].startswith("| c | width=8 | - | - |")
+    one = efficiency_study.table(rows, tmp_path, (1,)).splitlines()
+    assert "/ NFE" not in one[0] and one[0].count("|") == len(one[1].split("---")) and "9/20" in one[2]

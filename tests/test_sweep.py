@@ -35,6 +35,18 @@ def test_a_preset_moves_to_another_task():
         preset("sc_hing", "lift")
 
 
+def test_a_low_dim_preset_takes_its_tasks_defaults_and_leaves_them_on_another_task():
+    from dm1.presets import TASK_DEFAULTS
+    from dm1.recipe import Recipe
+
+    square, can, defaults = preset("mf_disp", "square"), preset("mf_disp", "can"), Recipe("x").flat()
+    assert TASK_DEFAULTS["square"]
+    for name, value in TASK_DEFAULTS["square"].items():
+        assert square.flat()[name] == value != defaults[name], name
+        assert can.flat()[name] == defaults[name], name  # the preset's own value is Square's default task's
+    assert preset("mf_disp_image", "square").training == preset("mf_disp_image").training  # its own
+
+
 def _fake_result(task, method, nfe, success):
     return {
         "task": task,

@@ -34,7 +34,7 @@ from dm1.recipe.config import (
     TrainingConfig,
 )
 
-__all__ = ["PRESETS", "TASK_TRAIN_STEPS", "preset"]
+__all__ = ["PRESETS", "TASK_DEFAULTS", "on_task", "preset"]
 
 #: the optimiser image Lift was measured with (constant lr 3e-4); the low-dim schedule is not tried on images
 _IMAGE_TRAINING = TrainingConfig(lr=3e-4, warmup_steps=0, min_lr_ratio=1.0)
@@ -42,19 +42,24 @@ _RF_NFE = (1, 2, 5, 128)
 _SC_NFE = (1, 2, 5, 32)
 
 
-#: low-dim tasks whose training budget is not :class:`~dm1.recipe.TrainingConfig`'s ``train_steps``:
-#: Square's is 30 minutes of training on the project's 2-core CPU at MeanFlow's step rate
-#: (``docs/results.md``, "Square in 30 minutes")
-TASK_TRAIN_STEPS = {"square": 42_000}
+#: what a low-dim preset changes on a task (fields of :class:`~dm1.recipe.Recipe`; no entry: the parts'
+#: defaults). Square (``docs/results.md``, "Square in 30 minutes"): 42 000 steps, 30 minutes of training
+#: on the project's 2-core CPU at MeanFlow's step rate, on demonstrations whose expert executes its
+#: actions with DART-style noise (std 0.1; the demos record the clean actions): 0.70 against 0.45 on
+#: clean demos at equal training time.
+TASK_DEFAULTS: dict[str, dict] = {"square": {"train_steps": 42_000, "demo_action_noise": 0.1}}
+_PER_TASK = {name for changes in TASK_DEFAULTS.values() for name in changes}
 
 
-def _on_task(recipe: Recipe, task: str) -> Recipe:
-    """``recipe`` on ``task``; a low-dim preset takes the task's training budget (it fixes no step count
-    itself), an image preset keeps its own."""
+def on_task(recipe: Recipe, task: str) -> Recipe:
+    """``recipe`` on ``task`` (what ``--task`` does): a low-dim recipe takes the task's
+    :data:`TASK_DEFAULTS` (the fields any task's entry names are reset to the parts' defaults first), an
+    image recipe keeps its own."""
     recipe = replace(recipe, task=task)
     if recipe.data.obs != "low_dim":
         return recipe
-    return recipe.with_(train_steps=TASK_TRAIN_STEPS.get(task, TrainingConfig.train_steps))
+    defaults = Recipe("defaults").flat()
+    return recipe.with_(**({k: defaults[k] for k in _PER_TASK} | TASK_DEFAULTS.get(task, {})))
 
 
 def _preset(name: str, method: str, nfe=(1, 2, 5), task: str = "square", quick=QUICK_LOW_DIM, **objective):
@@ -65,7 +70,7 @@ def _preset(name: str, method: str, nfe=(1, 2, 5), task: str = "square", quick=Q
         evaluation=EvalConfig(nfe=nfe),
         quick=quick,
     )
-    return _on_task(recipe, task)
+    return on_task(recipe, task)
 
 
 #: preset name -> recipe (its ``task`` is the default one; :func:`preset` moves it to another)
@@ -109,4 +114,4 @@ def preset(name: str, task: str | None = None) -> Recipe:
         hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
         raise ValueError(f"unknown preset {name!r}{hint}; presets: {sorted(PRESETS)}")
     recipe = PRESETS[name]
-    return recipe if task is None else _on_task(recipe, task)
+    return recipe if task is None else on_task(recipe, task)

@@ -123,10 +123,13 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
 
 
 def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
+    from dm1.presets import on_task
+
+    if args.task is not None:
+        recipe = on_task(recipe, args.task)
     if args.quick:
         recipe = recipe.with_(**recipe.quick)
     overrides = {
-        "task": args.task,
         "alpha": args.alpha,
         "nfe": tuple(args.nfe) if args.nfe else None,
         "train_steps": args.train_steps,

@@ -159,3 +159,21 @@ def test_add_refuses_what_would_mislead(tmp_path):
                 str(tmp_path / "e.json"),
             ]
         )
+
+
+def test_the_committed_zoo_verifies_and_its_policies_act():
+    """``zoo/`` of this checkout (low-dim policies): every row matches its file, was evaluated at 1 NFE on
+    at least 50 episodes, and maps a normalised observation to a finite chunk of its spec's shape."""
+    from pathlib import Path
+
+    zoo = Path(__file__).resolve().parents[1] / "zoo"
+    rows = read_manifest(zoo)
+    assert rows, f"{zoo}: no manifest rows"
+    assert verify(zoo) == []
+    for row in rows:
+        assert any(e["nfe"] == 1 and e["episodes"] >= 50 for e in row["results"]), row["name"]
+        loaded = load_policy(zoo / row["file"])
+        spec = loaded.spec
+        obs = TensorDict({"observation": torch.zeros(1, spec.obs_horizon, spec.obs_dim)}, batch_size=[1])
+        action = loaded.policy(obs)["action"]
+        assert action.shape == (1, spec.chunk_len, spec.action_dim) and torch.isfinite(action).all()

@@ -43,11 +43,11 @@ _SC_NFE = (1, 2, 5, 32)
 
 
 #: what a low-dim preset changes on a task (fields of :class:`~dm1.recipe.Recipe`; no entry: the parts'
-#: defaults). Square (``docs/results.md``, "Square in 30 minutes"): 38 000 steps, 28 minutes of training
+#: defaults). Square (``docs/results.md``, "Square in 30 minutes"): 34 000 steps, at most 30 minutes of training
 #: on the project's 2-core CPU at MeanFlow's step rate, on demonstrations whose expert executes its
 #: actions with DART-style noise (std 0.1; the demos record the clean actions): 0.70 against 0.45 on
 #: clean demos at equal training time.
-TASK_DEFAULTS: dict[str, dict] = {"square": {"train_steps": 38_000, "demo_action_noise": 0.1}}
+TASK_DEFAULTS: dict[str, dict] = {"square": {"train_steps": 34_000, "demo_action_noise": 0.1}}
 _PER_TASK = {name for changes in TASK_DEFAULTS.values() for name in changes}
 
 

@@ -159,7 +159,9 @@ def table(rows: list[tuple[str, dict]], out: Path, nfe: tuple[int, ...]) -> str:
         cells = [_cell(results.get(k)) for k in nfe]
         if ratio_head:
             a, b = results.get(nfe[0]), results.get(nfe[-1])
-            cells.append(f"{a['success_rate'] / b['success_rate']:.2f}" if a and b and b["success_rate"] else "-")
+            cells.append(
+                f"{a['success_rate'] / b['success_rate']:.2f}" if a and b and b["success_rate"] else "-"
+            )
         minutes, mse = training_minutes(out / name), final_mse(out / name)
         switched = ", ".join(f"{k}={v}" for k, v in changes.items()) or "-"
         cells += [

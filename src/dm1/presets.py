@@ -43,12 +43,15 @@ _SC_NFE = (1, 2, 5, 32)
 
 
 #: what a low-dim preset changes on a task (fields of :class:`~dm1.recipe.Recipe`; no entry: the parts'
-#: defaults). Square (``docs/results.md``, "Square in 30 minutes"): 34 000 steps, at most 30 minutes of training
-#: on the project's 2-core CPU at MeanFlow's step rate, on demonstrations whose expert executes its
+#: defaults). Square (``docs/results.md``, "Square in 30 minutes"): 34 000 steps, at most 30 minutes of
+#: training on the project's 2-core CPU at MeanFlow's step rate, on demonstrations whose expert executes its
 #: actions with DART-style noise (std 0.1; the demos record the clean actions): 0.70 against 0.45 on
 #: clean demos at equal training time.
 TASK_DEFAULTS: dict[str, dict] = {"square": {"train_steps": 34_000, "demo_action_noise": 0.1}}
-_PER_TASK = {name for changes in TASK_DEFAULTS.values() for name in changes}
+#: the parts' defaults of the fields some task changes (what another task gets back)
+_PER_TASK = {
+    k: v for k, v in Recipe("defaults").flat().items() if any(k in c for c in TASK_DEFAULTS.values())
+}
 
 
 def on_task(recipe: Recipe, task: str) -> Recipe:
@@ -58,8 +61,7 @@ def on_task(recipe: Recipe, task: str) -> Recipe:
     recipe = replace(recipe, task=task)
     if recipe.data.obs != "low_dim":
         return recipe
-    defaults = Recipe("defaults").flat()
-    return recipe.with_(**({k: defaults[k] for k in _PER_TASK} | TASK_DEFAULTS.get(task, {})))
+    return recipe.with_(**(_PER_TASK | TASK_DEFAULTS.get(task, {})))
 
 
 def _preset(name: str, method: str, nfe=(1, 2, 5), task: str = "square", quick=QUICK_LOW_DIM, **objective):

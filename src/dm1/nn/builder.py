@@ -47,7 +47,8 @@ class PolicySpec:
         cond_hidden, cond_dim: low-dim condition encoder (``MLPObsEncoder``) sizes; ``cond_hidden=None``
             feeds the flattened observation to the trunk (``FlatObsEncoder``, no parameters).
         embed_activation: the activation of the time MLPs and of the low-dim condition MLP (``"silu"``,
-            the default: a cheaper training step than DM1's ``"mish"``, ``docs/results.md``; a checkpoint written before the field existed is read as ``"mish"``).
+            the default: a cheaper training step than DM1's ``"mish"``, ``docs/results.md``; a
+            checkpoint written before the field existed is read as ``"mish"``).
         vit_embed, vit_depth, vit_heads, vit_stem, vit_stride, shift_pad: the image encoder
             (``ImageObsEncoder``, with ``cameras``; ``cond_dim`` is its output size; ``vit_stem`` and
             ``vit_stride`` are the ViT's first-convolution channels, ``None``: ``vit_embed``, and its

@@ -83,6 +83,12 @@ WAVES: dict[int, list[tuple[str, dict]]] = {
         ("fast_cos_dart01", _FAST_COS | {"demo_action_noise": 0.1}),
         ("fast_cos_obsnoise001", _FAST_COS | {"obs_noise": 0.01}),
     ],
+    # MeanFlow's share of r != t rows on today's defaults (wave 3's winner: DART 0.1 data, 34 000 steps):
+    # flow_ratio is the share with r = t, so fr025 has 75% of the rows with r != t, fr075 25% (default 50%)
+    4: [
+        ("fr025", {"options": {"flow_ratio": 0.25}}),
+        ("fr075", {"options": {"flow_ratio": 0.75}}),
+    ],
 }
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -26,15 +28,28 @@ class FlowPolicy(TensorDictModuleBase):
     observation is encoded once per chunk, and for a :class:`~dm1.nn.FlowVelocityNet` the time features
     of the sampler's grid (``time_embed``/``interval_embed`` of the fixed ``(t_k, r_k)``) are computed
     once and reused until the sampler's grid or those embeddings' parameters change, so a 1-NFE call
-    costs about one network forward. Other networks (anything with ``in_keys``, ``obs_keys``,
-    ``action_shape``) are sampled through the TensorDict interface of the sampler.
+    costs about one network forward.
+
+    Any other network works too: a ``TensorDictModule`` (or any ``TensorDictModuleBase``) reading the
+    sampler's keys ``x_t`` ``[B, H, A]``, ``r`` and ``t`` ``[B]`` plus its observation keys, and writing
+    ``velocity`` ``[B, H, A]``. It is sampled through the sampler's TensorDict loop; its observation keys
+    are its ``obs_keys`` if it has them, else its ``in_keys`` without the sampler's three, and its chunk
+    shape is ``action_shape`` (its own attribute, or the argument). In torchrl's terms ``FlowPolicy`` is a
+    deterministic-given-noise actor, a ``TensorDictModuleBase`` with ``in_keys``/``out_keys`` like
+    ``Actor``: it goes wherever a policy module does (``env.rollout``, ``Collector``, and
+    :class:`~torchrl.modules.MultiStepActorWrapper` for executing the chunk, :func:`dm1.envs.execute_chunks`).
 
     Args:
-        velocity_net: a :class:`~dm1.nn.FlowVelocityNet` (or any network with ``in_keys``,
-            ``obs_keys`` and ``action_shape``).
+        velocity_net: a :class:`~dm1.nn.FlowVelocityNet`, or any TensorDict network as above.
         sampler: a :class:`~dm1.samplers.FlowSampler` matching how the network was trained.
         action_key: output key. Defaults to ``"action"``.
         generator: optional ``torch.Generator`` for reproducible noise.
+        action_shape: ``(horizon, action_dim)`` of a chunk; needed when the network has no
+            ``action_shape`` attribute, and must agree with it when it has one.
+
+    Raises:
+        ValueError: no action shape, a malformed one, or one that disagrees with the network's; a network
+            without ``in_keys``, or one that does not read the sampler's keys or write its velocity.
 
     Examples:
         >>> import torch
@@ -52,14 +67,17 @@ class FlowPolicy(TensorDictModuleBase):
         sampler: FlowSampler,
         action_key: NestedKey = "action",
         generator: torch.Generator | None = None,
+        action_shape: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
         self.velocity_net = velocity_net
         self.sampler = sampler
-        self.action_shape = tuple(velocity_net.action_shape)
-        self.in_keys = list(velocity_net.obs_keys)
+        self.action_shape = _chunk_shape(velocity_net, action_shape)
+        self.in_keys = _observation_keys(velocity_net, sampler)
         self.out_keys = [action_key]
         self.sampler.set_keys(action=action_key)
+        if not self.samples_at_tensor_level:
+            _check_sampler_keys(velocity_net, sampler)
         self.generator = generator
         self._features_key: tuple | None = None
         self._features: list[Tensor] = []
@@ -160,3 +178,52 @@ class FlowPolicy(TensorDictModuleBase):
         action = self.sample(*observation)
         tensordict.set(self.out_keys[0], action.reshape(*batch_shape, *self.action_shape))
         return tensordict
+
+
+def _chunk_shape(velocity_net: TensorDictModuleBase, action_shape: Sequence[int] | None) -> tuple[int, int]:
+    """``(H, A)`` from the argument or the network's ``action_shape``; ``ValueError`` naming what is off."""
+    own = getattr(velocity_net, "action_shape", None)
+    if action_shape is None and own is None:
+        raise ValueError(
+            f"FlowPolicy needs action_shape=(horizon, action_dim): {type(velocity_net).__name__} has no "
+            "action_shape attribute"
+        )
+    shape = tuple(action_shape if action_shape is not None else own)
+    if len(shape) != 2 or not all(isinstance(n, int) and n >= 1 for n in shape):
+        raise ValueError(f"action_shape must be (horizon, action_dim) of positive ints, got {shape}")
+    if own is not None and tuple(own) != shape:
+        raise ValueError(f"action_shape={shape} disagrees with the network's action_shape {tuple(own)}")
+    return shape
+
+
+def _observation_keys(velocity_net: TensorDictModuleBase, sampler: FlowSampler) -> list[NestedKey]:
+    """The network's ``obs_keys``, else its ``in_keys`` without the sampler's ``x_t``/``r``/``t``."""
+    in_keys = getattr(velocity_net, "in_keys", None)
+    if in_keys is None:
+        raise ValueError(f"{type(velocity_net).__name__} has no in_keys: wrap it in a TensorDictModule")
+    obs_keys = getattr(velocity_net, "obs_keys", None)
+    if obs_keys is None:
+        keys = sampler.tensor_keys
+        obs_keys = [k for k in in_keys if k not in (keys.noisy_action, keys.interval_start, keys.time)]
+    if not obs_keys:
+        raise ValueError(f"the velocity net reads no observation key (its in_keys are {list(in_keys)})")
+    return list(obs_keys)
+
+
+def _check_sampler_keys(velocity_net: TensorDictModuleBase, sampler: FlowSampler) -> None:
+    """A network sampled through the sampler's TensorDict loop reads its ``x_t``/``r``/``t`` and writes
+    its ``velocity``; ``ValueError`` naming the keys otherwise."""
+    keys = sampler.tensor_keys
+    in_keys = list(velocity_net.in_keys)
+    missing = [k for k in (keys.noisy_action, keys.interval_start, keys.time) if k not in in_keys]
+    if missing:
+        raise ValueError(
+            f"the velocity net does not read the sampler's keys {missing} (its in_keys are {in_keys}); "
+            "rename its inputs or call sampler.set_keys(noisy_action=..., interval_start=..., time=...)"
+        )
+    out_keys = getattr(velocity_net, "out_keys", None)
+    if out_keys is not None and keys.velocity not in out_keys:
+        raise ValueError(
+            f"the velocity net does not write the sampler's key {keys.velocity!r} (its out_keys are "
+            f"{list(out_keys)}); rename its output or call sampler.set_keys(velocity=...)"
+        )

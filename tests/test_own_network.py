@@ -129,3 +129,21 @@ def test_the_users_network_saves_and_loads_with_weights_only():
         FlowPolicy(m, MeanFlowSampler(1), action_shape=(H, A)).sample(obs, noise=noise) for m in (net, copy)
     )
     torch.testing.assert_close(a, b)
+
+
+def test_dispersion_on_torchrl_diffusion_bc_moves_the_parameters_the_loss_trains():
+    from torchrl.modules import DiffusionActor
+    from torchrl.objectives import DiffusionBCLoss
+
+    torch.manual_seed(0)
+    score = nn.Sequential(nn.Linear(2 + 3 + 1, 32), nn.SiLU(), nn.Linear(32, 32), nn.SiLU(), nn.Linear(32, 2))
+    bc_loss = DiffusionBCLoss(DiffusionActor(action_dim=2, score_network=score, num_steps=10))
+    disp = Dispersion(bc_loss.actor_network, ["module.score_network.2"], InfoNCECosine(0.5), weight=1.0)
+    data = TensorDict({"observation": torch.randn(16, 3), "action": torch.rand(16, 2) * 2 - 1}, [16])
+    with disp.capture() as features:
+        bc_loss(data)
+    disp(features)["loss_dispersive"].backward()
+    trained = dict(bc_loss.named_parameters())  # what an optimiser over loss.parameters() steps
+    hooked = trained["actor_network_params.module.score_network.2.weight"].grad
+    downstream = trained["actor_network_params.module.score_network.4.weight"].grad
+    assert hooked is not None and hooked.abs().sum() > 0 and downstream is None

@@ -63,6 +63,51 @@ def test_unknown_layer_message_stays_short_on_a_large_net():
     assert len(str(err.value)) < 400 and "188 more" in str(err.value)
 
 
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        ({"weight": float("nan")}, ValueError, r"weight must be finite and >= 0, got nan"),
+        ({"weight": float("inf")}, ValueError, r"weight must be finite"),
+        ({"weight": -0.1}, ValueError, r"weight must be finite and >= 0, got -0.1"),
+        ({"weight": torch.tensor(0.5)}, TypeError, r"weight must be a real number, got Tensor"),
+        ({"loss": InfoNCECosine}, TypeError, r"got the class InfoNCECosine; pass e.g. InfoNCECosine\(\)"),
+        ({"loss": nn.MSELoss()}, TypeError, r"must be a DispersiveLoss .* got MSELoss"),
+    ],
+)
+def test_bad_arguments_fail_at_construction_naming_the_argument(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        Dispersion(UserPolicy(), ["backbone.2"], **kwargs)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: InfoNCEL2(float("nan")), "tau must be finite and > 0, got nan"),
+        (lambda: InfoNCECosine(0.0), "tau must be finite and > 0, got 0.0"),
+        (lambda: Covariance(sigma_min=float("inf")), "sigma_min must be finite"),
+        (lambda: Covariance(lambda_var=-1.0), "lambda_var must be finite and >= 0"),
+    ],
+)
+def test_regularizer_hyperparameters_are_checked(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_a_module_without_trainable_parameters_is_refused_at_construction():
+    frozen = UserPolicy().requires_grad_(False)
+    with pytest.raises(ValueError, match="UserPolicy has no trainable parameter"):
+        Dispersion(frozen, ["backbone.2"])
+
+
+def test_a_parameter_free_layer_downstream_of_trainable_ones_works():
+    net = UserPolicy()
+    disp = Dispersion(net, ["backbone.1"], InfoNCECosine(0.5), weight=1.0)  # the Tanh
+    with disp.capture() as feats:
+        net(torch.randn(10, 3))
+    disp(feats)["loss_dispersive"].backward()
+    assert net.backbone[0].weight.grad.abs().sum() > 0 and net.head.weight.grad is None
+
+
 def test_hooks_a_users_own_module_and_trains_it():
     net = UserPolicy()
     disp = Dispersion(net, ["backbone.2"], InfoNCECosine(0.5), weight=1.0)

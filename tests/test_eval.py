@@ -22,6 +22,7 @@ from dm1.eval import (
     EVAL_SEED_OFFSET,
     EvaluationWorkerError,
     LoadedPolicy,
+    NonFiniteActionError,
     eval_base_seed,
     evaluate,
     load_factory,
@@ -383,3 +384,28 @@ def test_module_entry_point_help():
         [sys.executable, "-m", "dm1.eval", "--help"], capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0 and "--checkpoint" in proc.stdout and "--policy" in proc.stdout
+
+
+class NaNAfterChunkPolicy(ToyChunkPolicy):
+    """The toy chunks until the control step reaches ``after``, then a NaN in every chunk."""
+
+    def __init__(self, after: int) -> None:
+        super().__init__()
+        self.after = after
+
+    def forward(self, observation: torch.Tensor, step_count: torch.Tensor) -> torch.Tensor:
+        chunk = super().forward(observation)
+        if int(step_count.reshape(-1)[0]) >= self.after:
+            chunk[..., 0] = float("nan")
+        return chunk
+
+
+@pytest.mark.parametrize("num_envs", [1, 2])
+def test_a_nan_action_stops_the_evaluation_naming_the_step(tmp_path, num_envs):
+    policy = TensorDictModule(NaNAfterChunkPolicy(after=6), ["observation", "step_count"], ["action"])
+    out = tmp_path / "res.json"
+    with pytest.raises((NonFiniteActionError, EvaluationWorkerError)) as err:
+        evaluate(policy, "lift", episodes=2, num_envs=num_envs, max_episode_steps=12, out=out)
+    message = str(err.value)
+    assert "non-finite" in message and "control step 8" in message and "episode 0" in message
+    assert not out.exists()  # no result over NaN actions

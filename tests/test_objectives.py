@@ -285,3 +285,36 @@ def test_time_samplers_named_as_recipes_store_them():
     for bad in ("logit_normal", "logit_normal:1", "logit_normal:0,-1", "beta:1,1", "uniform:0", 3.0):
         with pytest.raises(ValueError, match="time_sampler must be"):
             MeanFlowLoss(small_net(), time_sampler=bad)
+
+
+@pytest.mark.parametrize(
+    "make, error, match",
+    [
+        (lambda net: MeanFlowLoss(net, adaptive_p=float("nan")), ValueError, "adaptive_p must be finite"),
+        (lambda net: MeanFlowLoss(net, adaptive_c=0.0), ValueError, "adaptive_c must be finite and > 0"),
+        (lambda net: MeanFlowLoss(net, flow_ratio=float("nan")), ValueError, "flow_ratio must be in"),
+        (lambda net: LogitNormal(float("nan"), 1.0), ValueError, "mean must be a finite real number"),
+        (lambda net: LogitNormal(0.0, "1"), TypeError, "std must be a real number, got str"),
+    ],
+)
+def test_objective_hyperparameters_fail_at_construction(make, error, match):
+    net = FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=1)
+    with pytest.raises(error, match=match):
+        make(net)
+
+
+@pytest.mark.parametrize("name", sorted(OBJECTIVES))
+def test_a_float_mask_and_a_float64_batch_are_refused_naming_the_key(name):
+    net = FlowVelocityNet((4, 2), MLPObsEncoder(3), width=16, depth=1)
+    loss = OBJECTIVES[name](net)
+    good = TensorDict({"observation": torch.randn(8, 1, 3), "action": torch.rand(8, 4, 2) * 2 - 1}, [8])
+    float_mask = good.clone().set("action_mask", torch.ones(8, 4))
+    with pytest.raises(TypeError, match=r"action_mask 'action_mask' must be bool .* got torch.float32"):
+        loss(float_mask)
+    for key in ("observation", "action"):
+        wide = good.clone().set(key, good[key].double())
+        with pytest.raises(TypeError, match=rf"'{key}' is torch.float64 but velocity_net's parameters"):
+            loss(wide)
+    assert torch.isfinite(
+        loss(good.set("action_mask", torch.ones(8, 4, dtype=torch.bool)))[f"loss_{loss.loss_name}"]
+    )

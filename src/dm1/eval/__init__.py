@@ -1,13 +1,15 @@
 """Evaluation of dm1 policies on robosuite tasks with torchrl collectors (see ``docs/envs.md``).
 
 - :func:`evaluate` (module :mod:`dm1.eval.evaluate`): rollouts, success rate with a Wilson interval,
-  return, length, policy latency, env throughput; JSON via :func:`write_json`.
+  return, length, policy latency, env throughput; JSON via :func:`write_json`. A NaN or inf action
+  stops it with :class:`NonFiniteActionError` (module :mod:`dm1.eval.finite`).
 - :data:`EVAL_SEED_OFFSET` (module :mod:`dm1.eval.seeds`): evaluation env seeds are ``>= 1_000_000``,
   demonstration seeds below.
 - ``python -m dm1.eval`` (module :mod:`dm1.eval.cli`); checkpoints are read by :func:`load_policy`.
 """
 
 from dm1.eval.evaluate import Episode, EpisodeCallback, evaluate
+from dm1.eval.finite import NonFiniteActionError
 from dm1.eval.policy_loading import LoadedPolicy, load_factory, load_policy
 from dm1.eval.results import EvalResult, read_result, write_json
 from dm1.eval.seeds import EVAL_SEED_OFFSET, EVAL_SEED_STRIDE, eval_base_seed
@@ -22,6 +24,7 @@ __all__ = [
     "EvalResult",
     "EvaluationWorkerError",
     "LoadedPolicy",
+    "NonFiniteActionError",
     "eval_base_seed",
     "evaluate",
     "load_factory",

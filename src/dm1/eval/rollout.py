@@ -6,7 +6,8 @@ and once per worker process for several (:mod:`dm1.eval.workers`). It builds a s
 :func:`dm1.envs.execute_chunks`, and steps a torchrl :class:`~torchrl.collectors.Collector` until the
 env has finished ``quota`` episodes. Only the first ``quota`` finished episodes are counted; the rest of
 the last batch is discarded. An episode ends at success (``terminated``) or at the episode limit
-(``truncated``).
+(``truncated``). A NaN or inf action stops the rollout with a
+:class:`~dm1.eval.finite.NonFiniteActionError` naming the env, episode and control step.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
 from dm1.envs import execute_chunks, make_env
+from dm1.eval.finite import FiniteActions
 from dm1.eval.progress import EpisodeProgress
 from dm1.eval.timing import TimedPolicy
 from dm1.normalize import MinMaxNormalizer
@@ -92,6 +94,11 @@ class _EpisodeBook:
     def complete(self) -> bool:
         return self._finished >= self.quota
 
+    @property
+    def started(self) -> int:
+        """Index of the episode being played (the number finished so far)."""
+        return self._finished
+
     def add(self, batch: TensorDictBase) -> list[Episode]:
         """Counts the episodes that finish in ``batch``; returns those newly counted."""
         counted = len(self.episodes)
@@ -157,10 +164,13 @@ def roll_out_env(
             obs_horizon=config.obs_horizon,
             max_episode_steps=config.max_episode_steps,
         )
-        timed = TimedPolicy(policy)
         book = _EpisodeBook(env_index, quota, keep_trajectories)
+        timed = TimedPolicy(policy)
+        guarded = FiniteActions(timed, lambda: f"env {env_index} (seed {seed}), episode {book.started}")
         try:
-            actor, env, chunk_len, act_steps = execute_chunks(timed, env, config.act_steps, config.chunk_len)
+            actor, env, chunk_len, act_steps = execute_chunks(
+                guarded, env, config.act_steps, config.chunk_len
+            )
             frames_per_batch = min(config.max_episode_steps, MAX_BATCH_STEPS)
             collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=-1)
             if before_collection is not None:

@@ -20,6 +20,7 @@ import torch
 from tensordict import TensorDict
 from torch import Tensor, nn
 
+from dm1.losses.checks import check_real
 from dm1.losses.dispersive import DispersiveLoss, InfoNCEL2
 
 __all__ = ["Dispersion", "FeatureStore", "gather_batch"]
@@ -99,6 +100,17 @@ class Dispersion(nn.Module):
             ``(max_rows / B)^2`` of the cost of the ``[B, B]`` pair terms. ``None``: every row. Defaults
             to ``None``.
 
+    A hooked layer need not have parameters of its own (an activation after a ``Linear`` works: the
+    gradient flows to the layers upstream of it); its output must depend on some trainable parameter,
+    which :meth:`forward` checks on the recorded outputs.
+
+    Raises:
+        KeyError: a layer name not in ``module.named_modules()`` (the message lists close matches).
+        TypeError: ``loss`` given as a class, or not a :class:`~dm1.losses.DispersiveLoss`; a ``weight``
+            that is not a real number.
+        ValueError: no layer; ``weight`` NaN, infinite or negative; ``max_rows`` below 2; a ``module``
+            without trainable parameters.
+
     Outputs of :meth:`forward` (a TensorDict with empty batch size): ``loss_dispersive`` (weighted sum,
     differentiable) and ``dispersive_<layer>`` (unweighted, detached; dots in names become ``_``). A layer
     called several times in one pass contributes the mean of its per-call values. All recorded outputs
@@ -137,8 +149,19 @@ class Dispersion(nn.Module):
         unknown = [name for name in layers if name not in available or name == ""]
         if unknown:
             raise KeyError(_unknown_layers_message(module, unknown))
-        if weight < 0:
-            raise ValueError(f"weight must be >= 0, got {weight}")
+        weight = check_real("weight", weight)
+        if isinstance(loss, type):
+            raise TypeError(
+                f"loss must be a regularizer instance, got the class {loss.__name__}; "
+                f"pass e.g. {loss.__name__}() or {loss.__name__}(0.5)"
+            )
+        if loss is not None and not isinstance(loss, DispersiveLoss):
+            raise TypeError(f"loss must be a DispersiveLoss (dm1.losses), got {type(loss).__name__}")
+        if not any(p.requires_grad for p in module.parameters()):
+            raise ValueError(
+                f"{type(module).__name__} has no trainable parameter: dispersion on its layers "
+                "would put gradient nowhere"
+            )
         if max_rows is not None and (
             isinstance(max_rows, bool) or not isinstance(max_rows, int) or max_rows < 2
         ):

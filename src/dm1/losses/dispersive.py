@@ -22,6 +22,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from dm1.losses.checks import check_real
+
 __all__ = ["Covariance", "DispersiveLoss", "Hinge", "InfoNCECosine", "InfoNCEL2"]
 
 
@@ -110,9 +112,7 @@ class InfoNCEL2(DispersiveLoss):
 
     def __init__(self, tau: float = 0.5, normalize: bool = True, eps: float = 1e-8) -> None:
         super().__init__()
-        if tau <= 0:
-            raise ValueError(f"tau must be > 0, got {tau}")
-        self.tau = tau
+        self.tau = check_real("tau", tau, positive=True)
         self.normalize = normalize
         self.eps = eps
 
@@ -155,9 +155,7 @@ class InfoNCECosine(DispersiveLoss):
 
     def __init__(self, tau: float = 0.5, eps: float = 1e-8) -> None:
         super().__init__()
-        if tau <= 0:
-            raise ValueError(f"tau must be > 0, got {tau}")
-        self.tau = tau
+        self.tau = check_real("tau", tau, positive=True)
         self.eps = eps
 
     def dispersion(self, h: Tensor) -> Tensor:
@@ -182,9 +180,7 @@ class Hinge(DispersiveLoss):
 
     def __init__(self, margin: float = 1.0, eps: float = 1e-12) -> None:
         super().__init__()
-        if margin <= 0:
-            raise ValueError(f"margin must be > 0, got {margin}")
-        self.margin = margin
+        self.margin = check_real("margin", margin, positive=True)
         self.eps = eps
 
     def dispersion(self, h: Tensor) -> Tensor:
@@ -212,10 +208,8 @@ class Covariance(DispersiveLoss):
 
     def __init__(self, lambda_var: float = 1.0, sigma_min: float = 1.0) -> None:
         super().__init__()
-        if lambda_var < 0 or sigma_min <= 0:
-            raise ValueError(f"need lambda_var >= 0 and sigma_min > 0, got {lambda_var}, {sigma_min}")
-        self.lambda_var = lambda_var
-        self.sigma_min = sigma_min
+        self.lambda_var = check_real("lambda_var", lambda_var)
+        self.sigma_min = check_real("sigma_min", sigma_min, positive=True)
 
     def dispersion(self, h: Tensor) -> Tensor:
         centered = h - h.mean(0, keepdim=True)

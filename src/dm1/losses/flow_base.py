@@ -148,15 +148,35 @@ class FlowLoss(LossModule):
                 f"{type(self).__name__}: action {keys.action!r} must be [B, horizon, action_dim], "
                 f"got shape {tuple(action.shape)}"
             )
+        self._check_dtypes(tensordict)
         if self.action_bounds is not None:
             action = action.clamp(*self.action_bounds)
         mask = tensordict.get(keys.action_mask, None)
+        if mask is not None and mask.dtype != torch.bool:
+            raise TypeError(
+                f"{type(self).__name__}: action_mask {keys.action_mask!r} must be bool (True: a real action, "
+                f"False: padding), got {mask.dtype}; a 0/1 mask converts with mask.bool()"
+            )
         if mask is not None and mask.shape != action.shape[: mask.ndim]:
             raise ValueError(
                 f"{type(self).__name__}: action_mask {keys.action_mask!r} of shape {tuple(mask.shape)} "
                 f"does not match action {keys.action!r} of shape {tuple(action.shape)}"
             )
         return action, mask
+
+    def _check_dtypes(self, tensordict: TensorDictBase) -> None:
+        """Floating inputs (the action and the network's observation keys) share the dtype of the network's
+        parameters; no silent cast: a float64 batch into a float32 net is refused, naming the key."""
+        dtype = next((p.dtype for p in self.velocity_net.parameters() if p.is_floating_point()), None)
+        if dtype is None:
+            return
+        for key in (self.tensor_keys.action, *self.in_keys):
+            value = tensordict.get(key, None)
+            if isinstance(value, Tensor) and value.is_floating_point() and value.dtype != dtype:
+                raise TypeError(
+                    f"{type(self).__name__}: {key!r} is {value.dtype} but velocity_net's parameters are "
+                    f"{dtype}; cast the batch (batch.to({dtype})) or the network (net.to({value.dtype}))"
+                )
 
     def _with_inputs(self, tensordict: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor) -> TensorDictBase:
         """A shallow copy of ``tensordict`` with the network inputs ``x_t``, ``r``, ``t`` set."""

@@ -12,6 +12,7 @@ from torch import Tensor
 from torch.func import jvp
 from torch.nn.attention import SDPBackend, sdpa_kernel
 
+from dm1.losses.checks import check_real
 from dm1.losses.dispersion import Dispersion, FeatureStore
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.time_sampling import LogitNormal, TimeSampler, as_time_sampler, sample_interval
@@ -134,14 +135,12 @@ class MeanFlowLoss(FlowLoss):
         )
         if not 0.0 <= flow_ratio <= 1.0:
             raise ValueError(f"flow_ratio must be in [0, 1], got {flow_ratio}")
-        if adaptive_p < 0 or adaptive_c <= 0:
-            raise ValueError(f"need adaptive_p >= 0 and adaptive_c > 0, got {adaptive_p}, {adaptive_c}")
         if jvp not in _JVP_MODES:
             raise ValueError(f"jvp must be one of {_JVP_MODES}, got {jvp!r}")
         self.flow_ratio = flow_ratio
         self.time_sampler = as_time_sampler(time_sampler, LogitNormal(-0.4, 1.0))
-        self.adaptive_p = adaptive_p
-        self.adaptive_c = adaptive_c
+        self.adaptive_p = check_real("adaptive_p", adaptive_p)
+        self.adaptive_c = check_real("adaptive_c", adaptive_c, positive=True)
         self.jvp = jvp
 
     def _split_target(

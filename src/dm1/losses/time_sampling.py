@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import abc
+import math
+import numbers
 
 import torch
 from torch import Tensor
+
+from dm1.losses.checks import check_real
 
 __all__ = ["LogitNormal", "TimeSampler", "Uniform", "as_time_sampler", "sample_interval"]
 
@@ -32,10 +36,10 @@ class LogitNormal(TimeSampler):
     """``t = sigmoid(xi)``, ``xi ~ N(mean, std^2)``; DM1 uses ``mean=-0.4, std=1.0``."""
 
     def __init__(self, mean: float = -0.4, std: float = 1.0) -> None:
-        if std <= 0:
-            raise ValueError(f"std must be > 0, got {std}")
-        self.mean = mean
-        self.std = std
+        if isinstance(mean, bool) or not isinstance(mean, numbers.Real) or not math.isfinite(mean):
+            raise ValueError(f"mean must be a finite real number, got {mean!r}")
+        self.mean = float(mean)
+        self.std = check_real("std", std, positive=True)
 
     def __call__(self, n: int, *, device=None, generator: torch.Generator | None = None) -> Tensor:
         return torch.sigmoid(self.mean + self.std * torch.randn(n, device=device, generator=generator))

@@ -26,6 +26,7 @@ from dm1.eval import (
     eval_base_seed,
     evaluate,
     load_factory,
+    load_policy,
     wilson_interval,
     write_json,
 )
@@ -374,9 +375,28 @@ def test_cli_bad_arguments_are_usage_errors(tmp_path, capsys, argv, message):
 
 def test_cli_checkpoint_hook_and_factory_errors(tmp_path):
     with pytest.raises(CheckpointError, match=r"x\.pt: no such checkpoint"):
-        main(["--checkpoint", str(tmp_path / "x.pt"), "--task", "lift", "--out", str(tmp_path / "o.json")])
+        load_policy(tmp_path / "x.pt")
     with pytest.raises(ValueError, match=r"package\.module:factory"):
         load_factory("no_colon")
+
+
+def test_cli_answers_a_missing_text_or_hdf5_checkpoint_in_one_line(tmp_path, capsys):
+    import h5py
+
+    (tmp_path / "notes.txt").write_text("not a checkpoint\n")
+    with h5py.File(tmp_path / "demos.hdf5", "w") as file:
+        file.create_group("data")
+    cases = {
+        "missing.pt": "missing.pt: no such checkpoint file",
+        "notes.txt": "notes.txt: a text file, not a checkpoint",
+        "demos.hdf5": "demos.hdf5: an HDF5 file (a dataset",
+    }
+    for name, message in cases.items():
+        with pytest.raises(SystemExit) as err:
+            main(["--checkpoint", str(tmp_path / name), "--task", "lift", "--out", str(tmp_path / "o.json")])
+        printed = capsys.readouterr().err
+        assert err.value.code == 2 and printed.startswith("dm1.eval: error: ") and message in printed
+        assert len(printed.strip().splitlines()) == 1 and "weights_only" not in printed
 
 
 def test_module_entry_point_help():

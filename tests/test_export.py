@@ -149,7 +149,9 @@ def test_export_command_line(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "2 NFE" in printed and "max |exported - eager|" in printed
     assert json.loads(json.dumps(read_io(tmp_path / "p.pt2")))["spec"]["method"] == "mf"
-    assert main(["--checkpoint", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "q.pt2")]) == 2
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--checkpoint", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "q.pt2")])
+    assert exit_info.value.code == 2
     assert "missing.pt: no such checkpoint file" in capsys.readouterr().err
     assert not (tmp_path / "q.pt2").exists()
     with pytest.raises(SystemExit) as exit_info:

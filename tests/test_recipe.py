@@ -159,8 +159,11 @@ def test_resume_mismatch_stops_the_command_line(tiny_checkpoint, capsys):
     import dm1.recipe
 
     out, data = tiny_checkpoint
-    with pytest.raises(SystemExit, match="seed: checkpoint 0, asked 3"):
+    with pytest.raises(SystemExit) as stop:
         dm1.recipe.main(TINY, ["--resume", "--seed", "3", "--out", str(out), "--data-dir", str(data.parent)])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "error: " in err and "seed: checkpoint 0, asked 3" in err
+    assert len(err.strip().splitlines()) == 1  # one line, no traceback
 
 
 def test_demonstrations_of_another_task_are_refused(tiny_checkpoint):

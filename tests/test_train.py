@@ -229,6 +229,9 @@ def test_corrupt_and_mismatched_checkpoints(tmp_path):
     (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
     with pytest.raises(CheckpointError, match=r"trunc\.pt: not a readable checkpoint"):
         trainer.load(tmp_path / "trunc.pt")
+    torch.save({"weights": torch.zeros(1), "obj": TrainConfig(train_steps=1)}, tmp_path / "pickled.pt")
+    with pytest.raises(CheckpointError, match=r"pickled\.pt: refused by torch\.load\(weights_only=True\)"):
+        trainer.load(tmp_path / "pickled.pt")
     torch.save({"weights": torch.zeros(1)}, tmp_path / "foreign.pt")
     with pytest.raises(CheckpointError, match="not a dm1 checkpoint"):
         trainer.load(tmp_path / "foreign.pt")

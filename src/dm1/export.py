@@ -29,7 +29,6 @@ import argparse
 import io
 import json
 import os
-import sys
 import tempfile
 from pathlib import Path
 
@@ -213,14 +212,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.aoti is not None and not args.aoti.endswith(".pt2"):
         parser.error(f"--aoti: an AOTInductor package must end in .pt2, got {args.aoti}")
+    from dm1.cli_errors import one_line_errors
     from dm1.eval import load_policy
-    from dm1.train import CheckpointError
 
-    try:
+    with one_line_errors("dm1.export"):
         loaded = load_policy(args.checkpoint)
-    except CheckpointError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
     if args.nfe is not None:
         loaded.policy.nfe = args.nfe
     program = export_policy(loaded.policy, loaded.normalizer, loaded.spec)

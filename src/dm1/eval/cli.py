@@ -12,6 +12,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+from dm1.cli_errors import one_line_errors
 from dm1.cli_types import at_least, task_name
 from dm1.distributed import DistributedContext
 from dm1.eval.policy_loading import load_factory, load_policy
@@ -79,8 +80,14 @@ def _mcap_recorder(args: argparse.Namespace, loaded, task: str):
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    """Run the evaluation described by ``argv``, write ``--out`` and print a one-line summary."""
+    """Run the evaluation described by ``argv``, write ``--out`` and print a one-line summary. A bad
+    checkpoint or a failed evaluation is one line on stderr (:mod:`dm1.cli_errors`)."""
     args = parser().parse_args(argv)
+    with one_line_errors("dm1.eval"):
+        return _evaluate(args)
+
+
+def _evaluate(args: argparse.Namespace) -> dict:
     loaded = load_policy(args.checkpoint) if args.checkpoint else load_factory(args.policy)
     try:
         task = loaded.resolve_task(args.task)

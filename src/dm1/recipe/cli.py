@@ -8,11 +8,11 @@ from pathlib import Path
 
 import torch
 
+from dm1.cli_errors import one_line_errors
 from dm1.cli_types import at_least, default_device, default_threads, device_name, task_name, weight
 from dm1.data.errors import DatasetError
 from dm1.recipe import runner
 from dm1.recipe.config import Recipe
-from dm1.recipe.resume import RecipeError
 
 __all__ = ["configure", "main"]
 
@@ -180,7 +180,7 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
     out = Path(args.out) if args.out else Path("runs") / f"{recipe.name}_{recipe.task}"
     init_from = Path(args.init_from) if args.init_from else None
     data = Path(args.data) if args.data else None
-    try:
+    with one_line_errors(recipe.name):
         return runner.run(
             recipe,
             out,
@@ -190,5 +190,3 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
             data=data,
             device=args.device,
         )
-    except (RecipeError, DatasetError) as err:
-        raise SystemExit(f"error: {err}") from None

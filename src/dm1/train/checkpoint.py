@@ -45,14 +45,44 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
     return path
 
 
+_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+_ZIP_MAGIC = b"PK\x03\x04"  # torch.save's archive
+
+
+def _foreign_file(path: Path) -> str | None:
+    """What ``path`` is when it is plainly not a torch archive (an HDF5 dataset, a text file), else ``None``."""
+    with path.open("rb") as handle:
+        head = handle.read(512)
+    if head.startswith(_HDF5_MAGIC):
+        return "an HDF5 file (a dataset, e.g. from python -m dm1.experts: give it as --data)"
+    if head.startswith(_ZIP_MAGIC):
+        return None
+    if not head:
+        return "an empty file"
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError:
+        return None  # binary: let torch.load say what it is
+    return "a text file"
+
+
 def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ()) -> dict:
     """Read a checkpoint with ``torch.load(weights_only=True)``; ``required`` entries must be present."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
+    foreign = _foreign_file(path)
+    if foreign is not None:
+        raise CheckpointError(f"{path}: {foreign}, not a checkpoint")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
+        if "weights_only" in str(err):  # torch's advice (weights_only=False) is wrong for a refused file
+            raise CheckpointError(
+                f"{path}: refused by torch.load(weights_only=True): it holds objects that are not tensors or "
+                "plain containers, which no dm1 checkpoint does (a foreign or tampered file; do not load "
+                "it with weights_only=False)"
+            ) from err
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(err).__name__}: {err})") from err
     if not isinstance(state, dict) or state.get("format") not in _READABLE_FORMATS:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__

@@ -159,7 +159,7 @@ def test_export_command_line(tmp_path, capsys):
     assert exit_info.value.code == 2
 
 
-def test_the_documented_robot_loop_runs(tmp_path, monkeypatch):
+def test_the_documented_io_description_and_robot_loop_run(tmp_path, monkeypatch):
     """docs/deploy.md's robot loop, run against a freshly exported program."""
     import re
     from pathlib import Path
@@ -167,10 +167,13 @@ def test_the_documented_robot_loop_runs(tmp_path, monkeypatch):
     policy, normalizer, spec = _policy("low_dim")
     save_program(export_policy(policy, normalizer, spec), spec, tmp_path / "policy.pt2")
     text = (Path(__file__).parents[1] / "docs" / "deploy.md").read_text()
-    loop = next(block for block in re.findall(r"```python\n(.*?)```", text, re.S) if "def plan" in block)
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    described, loop = (next(b for b in blocks if mark in b) for mark in ("extra_files=extra", "def plan"))
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
-    exec(compile(loop, "docs/deploy.md", "exec"), namespace)
+    for block in (described, loop):
+        exec(compile(block, "docs/deploy.md", "exec"), namespace)
+    assert namespace["io"]["execution"] == {"chunk_len": 4, "act_steps": spec.act_steps or 4}
     assert namespace["chunk"].shape == (4, 7) and namespace["action"].shape == (7,)
 
 

@@ -142,14 +142,22 @@ def export_policy(
 
 def io_description(spec: PolicySpec, program: torch.export.ExportedProgram) -> dict:
     """What :data:`IO_ENTRY` holds: each input's name (the observation dict's keys, then ``noise``), shape
-    (``"B"`` for the batch) and dtype, the output, and the policy spec."""
+    (``"B"`` for the batch) and dtype, the output, ``execution`` (``chunk_len`` and the ``act_steps`` to run
+    before re-planning, resolved: the spec's ``None`` means the whole chunk), and the policy spec."""
     (observation, noise), _ = program.example_inputs
     inputs = [
         {"name": name, "shape": ["B", *tensor.shape[1:]], "dtype": str(tensor.dtype).removeprefix("torch.")}
         for name, tensor in [*observation.items(), ("noise", noise)]
     ]
     output = {"name": "action", "shape": ["B", spec.chunk_len, spec.action_dim], "dtype": "float32"}
-    return {"inputs": inputs, "output": output, "units": "env (de-normalised)", "spec": spec.to_dict()}
+    execution = {"chunk_len": spec.chunk_len, "act_steps": spec.act_steps or spec.chunk_len}
+    return {
+        "inputs": inputs,
+        "output": output,
+        "execution": execution,
+        "units": "env (de-normalised)",
+        "spec": spec.to_dict(),
+    }
 
 
 def save_program(program: torch.export.ExportedProgram, spec: PolicySpec, path: str | os.PathLike) -> Path:

@@ -20,7 +20,7 @@ setup: $(STAMP)
 
 # The main job at a small default: demonstrations, training, evaluation at 1 NFE, MCAP logs (runs/).
 demo: $(STAMP)
-	$(BIN)/python recipes/mf_disp_lift.py --quick --out runs/demo
+	$(BIN)/python recipes/mf_disp_lift.py --quick --out runs/demo --overwrite
 
 # Issue-2 sanity check: MF+Disp, MF and ReFlow on a 2-D multimodal toy.
 toy: $(STAMP)

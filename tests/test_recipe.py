@@ -536,3 +536,32 @@ def test_recipe_objective_takes_the_dispersion_subsample_and_obs_noise_is_checke
     for change in ({"obs_noise": -1.0}, {"dispersion_rows": 1}, {"embed_activation": "relu6"}):
         with pytest.raises(ValueError):
             policy_spec(TINY.with_(**change), {"obs_dim": 10, "action_dim": 7})
+
+
+def test_a_fresh_run_into_a_finished_one_is_refused_unless_overwrite(tiny_checkpoint, tmp_path, capsys):
+    import dm1.recipe
+
+    out, data = tiny_checkpoint
+    before = (out / "checkpoint.pt").read_bytes()
+    with pytest.raises(SystemExit) as stop:
+        dm1.recipe.main(TINY, ["--out", str(out), "--data-dir", str(data.parent)])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "holds a run's checkpoint" in err and "--overwrite" in err
+    assert (out / "checkpoint.pt").read_bytes() == before  # nothing touched
+    with pytest.raises(SystemExit) as stop:
+        dm1.recipe.main(TINY, ["--resume", "--overwrite", "--out", str(out)])
+    assert stop.value.code == 2 and "give one" in capsys.readouterr().err
+
+
+def test_an_unwritable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys):
+    import dm1.recipe
+
+    monkeypatch.setattr(
+        dm1.recipe.runner, "demonstrations", lambda *a: pytest.fail("demonstrations were made")
+    )
+    blocker = tmp_path / "file"
+    blocker.write_text("")  # a file where the run's folder would go
+    with pytest.raises(SystemExit) as stop:
+        dm1.recipe.main(TINY, ["--out", str(blocker / "run")])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "cannot write the run there" in err and str(blocker / "run") in err

@@ -114,6 +114,11 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
         help="continue from <out>/checkpoint.pt (an error if it is missing or from another configuration)",
     )
     p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run in --out (without it, an --out holding a checkpoint is refused)",
+    )
+    p.add_argument(
         "--init-from",
         default=None,
         metavar="CHECKPOINT",
@@ -154,6 +159,8 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
         parser.error(f"--alpha: recipe {recipe.name!r} has no dispersion to weigh")
     if args.resume and args.init_from:
         parser.error("--resume continues a run, --init-from starts one from other weights: give one")
+    if args.resume and args.overwrite:
+        parser.error("--resume continues the run in --out, --overwrite replaces it: give one")
     if args.init_from and not Path(args.init_from).is_file():
         parser.error(f"--init-from: no checkpoint file {args.init_from}")
     if args.data is not None:
@@ -189,4 +196,5 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
             init_from=init_from,
             data=data,
             device=args.device,
+            overwrite=args.overwrite,
         )

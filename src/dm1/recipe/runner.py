@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import json
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -219,10 +220,13 @@ def run(
     init_from: Path | None = None,
     data: Path | None = None,
     device: str | None = None,
+    overwrite: bool = False,
 ) -> list[dict]:
     """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE).
 
     ``resume``: continue from ``out``'s checkpoint, which must exist and match (:func:`check_resume`).
+    Without it, an ``out`` that holds a checkpoint is refused before any work (a finished or running
+    run is not overwritten) unless ``overwrite``; ``out`` must be writable.
     ``init_from``: start from another checkpoint's weights (:func:`train`). ``data``: a robomimic HDF5
     file of the recipe's task to train on (every demo, or its ``recipe.data.split`` mask), instead of the
     scripted demonstrations cached in ``data_dir``. ``device``: where training runs (default: CUDA when
@@ -232,8 +236,13 @@ def run(
 
     if resume:
         check_resume(recipe, out)
+    elif not overwrite and (out / CHECKPOINT_NAME).exists():
+        raise RecipeError(
+            f"{out} holds a run's checkpoint ({out / CHECKPOINT_NAME}): --resume continues it, --overwrite "
+            "replaces it; or choose another --out"
+        )
     distributed = DistributedContext.from_env()
-    out.mkdir(parents=True, exist_ok=True)
+    check_writable(out)
     if data is None and distributed.is_main:  # rank 0 generates missing demonstrations...
         data = demonstrations(recipe, data_dir)
     distributed.barrier()
@@ -309,6 +318,17 @@ def run_or_collect(recipe: Recipe, out: Path, data_dir: Path, resume: bool = Fal
     if all(path.exists() for path in paths):
         return [read_result(path) for path in paths]
     return run(recipe, out, data_dir, resume=resume)
+
+
+def check_writable(folder: Path) -> None:
+    """Create ``folder`` and write a probe file in it; :class:`RecipeError` naming it if either fails
+    (checked before any demonstration, training or evaluation work)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise RecipeError(f"{folder}: cannot write the run there ({err.strerror or err})") from None
 
 
 def print_table(recipe: Recipe, results: Sequence[dict]) -> None:

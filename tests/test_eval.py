@@ -391,6 +391,12 @@ def test_cli_answers_a_missing_text_or_hdf5_checkpoint_in_one_line(tmp_path, cap
         "notes.txt": "notes.txt: a text file, not a checkpoint",
         "demos.hdf5": "demos.hdf5: an HDF5 file (a dataset",
     }
+    blocker = tmp_path / "blocker"
+    blocker.write_text("")
+    with pytest.raises(SystemExit) as err:  # refused before the policy is even read
+        main(["--checkpoint", str(tmp_path / "missing.pt"), "--out", str(blocker / "o.json")])
+    printed = capsys.readouterr().err
+    assert err.value.code == 2 and "cannot write the --out result there" in printed
     for name, message in cases.items():
         with pytest.raises(SystemExit) as err:
             main(["--checkpoint", str(tmp_path / name), "--task", "lift", "--out", str(tmp_path / "o.json")])

@@ -19,7 +19,24 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_path", "remove_stale_temporaries"]
+__all__ = ["UnwritableError", "atomic_path", "check_writable", "remove_stale_temporaries"]
+
+
+class UnwritableError(ValueError):
+    """A folder where a command must write its outputs cannot be created or written."""
+
+
+def check_writable(folder: str | os.PathLike, what: str = "outputs") -> Path:
+    """Create ``folder`` and write (then remove) a probe file in it, so that a command fails before its
+    work rather than after it; :class:`UnwritableError` naming the folder otherwise."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise UnwritableError(f"{folder}: cannot write the {what} there ({err.strerror or err})") from None
+    return folder
 
 
 def _default_mode() -> int:

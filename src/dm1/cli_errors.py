@@ -20,11 +20,20 @@ EVALUATION_FAILED = 3
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
+    from dm1.atomic import UnwritableError
     from dm1.data.errors import DatasetError
     from dm1.recipe.resume import RecipeError
     from dm1.train.checkpoint import CheckpointError
 
-    return (CheckpointError, DatasetError, RecipeError, FileNotFoundError, FileExistsError, PermissionError)
+    return (
+        CheckpointError,
+        DatasetError,
+        RecipeError,
+        UnwritableError,
+        FileNotFoundError,
+        FileExistsError,
+        PermissionError,
+    )
 
 
 def _evaluation_failures() -> tuple[type[BaseException], ...]:

@@ -12,6 +12,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+from dm1.atomic import check_writable
 from dm1.cli_errors import one_line_errors
 from dm1.cli_types import at_least, task_name
 from dm1.distributed import DistributedContext
@@ -88,6 +89,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 
 def _evaluate(args: argparse.Namespace) -> dict:
+    check_writable(Path(args.out).parent, "--out result")  # before the evaluation, not after it
     loaded = load_policy(args.checkpoint) if args.checkpoint else load_factory(args.policy)
     try:
         task = loaded.resolve_task(args.task)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import copy
 import json
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from dm1.atomic import check_writable
 from dm1.cli_types import default_device, torch_threads
 from dm1.distributed import DistributedContext
 from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
@@ -242,7 +242,7 @@ def run(
             "replaces it; or choose another --out"
         )
     distributed = DistributedContext.from_env()
-    check_writable(out)
+    check_writable(out, "run")
     if data is None and distributed.is_main:  # rank 0 generates missing demonstrations...
         data = demonstrations(recipe, data_dir)
     distributed.barrier()
@@ -318,17 +318,6 @@ def run_or_collect(recipe: Recipe, out: Path, data_dir: Path, resume: bool = Fal
     if all(path.exists() for path in paths):
         return [read_result(path) for path in paths]
     return run(recipe, out, data_dir, resume=resume)
-
-
-def check_writable(folder: Path) -> None:
-    """Create ``folder`` and write a probe file in it; :class:`RecipeError` naming it if either fails
-    (checked before any demonstration, training or evaluation work)."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as err:
-        raise RecipeError(f"{folder}: cannot write the run there ({err.strerror or err})") from None
 
 
 def print_table(recipe: Recipe, results: Sequence[dict]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 
 import numpy as np
 import pytest
@@ -126,6 +127,43 @@ def test_official_schemas_and_publish_time(tmp_path):
         "jsonschema"
     }
     assert schemas[PLAN_TOPIC].name == "dm1.PolicyPlan"
+
+
+_JSON_TYPES = {
+    "integer": (int,),
+    "number": (int, float),
+    "boolean": (bool,),
+    "array": (list,),
+    "string": (str,),
+}
+
+
+def test_every_json_message_matches_the_schema_stored_beside_it(tmp_path):
+    """What a Foxglove user gets for the dm1 topics: the JSON Schema in the file itself (read with the
+    standard mcap reader) names every field of every message, with its type."""
+    path = tmp_path / "episode.mcap"
+    with EpisodeLogger(path, cameras=CAMERAS) as log:
+        for i, kwargs in enumerate(_synthetic_steps(np.random.default_rng(4))[:3]):
+            log.log_step(i, **kwargs)
+    seen = set()
+    with open(path, "rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages():
+            if schema.encoding != "jsonschema":
+                continue
+            spec, data = json.loads(schema.data), json.loads(message.data)
+            assert set(data) == set(spec["properties"]) and set(spec.get("required", [])) <= set(data)
+            for field, value in data.items():
+                types = spec["properties"][field]["type"]
+                types = types if isinstance(types, list) else [types]
+                allowed = tuple(
+                    t for name in types if name != "null" for t in np.atleast_1d(_JSON_TYPES[name])
+                )
+                assert (value is None and "null" in types) or isinstance(value, allowed), (
+                    channel.topic,
+                    field,
+                )
+            seen.add(channel.topic)
+    assert seen == {PLAN_TOPIC, ACTION_TOPIC, REWARD_TOPIC, SUCCESS_TOPIC}
 
 
 def test_jpeg_and_custom_clock(tmp_path):

@@ -196,6 +196,11 @@ def test_the_documented_evaluation_example_runs(tiny_checkpoint, tmp_path):
     assert len(list((tmp_path / "eval_seed7_mcap").glob("*.mcap"))) == 2
 
 
+def _cast_first(weights: dict, dtype) -> None:
+    key = next(k for k, v in weights.items() if v.is_floating_point())
+    weights[key] = weights[key].to(dtype)
+
+
 def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tmp_path):
     out, _ = tiny_checkpoint
     path = out / "checkpoint.pt"
@@ -204,6 +209,20 @@ def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tm
         (lambda s: s["extra"].update(normalizer=None), r"no normaliser"),
         (lambda s: next(iter(s["ema"].values())).fill_(float("inf")), r"ema weight '.*' has non-finite"),
         (lambda s: s["extra"]["policy_spec"].update(width="wide"), r"malformed policy_spec or normalizer"),
+        (lambda s: s["extra"]["policy_spec"].update(nfe=0), r"PolicySpec.nfe must be an integer >= 1"),
+        (lambda s: s["extra"]["normalizer"].update(eps=-1e-6), r"eps must be finite and > 0"),
+        (
+            lambda s: _cast_first(s["ema"], torch.float16),
+            r"weight '.*' is torch.float16, the policy's is torch.float32",
+        ),
+        (
+            lambda s: s["extra"]["policy_spec"].update(sampler="euler"),
+            r"sampler 'euler' is not .* 'mf' .*'meanflow'",
+        ),
+        (
+            lambda s: s["extra"]["policy_spec"].update(method="rf"),
+            r"method label 'rf' is not its recipe's name",
+        ),
     ]
     for change, message in cases:
         bad = rewritten(path, tmp_path / "bad.pt", change)

@@ -42,6 +42,8 @@ class MinMaxNormalizer(nn.Module):
         super().__init__()
         if not stats:
             raise ValueError("MinMaxNormalizer needs statistics for at least one key")
+        if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not 0 < eps < float("inf"):
+            raise ValueError(f"MinMaxNormalizer eps must be finite and > 0, got {eps!r}")
         self.keys = list(stats)
         self.eps = eps
         for i, key in enumerate(self.keys):

@@ -82,11 +82,40 @@ def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> Traine
         raise CheckpointError(
             f"{path}: malformed policy_spec or normalizer: {type(err).__name__}: {err}"
         ) from err
+    _check_dtypes(path, weights, net.state_dict())
+    _check_consistent_with_recipe(path, spec, extra.get("recipe"))
     try:
         net.load_state_dict(weights)
     except RuntimeError as err:
         raise CheckpointError(f"{path}: weights do not match the stored policy spec: {err}") from err
     return TrainedPolicy(build_policy(spec, net).eval(), spec, normalizer, extra)
+
+
+def _check_dtypes(path, weights: dict, expected: dict) -> None:
+    """``load_state_dict`` casts silently: a weight stored in another dtype than the net's is refused."""
+    for key, value in weights.items():
+        want = expected.get(key)
+        if want is not None and hasattr(value, "dtype") and value.dtype != want.dtype:
+            raise CheckpointError(f"{path}: weight {key!r} is {value.dtype}, the policy's is {want.dtype}")
+
+
+def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -> None:
+    """The spec's sampler is the one its recipe's objective trains for, and its method label is the
+    recipe's name (a MeanFlow net sampled with Euler, or results labelled with another method, are refused)."""
+    if not isinstance(recipe, dict):
+        return  # inference-only or hand-written checkpoints carry no recipe
+    from dm1.losses import OBJECTIVES
+
+    method = recipe.get("method")
+    if method in OBJECTIVES and OBJECTIVES[method].default_sampler != spec.sampler:
+        raise CheckpointError(
+            f"{path}: the spec's sampler {spec.sampler!r} is not the one objective {method!r} trains for "
+            f"({OBJECTIVES[method].default_sampler!r})"
+        )
+    if recipe.get("name") is not None and spec.method is not None and spec.method != recipe["name"]:
+        raise CheckpointError(
+            f"{path}: the spec's method label {spec.method!r} is not its recipe's name {recipe['name']!r}"
+        )
 
 
 def save_policy_checkpoint(

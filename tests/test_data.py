@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import tempfile
+import time
 from pathlib import Path
 
 import h5py
@@ -317,6 +319,41 @@ def test_unreadable_file_raises_dataset_error(lift_file, case, content):
     else:
         path.write_bytes(content)
     with pytest.raises(DatasetError, match=str(path)):
+        RobomimicDataset(path)
+
+
+def _hang(path, group, name, conn):  # what libhdf5 does on some damaged global heaps: spin, never return
+    time.sleep(600)
+
+
+def _die(path, group, name, conn):
+    os._exit(1)
+
+
+@pytest.mark.parametrize(("child", "message"), [(_hang, r"did not finish in 1 s"), (_die, r"died")])
+def test_a_read_that_hangs_or_dies_ends_in_a_dataset_error(lift_file, monkeypatch, child, message):
+    """The env_args attribute is read in a child process with a deadline: a file on which libhdf5 spins
+    (measured on a Square demonstration file whose last 4096 bytes were zeroed) fails instead of hanging."""
+    import dm1.data.bounded_read as bounded_read
+
+    path, _ = lift_file
+    monkeypatch.setattr(bounded_read, "_read_in_child", child)
+    monkeypatch.setattr(bounded_read, "ATTRIBUTE_DEADLINE_S", 1.0)
+    tic = time.monotonic()
+    with pytest.raises(DatasetError, match=rf"{path}: .*env_args.*{message}"):
+        RobomimicDataset(path)
+    assert time.monotonic() - tic < 30
+
+
+def test_a_damaged_env_args_heap_is_a_dataset_error(lift_file):
+    path, _ = lift_file
+    with h5py.File(path, "r+") as file:  # rewritten last, so its heap is at the end of the file
+        file["data"].attrs["env_args"] = json.dumps({"env_name": "Lift", "pad": "x" * 3000})
+    size = path.stat().st_size
+    with open(path, "r+b") as handle:
+        handle.seek(size - 4096)
+        handle.write(bytes(4096))
+    with pytest.raises(DatasetError, match=rf"{path}: cannot read the 'data' group"):
         RobomimicDataset(path)
 
 

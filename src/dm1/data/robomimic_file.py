@@ -20,6 +20,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from dm1.data.bounded_read import read_attribute
 from dm1.data.errors import DatasetError
 
 __all__ = ["ROBOSUITE_TO_FILE_KEYS", "Demo", "RobomimicFile", "file_obs_key"]
@@ -147,11 +148,11 @@ class RobomimicFile:
         return self._member(group, key, h5py.Dataset)
 
     def _read_env_args(self) -> dict | None:
-        raw = self._data.attrs.get("env_args")
-        if raw is None:
+        if "env_args" not in self._data.attrs:
             return None
+        raw = read_attribute(self.path, "data", "env_args")  # with a deadline: libhdf5 can hang here
         try:
-            env_args = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
+            env_args = json.loads(str(raw))
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise self._fail(f"data.attrs['env_args'] is not valid JSON: {err}") from err
         if not isinstance(env_args, dict) or not isinstance(env_args.get("env_name", ""), str):

@@ -246,6 +246,27 @@ def test_corrupt_and_mismatched_checkpoints(tmp_path):
         other.load(tmp_path / "missing.pt")
 
 
+def test_resume_refuses_counters_that_an_exact_resume_cannot_use(tmp_path):
+    from checkpoint_mutation import rewritten
+
+    _run(tmp_path / "a", steps=10)
+    path = tmp_path / "a" / "checkpoint.pt"
+    cases = [
+        (lambda s: s["optimizer"].update(state={}), r"step 10 but the optimizer state is empty"),
+        (
+            lambda s: s["scheduler"].update(last_epoch=3),
+            r"the schedule is at step 3, the checkpoint at step 10",
+        ),
+        (lambda s: s.update(ema_updates=11), r"11 EMA updates after 10 steps"),
+    ]
+    trainer = _run(tmp_path / "b", steps=10)
+    for change, message in cases:
+        bad = rewritten(path, tmp_path / "bad.pt", change)
+        with pytest.raises(CheckpointError, match=rf"bad\.pt: {message}"):
+            trainer.load(bad)
+    trainer.load(path)  # the untouched checkpoint resumes
+
+
 def test_nan_keeps_the_last_good_checkpoint(tmp_path):
     batches = _batches_with_nan("action", 15)
     objective = ReFlowLoss(

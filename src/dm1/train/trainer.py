@@ -312,6 +312,7 @@ class Trainer:
         check_finite(state["model"], path, "model")
         if state["ema"] is not None:
             check_finite(state["ema"], path, "ema")
+        _check_counters(path, state)
         try:
             self.net.load_state_dict(state["model"])
             if self.ema is not None:
@@ -465,3 +466,22 @@ def train(
 ) -> TrainResult:
     """One in-memory run of :class:`Trainer` (no checkpoints)."""
     return Trainer(objective, next_batch, config).run(on_log)
+
+
+def _check_counters(path, state: dict) -> None:
+    """What an exact resume needs beyond shapes: after ``step > 0`` optimiser steps the optimiser has
+    state (else Adam would restart without a word), the schedule has taken as many steps, and the EMA has
+    averaged at most that many."""
+    step = state["step"]
+    optimizer = state["optimizer"]
+    if step > 0 and not (isinstance(optimizer, dict) and optimizer.get("state")):
+        raise CheckpointError(f"{path}: step {step} but the optimizer state is empty (Adam would restart)")
+    last = state["scheduler"].get("last_epoch") if isinstance(state["scheduler"], dict) else None
+    if last != step:
+        raise CheckpointError(f"{path}: the schedule is at step {last!r}, the checkpoint at step {step}")
+    try:
+        updates = int(state["ema_updates"])
+    except (TypeError, ValueError, RuntimeError):
+        updates = None
+    if updates is None or not 0 <= updates <= step:
+        raise CheckpointError(f"{path}: {state['ema_updates']!r} EMA updates after {step} steps")

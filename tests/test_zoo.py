@@ -55,12 +55,13 @@ def _training_checkpoint(path):
     return trainer.checkpoint_path
 
 
-def _result(path, nfe, successes, episodes=4, task="lift"):
+def _result(path, nfe, successes, episodes=4, task="lift", act_steps=4):
     path.write_text(
         json.dumps(
             {
                 "task": task,
                 "nfe": nfe,
+                "act_steps": act_steps,
                 "episodes": episodes,
                 "seed": 7,
                 "success_rate": successes / episodes,
@@ -109,7 +110,8 @@ def test_add_writes_the_entry_and_its_manifest_row_and_check_finds_tampering(tmp
     assert row["file"] == "lift_tiny.pt" and row["bytes"] <= MAX_BYTES and row["task"] == "lift"
     assert [(e["nfe"], e["successes"], e["episodes"]) for e in row["results"]] == [(1, 3, 4), (5, 4, 4)]
     assert row["training_minutes"] is not None and row["train_steps"] == 3
-    assert "lift_tiny.pt | lift | mf_disp | 1 | 0.75 (3/4)" in (zoo / "README.md").read_text()
+    assert "lift_tiny.pt | lift | mf_disp | 1 | 4 | 0.75 (3/4)" in (zoo / "README.md").read_text()
+    assert row["act_steps"] == 4  # the spec's None: the whole chunk
     assert verify(zoo) == [] and zoo_main(["--zoo", str(zoo), "check"]) == 0
     # the same name again replaces its row
     add_policy(
@@ -126,6 +128,17 @@ def test_add_writes_the_entry_and_its_manifest_row_and_check_finds_tampering(tmp
     )
     assert zoo_main(["--zoo", str(zoo), "check"]) == 1
     assert "problem(s)" in capsys.readouterr().out
+
+
+def test_add_can_publish_the_entry_with_its_recipes_act_steps(tmp_path):
+    source = _training_checkpoint(tmp_path / "run")
+    kw = {"command": "c", "commit": "abc1234", "machine": "test"}
+    results = [_result(tmp_path / "e.json", 1, 3, act_steps=2)]
+    row = add_policy(tmp_path / "zoo", "p", source, results=results, act_steps=2, **kw)
+    assert row["act_steps"] == 2 and row["results"][0]["act_steps"] == 2
+    assert load_trained_policy(tmp_path / "zoo" / "p.pt").spec.act_steps == 2
+    with pytest.raises(ValueError, match=r"act_steps must be in \[1, chunk_len=4\], got 5"):
+        add_policy(tmp_path / "zoo", "q", source, results=results, act_steps=5, **kw)
 
 
 def test_add_refuses_what_would_mislead(tmp_path):

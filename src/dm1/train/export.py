@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 from dm1.nn import FlowPolicy, PolicySpec, build_policy, build_velocity_net
@@ -119,7 +120,10 @@ def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -
 
 
 def save_policy_checkpoint(
-    source: str | os.PathLike, path: str | os.PathLike, info: dict | None = None
+    source: str | os.PathLike,
+    path: str | os.PathLike,
+    info: dict | None = None,
+    act_steps: int | None = None,
 ) -> Path:
     """Write the inference-only checkpoint of the training checkpoint ``source`` to ``path`` (atomically):
     its EMA weights, step, the :data:`POLICY_ENTRIES` of its extra state and ``info`` (plain data, e.g.
@@ -128,10 +132,15 @@ def save_policy_checkpoint(
     ``torch.load(weights_only=True)``; ``load_trained_policy(use_ema=False)`` and ``--resume`` refuse it.
 
     ``source`` is checked first as :func:`load_trained_policy` checks it (spec, normaliser, finite
-    weights that fit), so a file that would not evaluate is never written."""
-    load_trained_policy(source)
+    weights that fit), so a file that would not evaluate is never written. ``act_steps`` replaces the
+    spec's (how many actions of a chunk the policy is published to execute; evaluation only, the
+    weights do not depend on it)."""
+    trained = load_trained_policy(source)
     state = load_checkpoint(source, required=("ema", "extra"))
     extra = {key: state["extra"][key] for key in POLICY_ENTRIES if key in state["extra"]}
+    if act_steps is not None:
+        spec = replace(trained.spec, act_steps=act_steps)  # validated against chunk_len by PolicySpec
+        extra["policy_spec"] = spec.to_dict()
     return save_checkpoint(
         {"step": state.get("step"), "ema": state["ema"], "extra": extra, "info": info or {}}, path
     )

@@ -9,8 +9,9 @@ row of ``<zoo>/manifest.json``:
 - ``task``, ``method``, ``sampler``, ``train_steps`` (from the checkpoint);
 - ``command``: what trained it; ``commit``: the dm1 commit it was trained at;
 - ``training_minutes``: the training wall time (the run's ``train_log.csv``), with the machine in ``machine``;
-- ``results``: per evaluation, ``nfe``, ``episodes``, ``seed``, ``successes``, ``success_rate``,
-  ``success_ci95`` (Wilson), from the evaluation JSON files given.
+- ``results``: per evaluation, ``nfe``, ``act_steps`` (actions executed per chunk), ``episodes``,
+  ``seed``, ``successes``, ``success_rate``, ``success_ci95`` (Wilson), from the evaluation JSON files
+  given.
 
 ``<zoo>/README.md`` is the manifest as a table, rewritten with it. :func:`verify` checks every row
 against its file (present, the recorded hash, at most :data:`MAX_BYTES`, loadable).
@@ -58,6 +59,7 @@ def _result_entry(path: Path, task: str | None) -> dict:
         )
     return {
         "nfe": result["nfe"],
+        "act_steps": result.get("act_steps"),
         "episodes": result["episodes"],
         "seed": result["seed"],
         "successes": int(sum(result["episode_success"])),
@@ -76,12 +78,15 @@ def add_policy(
     results: list[str | os.PathLike],
     machine: str,
     training_minutes: float | None = None,
+    act_steps: int | None = None,
 ) -> dict:
     """Write ``<zoo>/<name>.pt`` from the training checkpoint ``checkpoint`` and its manifest row (which
     replaces an earlier row of the same name); returns the row.
 
     ``results``: evaluation JSON files of this policy (``dm1.eval`` / the recipes' ``eval_nfe<K>.json``);
     ``training_minutes``: default, the training wall time in ``train_log.csv`` beside the checkpoint.
+    ``act_steps``: the actions per chunk the entry executes by default (its recipe's, when the training
+    checkpoint predates that default; :func:`~dm1.train.save_policy_checkpoint`).
     ``ValueError`` for a name that is not a plain file stem, a result of another task, or a file over
     :data:`MAX_BYTES` (nothing is kept then)."""
     from dm1.train import load_trained_policy, save_policy_checkpoint
@@ -99,14 +104,16 @@ def add_policy(
         training_minutes = max(seconds.values()) / 60 if seconds else None
     zoo.mkdir(parents=True, exist_ok=True)
     target = zoo / f"{name}.pt"
-    save_policy_checkpoint(checkpoint, target, info={"name": name, "command": command, "commit": commit})
+    save_policy_checkpoint(
+        checkpoint, target, info={"name": name, "command": command, "commit": commit}, act_steps=act_steps
+    )
     size = target.stat().st_size
     if size > MAX_BYTES:
         target.unlink()
         raise ValueError(
             f"{checkpoint}: its inference-only checkpoint is {size} bytes, over the zoo's {MAX_BYTES}"
         )
-    spec = trained.spec
+    spec = trained.spec if act_steps is None else load_trained_policy(target).spec
     row = {
         "name": name,
         "file": target.name,
@@ -115,12 +122,13 @@ def add_policy(
         "task": spec.task,
         "method": spec.method,
         "sampler": spec.sampler,
+        "act_steps": spec.act_steps or spec.chunk_len,
         "train_steps": (trained.extra.get("recipe") or {}).get("train_steps"),
         "command": command,
         "commit": commit,
         "machine": machine,
         "training_minutes": None if training_minutes is None else round(training_minutes, 1),
-        "results": sorted(entries, key=lambda e: (e["nfe"], e["seed"])),
+        "results": sorted(entries, key=lambda e: (e["act_steps"] or 0, e["nfe"], e["seed"])),
     }
     rows = [r for r in read_manifest(zoo) if r["name"] != name] + [row]
     _write(zoo, sorted(rows, key=lambda r: r["name"]))
@@ -140,14 +148,14 @@ def _write(zoo: Path, rows: list[dict]) -> None:
 def manifest_table(rows: list[dict]) -> str:
     """The manifest as a markdown table: one line per (policy, evaluation)."""
     lines = [
-        "| file | task | method | NFE | success | 95% CI | episodes (seed) | training min | steps | commit | command |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| file | task | method | NFE | act steps | success | 95% CI | episodes (seed) | training min | steps | commit | command |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         for e in row["results"]:
             lo, hi = e["success_ci95"]
             lines.append(
-                f"| {row['file']} | {row['task']} | {row['method']} | {e['nfe']} | "
+                f"| {row['file']} | {row['task']} | {row['method']} | {e['nfe']} | {e.get('act_steps', '-')} | "
                 f"{e['success_rate']:.2f} ({e['successes']}/{e['episodes']}) | [{lo:.2f}, {hi:.2f}] | "
                 f"{e['episodes']} ({e['seed']}) | {row['training_minutes']} | {row['train_steps']} | "
                 f"{row['commit']} | `{row['command']}` |"

@@ -29,6 +29,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     add.add_argument("--results", nargs="+", required=True, help="its evaluation JSON files")
     add.add_argument("--machine", default=None, help="what it was trained on (default: this machine)")
     add.add_argument("--training-minutes", type=float, default=None, help="default: from train_log.csv")
+    add.add_argument(
+        "--act-steps",
+        type=int,
+        default=None,
+        help="actions per chunk the entry executes by default (default: the checkpoint's spec)",
+    )
     sub.add_parser("check", help="verify every manifest row against its file")
     args = p.parse_args(argv)
     from dm1.data import DatasetError
@@ -45,6 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 results=args.results,
                 machine=args.machine or _machine(),
                 training_minutes=args.training_minutes,
+                act_steps=args.act_steps,
             )
             print(f"{args.zoo}/{row['file']}: {row['bytes']} bytes, sha256 {row['sha256']}")
             return 0

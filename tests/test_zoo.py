@@ -175,8 +175,9 @@ def test_add_refuses_what_would_mislead(tmp_path):
 
 
 def test_the_committed_zoo_verifies_and_its_policies_act():
-    """``zoo/`` of this checkout (low-dim policies): every row matches its file, was evaluated at 1 NFE on
-    at least 50 episodes, and maps a normalised observation to a finite chunk of its spec's shape."""
+    """``zoo/`` of this checkout (low-dim policies): every row matches its file, was evaluated on at least
+    50 episodes (a one-step policy at 1 NFE; ReFlow, an Euler policy, at its own NFE), and maps a
+    normalised observation to a finite chunk of its spec's shape."""
     from pathlib import Path
 
     zoo = Path(__file__).resolve().parents[1] / "zoo"
@@ -184,7 +185,10 @@ def test_the_committed_zoo_verifies_and_its_policies_act():
     assert rows, f"{zoo}: no manifest rows"
     assert verify(zoo) == []
     for row in rows:
-        assert any(e["nfe"] == 1 and e["episodes"] >= 50 for e in row["results"]), row["name"]
+        one_step = row["sampler"] != "euler"
+        assert any((e["nfe"] == 1 or not one_step) and e["episodes"] >= 50 for e in row["results"]), row[
+            "name"
+        ]
         loaded = load_policy(zoo / row["file"])
         spec = loaded.spec
         obs = TensorDict({"observation": torch.zeros(1, spec.obs_horizon, spec.obs_dim)}, batch_size=[1])

@@ -36,7 +36,9 @@ def test_recipe_runs_end_to_end(tmp_path):
     assert trained.spec.sampler == "meanflow" and trained.normalizer is not None
     assert trained.extra["recipe"]["dispersion"] == "infonce_l2"
     rows_before = (out / "train_log.csv").read_text()
-    run(TINY.with_(nfe=(1,)), out, tmp_path / "data")  # a second run into the same folder replaces it
+    with pytest.raises(RecipeError, match="holds a run's checkpoint"):  # a finished run is kept...
+        run(TINY.with_(nfe=(1,)), out, tmp_path / "data")
+    run(TINY.with_(nfe=(1,)), out, tmp_path / "data", overwrite=True)  # ...unless asked to replace it
     assert (out / "train_log.csv").read_text().count("\n") == rows_before.count("\n")
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 
 from dm1.atomic import atomic_path
@@ -113,7 +114,7 @@ def add_policy(
         raise ValueError(
             f"{checkpoint}: its inference-only checkpoint is {size} bytes, over the zoo's {MAX_BYTES}"
         )
-    spec = trained.spec if act_steps is None else load_trained_policy(target).spec
+    spec = trained.spec if act_steps is None else replace(trained.spec, act_steps=act_steps)
     row = {
         "name": name,
         "file": target.name,

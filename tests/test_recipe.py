@@ -373,8 +373,10 @@ def test_checkpoints_and_results_of_the_former_names_still_load(tiny_checkpoint,
         state["extra"]["meta"] = {"task": "lift", "obs_keys": list(today.obs_keys)}
 
     assert load_policy(str(rewritten(path, tmp_path / "former.pt", former))).spec == today
-    (tmp_path / "r.json").write_text(json.dumps({"steps": 5, "chunk_horizon": 4, "horizon": 400}))
-    assert read_result(tmp_path / "r.json") == {"nfe": 5, "chunk_len": 4, "max_episode_steps": 400}
+    former_result = {"success_rate": 0.5, "steps": 5, "chunk_horizon": 4, "horizon": 400}
+    (tmp_path / "r.json").write_text(json.dumps(former_result))
+    today_result = {"success_rate": 0.5, "nfe": 5, "chunk_len": 4, "max_episode_steps": 400}
+    assert read_result(tmp_path / "r.json") == today_result
 
 
 def test_device_option_is_checked_by_the_parser(capsys):

@@ -127,7 +127,9 @@ def test_a_preset_runs_from_the_package(monkeypatch, tmp_path, capsys):
     run_main(["sc_hinge", "--task", "can", "--train-steps", "7", "--out", str(tmp_path / "o")])
     ((recipe, out),) = seen
     assert recipe == preset("sc_hinge", "can").with_(train_steps=7) and out == tmp_path / "o"
-    with pytest.raises(SystemExit, match=r"unknown preset 'mf_dips' \(did you mean 'mf_disp'"):
+    with pytest.raises(SystemExit) as stop:
         run_main(["mf_dips"])
+    assert stop.value.code == 2
+    assert "dm1.run: error: unknown preset 'mf_dips' (did you mean 'mf_disp'" in capsys.readouterr().err
     run_main(["--list"])
     assert "mf_disp (mf on square)" in capsys.readouterr().out

@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.eval import load_policy
+from dm1.eval import ResultFileError, load_policy
 from dm1.losses import MeanFlowLoss
 from dm1.nn import PolicySpec, build_velocity_net
 from dm1.normalize import MinMaxNormalizer
@@ -21,7 +21,7 @@ from dm1.train import (
     save_checkpoint,
 )
 from dm1.train.export import POLICY_ENTRIES, save_policy_checkpoint
-from dm1.zoo import MANIFEST_NAME, MAX_BYTES, add_policy, read_manifest, verify
+from dm1.zoo import MANIFEST_NAME, MAX_BYTES, ZooError, add_policy, read_manifest, verify
 from dm1.zoo.__main__ import main as zoo_main
 
 SPEC = PolicySpec(chunk_len=4, action_dim=7, obs_dim=19, task="lift", method="mf_disp", width=32, depth=1)
@@ -141,37 +141,34 @@ def test_add_can_publish_the_entry_with_its_recipes_act_steps(tmp_path):
         add_policy(tmp_path / "zoo", "q", source, results=results, act_steps=5, **kw)
 
 
-def test_add_refuses_what_would_mislead(tmp_path):
+def test_add_refuses_what_would_mislead(tmp_path, capsys):
     source = _training_checkpoint(tmp_path / "run")
     zoo = tmp_path / "zoo"
     kw = {"command": "c", "commit": "x", "machine": "m"}
-    with pytest.raises(ValueError, match="trained on 'lift'"):
+    with pytest.raises(ZooError, match="trained on 'lift'"):
         add_policy(zoo, "p", source, results=[_result(tmp_path / "s.json", 1, 1, task="square")], **kw)
-    with pytest.raises(ValueError, match="plain file stem"):
+    with pytest.raises(ZooError, match="plain file stem"):
         add_policy(zoo, "../p", source, results=[_result(tmp_path / "e.json", 1, 1)], **kw)
     state = load_checkpoint(source)
     state["ema"] = {k: v.new_full(v.shape, float("nan")) for k, v in state["ema"].items()}
     save_checkpoint({k: v for k, v in state.items() if k != "format"}, tmp_path / "nan.pt")
     with pytest.raises(CheckpointError, match="non-finite"):
         add_policy(zoo, "p", tmp_path / "nan.pt", results=[_result(tmp_path / "e.json", 1, 1)], **kw)
+    (tmp_path / "notes.json").write_text("success: 9/10")
+    with pytest.raises(ResultFileError, match=r"notes\.json: not a dm1 evaluation result"):
+        add_policy(zoo, "p", source, results=[tmp_path / "notes.json"], **kw)
     assert not (zoo / MANIFEST_NAME).exists() and not list(zoo.glob("*.pt"))
-    with pytest.raises(SystemExit, match="error: "):
-        zoo_main(
-            [
-                "--zoo",
-                str(zoo),
-                "add",
-                "p",
-                "--checkpoint",
-                str(tmp_path / "missing.pt"),
-                "--command",
-                "c",
-                "--commit",
-                "x",
-                "--results",
-                str(tmp_path / "e.json"),
-            ]
-        )
+    add = ["--zoo", str(zoo), "add", "p", "--command", "c", "--commit", "x"]
+    for checkpoint, results, message in (
+        (tmp_path / "missing.pt", tmp_path / "e.json", "missing.pt"),
+        (source, tmp_path / "notes.json", "notes.json: not a dm1 evaluation result"),
+        (source, tmp_path / "s.json", "trained on 'lift'"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            zoo_main([*add, "--checkpoint", str(checkpoint), "--results", str(results)])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.startswith("dm1.zoo: error: ") and message in err
+        assert len(err.splitlines()) == 1
 
 
 def test_the_committed_zoo_verifies_and_its_policies_act():

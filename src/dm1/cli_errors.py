@@ -1,10 +1,12 @@
 """One place that turns the faults dm1 detects into one line on stderr and an exit status, for every
-command (``python -m dm1.eval``, ``dm1.export``, ``dm1.run``, the recipes).
+command (``python -m dm1.eval``, ``dm1.export``, ``dm1.run``, ``dm1.sweep``, ``dm1.experts``, ``dm1.zoo``,
+the recipes).
 
 Exit statuses: :data:`USER_ERROR` (2, as argparse uses for a bad flag) for a bad or foreign file, a
 mismatched checkpoint, a missing or unwritable path; :data:`EVALUATION_FAILED` (3) for an evaluation that
 could not finish (a worker died or hung, the policy returned non-finite actions). Anything else is a bug
-and keeps its traceback.
+and keeps its traceback. A command that only checks (``python -m dm1.zoo check``) exits 1 when the check
+finds problems.
 """
 
 from __future__ import annotations
@@ -22,18 +24,13 @@ EVALUATION_FAILED = 3
 def _user_errors() -> tuple[type[BaseException], ...]:
     from dm1.atomic import UnwritableError
     from dm1.data.errors import DatasetError
+    from dm1.eval.results import ResultFileError
     from dm1.recipe.resume import RecipeError
     from dm1.train.checkpoint import CheckpointError
+    from dm1.zoo import ZooError
 
-    return (
-        CheckpointError,
-        DatasetError,
-        RecipeError,
-        UnwritableError,
-        FileNotFoundError,
-        FileExistsError,
-        PermissionError,
-    )
+    # OSError: a missing, existing or unreadable path, a full disk (the file systems' own one-line messages)
+    return (CheckpointError, DatasetError, RecipeError, ResultFileError, UnwritableError, ZooError, OSError)
 
 
 def _evaluation_failures() -> tuple[type[BaseException], ...]:

@@ -17,6 +17,7 @@ __all__ = [
     "default_device",
     "default_threads",
     "device_name",
+    "positive_seconds",
     "task_name",
     "torch_threads",
     "weight",
@@ -105,6 +106,17 @@ def weight(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite duration > 0 seconds (a timeout)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be finite and > 0 seconds, got {text}")
     return value
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+from dm1.cli_errors import USER_ERROR
 from dm1.presets import PRESETS, preset
 from dm1.recipe import main as run_recipe
 
@@ -24,8 +25,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict] | None:
         return None
     try:
         recipe = preset(argv[0])
-    except ValueError as err:
-        raise SystemExit(f"error: {err}") from None
+    except ValueError as err:  # an unknown preset is a bad argument, as argparse reports one
+        print(f"dm1.run: error: {err}", file=sys.stderr)
+        raise SystemExit(USER_ERROR) from None
     return run_recipe(recipe, argv[1:])
 
 

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import torch
 
-from dm1.atomic import atomic_path
+from dm1.atomic import atomic_path, check_writable
+from dm1.cli_errors import one_line_errors
 from dm1.cli_types import at_least, weight
 from dm1.eval import read_result
 from dm1.presets import PRESETS, preset
@@ -81,7 +82,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--data-dir", default="data")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    out = Path(args.out)
+    with one_line_errors("dm1.sweep"):
+        _sweep(args)
+
+
+def _sweep(args: argparse.Namespace) -> None:
+    out = check_writable(args.out, "sweep's runs and summary") if not args.collect else Path(args.out)
     overrides = {
         "train_steps": args.train_steps,
         "demos": args.demos,

@@ -11,7 +11,7 @@
 from dm1.eval.evaluate import Episode, EpisodeCallback, evaluate
 from dm1.eval.finite import NonFiniteActionError
 from dm1.eval.policy_loading import LoadedPolicy, load_factory, load_policy
-from dm1.eval.results import EvalResult, read_result, write_json
+from dm1.eval.results import EvalResult, ResultFileError, read_result, write_json
 from dm1.eval.seeds import EVAL_SEED_OFFSET, EVAL_SEED_STRIDE, eval_base_seed
 from dm1.eval.stats import wilson_interval
 from dm1.eval.workers import EvaluationWorkerError
@@ -25,6 +25,7 @@ __all__ = [
     "EvaluationWorkerError",
     "LoadedPolicy",
     "NonFiniteActionError",
+    "ResultFileError",
     "eval_base_seed",
     "evaluate",
     "load_factory",

@@ -14,9 +14,10 @@ from pathlib import Path
 
 from dm1.atomic import check_writable
 from dm1.cli_errors import one_line_errors
-from dm1.cli_types import at_least, task_name
+from dm1.cli_types import at_least, positive_seconds, task_name
 from dm1.distributed import DistributedContext
 from dm1.eval.policy_loading import load_factory, load_policy
+from dm1.eval.workers import HEARTBEAT_TIMEOUT_S
 from dm1.tasks import TASKS
 
 __all__ = ["main", "parser"]
@@ -49,6 +50,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--act-steps", type=at_least(1), default=None, help="override the policy's act_steps")
     p.add_argument(
         "--max-episode-steps", type=at_least(1), default=None, help="episode limit (default: the task's)"
+    )
+    p.add_argument(
+        "--heartbeat-timeout",
+        type=positive_seconds,
+        default=HEARTBEAT_TIMEOUT_S,
+        metavar="SECONDS",
+        help=f"with --num-envs > 1, end the evaluation when a worker is silent this long (default {HEARTBEAT_TIMEOUT_S:g})",
     )
     p.add_argument("--method", default=None, help="label in the results (default: the policy's)")
     p.add_argument("--out", required=True, help="results JSON path")
@@ -107,6 +115,7 @@ def _evaluate(args: argparse.Namespace) -> dict:
             nfe=args.nfe,
             seed=args.seed,
             max_episode_steps=args.max_episode_steps,
+            heartbeat_timeout_s=args.heartbeat_timeout,
             out=args.out,
             progress=not args.quiet,
             episode_callback=recorder,

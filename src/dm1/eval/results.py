@@ -9,10 +9,16 @@ from pathlib import Path
 
 from dm1.atomic import atomic_path
 
-__all__ = ["EvalResult", "read_result", "write_json"]
+__all__ = ["EvalResult", "ResultFileError", "read_result", "write_json"]
 
 #: keys of result files written before the names were settled (2026-12-16) -> today's
 LEGACY_KEYS = {"steps": "nfe", "chunk_horizon": "chunk_len", "horizon": "max_episode_steps"}
+#: what every result file holds, the oldest included
+_REQUIRED = ("success_rate",)
+
+
+class ResultFileError(ValueError):
+    """A file read as an evaluation result is not one (not JSON, or without a result's keys)."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +80,13 @@ def write_json(data: dict, path: str | os.PathLike) -> None:
 
 def read_result(path: str | os.PathLike) -> dict:
     """The evaluation result JSON at ``path`` (:meth:`EvalResult.to_dict`), with the keys of older files
-    (:data:`LEGACY_KEYS`) under today's names, so that tables can mix runs of both."""
-    data = json.loads(Path(path).read_text())
+    (:data:`LEGACY_KEYS`) under today's names, so that tables can mix runs of both;
+    :class:`ResultFileError` naming the file when it is not a result."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ResultFileError(f"{path}: not a dm1 evaluation result (not JSON: {err})") from None
+    missing = [key for key in _REQUIRED if not isinstance(data, dict) or key not in data]
+    if missing:
+        raise ResultFileError(f"{path}: not a dm1 evaluation result (no {', '.join(missing)})")
     return {LEGACY_KEYS.get(key, key): value for key, value in data.items()}

@@ -3,7 +3,8 @@
 Options: ``--obs {low_dim,image}``, ``--cameras CAM [CAM ...]`` (default: the task's first camera),
 ``--image-size PX``, ``--seed BASE`` (see :mod:`dm1.experts.seeds`), ``--workers N``,
 ``--max-attempts N``, ``--valid-fraction F``, ``--unimodal`` (all knobs off), ``--action-noise STD``
-(DART-style noise on the executed arm actions; :class:`~dm1.experts.ExpertConfig`).
+(DART-style noise on the executed arm actions; :class:`~dm1.experts.ExpertConfig`), ``--overwrite``
+(replace an existing ``--out``; without it, one is refused).
 """
 
 from __future__ import annotations
@@ -11,7 +12,10 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+from pathlib import Path
 
+from dm1.atomic import check_writable
+from dm1.cli_errors import one_line_errors
 from dm1.experts.collect import CollectSpec, collect
 from dm1.experts.config import ExpertConfig
 from dm1.tasks import TASKS, get_task
@@ -44,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="std of noise on the executed arm actions; the demos record the expert's clean actions",
     )
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     return parser
 
 
@@ -66,15 +71,21 @@ def main(argv: list[str] | None = None) -> int:
         spec.env_args()
     except (KeyError, ValueError) as error:
         parser.error(str(error.args[0]) if error.args else str(error))
-    result = collect(
-        spec,
-        args.episodes,
-        args.out,
-        seed=args.seed,
-        workers=args.workers,
-        max_attempts=args.max_attempts,
-        valid_fraction=args.valid_fraction,
-    )
+    if Path(args.out).is_dir():
+        parser.error(f"--out: {args.out} is a folder; give the .hdf5 file to write")
+    if Path(args.out).exists() and not args.overwrite:
+        parser.error(f"--out: {args.out} exists; give --overwrite to replace it")
+    with one_line_errors("dm1.experts"):
+        check_writable(Path(args.out).parent, "--out demonstrations")  # before the collection, not after it
+        result = collect(
+            spec,
+            args.episodes,
+            args.out,
+            seed=args.seed,
+            workers=args.workers,
+            max_attempts=args.max_attempts,
+            valid_fraction=args.valid_fraction,
+        )
     mean = sum(result.lengths) / len(result.lengths)
     print(
         f"{args.task}: {result.written}/{result.attempts} successful "

@@ -9,7 +9,15 @@ from pathlib import Path
 import torch
 
 from dm1.cli_errors import one_line_errors
-from dm1.cli_types import at_least, default_device, default_threads, device_name, task_name, weight
+from dm1.cli_types import (
+    at_least,
+    default_device,
+    default_threads,
+    device_name,
+    positive_seconds,
+    task_name,
+    weight,
+)
 from dm1.data.errors import DatasetError
 from dm1.recipe import runner
 from dm1.recipe.config import Recipe
@@ -73,6 +81,14 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
         type=at_least(0),
         default=None,
         help=f"evaluation seed (default {recipe.evaluation.eval_seed})",
+    )
+    p.add_argument(
+        "--heartbeat-timeout",
+        type=positive_seconds,
+        default=None,
+        metavar="SECONDS",
+        help="with --num-envs > 1, end the evaluation when a worker is silent this long "
+        f"(default {recipe.evaluation.heartbeat_timeout_s:g})",
     )
     p.add_argument(
         "--keep-every",
@@ -145,6 +161,7 @@ def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
         "num_envs": args.num_envs,
         "seed": args.seed,
         "eval_seed": args.eval_seed,
+        "heartbeat_timeout_s": args.heartbeat_timeout,
         "keep_every": args.keep_every,
         "precision": args.precision,
     }

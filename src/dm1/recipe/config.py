@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 
+from dm1.eval.workers import HEARTBEAT_TIMEOUT_S
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import PolicySpec
 from dm1.robosuite_import import OBS_MODES
@@ -202,7 +203,9 @@ class EvalConfig:
     """Evaluation of the EMA policy at each of ``nfe`` over ``eval_episodes`` episodes (limit
     ``max_episode_steps`` control steps, ``None``: the task's robomimic horizon) in ``num_envs`` envs at
     evaluation seed ``eval_seed`` (the default 100 is none of the training seeds, so evaluation scenes
-    are the same for every training seed), MCAP logs of the first ``mcap_episodes`` episodes."""
+    are the same for every training seed), MCAP logs of the first ``mcap_episodes`` episodes; with
+    ``num_envs > 1``, a worker silent for ``heartbeat_timeout_s`` seconds (stopped, hung) ends the
+    evaluation with an error naming it."""
 
     nfe: tuple[int, ...] = (1, 2, 5)
     eval_episodes: int = 50
@@ -210,12 +213,15 @@ class EvalConfig:
     num_envs: int = 2
     eval_seed: int = 100
     mcap_episodes: int = 2
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S
 
     def __post_init__(self) -> None:
         if not self.nfe or any(k < 1 for k in self.nfe):
             raise ValueError(f"nfe must be one or more step counts >= 1, got {self.nfe}")
         _at_least(self, ("eval_episodes", "max_episode_steps", "num_envs"))
         _at_least(self, ("eval_seed", "mcap_episodes"), 0)
+        if not self.heartbeat_timeout_s > 0:
+            raise ValueError(f"heartbeat_timeout_s must be > 0 seconds, got {self.heartbeat_timeout_s}")
 
 
 #: part name -> its class, in the order of :class:`Recipe`

@@ -25,6 +25,7 @@ RESUMABLE_CHANGES = frozenset(
         "num_envs",
         "eval_seed",
         "mcap_episodes",
+        "heartbeat_timeout_s",
         "quick",
     }
 )

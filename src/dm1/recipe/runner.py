@@ -277,6 +277,7 @@ def run(
                     nfe=nfe,
                     seed=recipe.evaluation.eval_seed,
                     max_episode_steps=recipe.evaluation.max_episode_steps,
+                    heartbeat_timeout_s=recipe.evaluation.heartbeat_timeout_s,
                     out=str(out / f"eval_nfe{nfe}.json"),
                     episode_callback=recorder,
                     progress=True,

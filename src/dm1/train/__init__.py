@@ -1,7 +1,13 @@
 """Training: AdamW with warmup + cosine, gradient clipping, EMA, checkpoints with exact resume, NaN guard,
 CSV and TensorBoard logs."""
 
-from dm1.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
+from dm1.train.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    CheckpointWriteError,
+    load_checkpoint,
+    save_checkpoint,
+)
 from dm1.train.ema import EMA
 from dm1.train.export import TrainedPolicy, load_trained_policy, save_policy_checkpoint
 from dm1.train.logs import CSVLog, TensorBoardLog
@@ -13,6 +19,7 @@ __all__ = [
     "EMA",
     "CSVLog",
     "CheckpointError",
+    "CheckpointWriteError",
     "NonFiniteLossError",
     "TensorBoardLog",
     "TrainConfig",

@@ -13,12 +13,13 @@ from pathlib import Path
 
 import torch
 
-from dm1.atomic import atomic_path
+from dm1.atomic import UnwritableError, atomic_path
 from dm1.digest import tensor_digest
 
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CheckpointError",
+    "CheckpointWriteError",
     "check_finite",
     "load_checkpoint",
     "save_checkpoint",
@@ -34,14 +35,34 @@ class CheckpointError(ValueError):
     """A checkpoint file is missing, unreadable, not a dm1 checkpoint, or does not fit the model."""
 
 
+class CheckpointWriteError(UnwritableError):
+    """A checkpoint could not be written (a full disk, a folder that went away); the previous file at the
+    same path, if any, is unchanged."""
+
+
+#: what ``torch.save``'s archive writer raises when the file system refuses its bytes (a full disk)
+_TORCH_WRITE_FAILURES = ("unexpected pos", "file write failed")
+
+
 def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
     """Write ``state`` (plus ``format``) to ``path`` atomically: a temporary file in the same folder, then
-    ``os.replace``. An interrupted write leaves the previous checkpoint intact and no partial file."""
+    ``os.replace``. An interrupted write leaves the previous checkpoint intact and no partial file; a
+    write the file system refuses (a full disk) raises :class:`CheckpointWriteError` saying so."""
     path = Path(path)
-    with atomic_path(path) as tmp, tmp.open("wb") as handle:
-        torch.save({"format": CHECKPOINT_FORMAT, **state, "tensor_sha256": tensor_digest(state)}, handle)
-        handle.flush()
-        os.fsync(handle.fileno())
+    existed = path.exists()
+    try:
+        with atomic_path(path) as tmp, tmp.open("wb") as handle:
+            torch.save({"format": CHECKPOINT_FORMAT, **state, "tensor_sha256": tensor_digest(state)}, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+    except (OSError, RuntimeError) as err:
+        if isinstance(err, RuntimeError) and not any(s in str(err) for s in _TORCH_WRITE_FAILURES):
+            raise
+        reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err).splitlines()[0]
+        kept = f"the last good checkpoint {path} is unchanged" if existed else "no checkpoint was written"
+        raise CheckpointWriteError(
+            f"{path}: the file system refused the checkpoint (a full disk? {reason}); {kept}"
+        ) from None
     return path
 
 

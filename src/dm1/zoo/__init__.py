@@ -27,11 +27,23 @@ from pathlib import Path
 
 from dm1.atomic import atomic_path
 
-__all__ = ["MANIFEST_NAME", "MAX_BYTES", "add_policy", "manifest_table", "read_manifest", "verify"]
+__all__ = [
+    "MANIFEST_NAME",
+    "MAX_BYTES",
+    "ZooError",
+    "add_policy",
+    "manifest_table",
+    "read_manifest",
+    "verify",
+]
 
 MANIFEST_NAME = "manifest.json"
 #: the largest zoo file accepted (inference-only checkpoints of dm1's low-dim policies are ~2 MB)
 MAX_BYTES = 5 * 2**20
+
+
+class ZooError(ValueError):
+    """A zoo entry cannot be added or read as asked (a bad name, no results, a foreign manifest...)."""
 
 
 def _sha256(path: Path) -> str:
@@ -46,7 +58,7 @@ def read_manifest(zoo: str | os.PathLike) -> list[dict]:
     try:
         rows = json.loads(path.read_text())["policies"]
     except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise ValueError(f"{path}: not a dm1 zoo manifest ({type(err).__name__}: {err})") from err
+        raise ZooError(f"{path}: not a dm1 zoo manifest ({type(err).__name__}: {err})") from err
     return rows
 
 
@@ -55,9 +67,7 @@ def _result_entry(path: Path, task: str | None) -> dict:
 
     result = read_result(path)
     if task is not None and result["task"] != task:
-        raise ValueError(
-            f"{path}: an evaluation on {result['task']!r}, but the policy was trained on {task!r}"
-        )
+        raise ZooError(f"{path}: an evaluation on {result['task']!r}, but the policy was trained on {task!r}")
     return {
         "nfe": result["nfe"],
         "act_steps": result.get("act_steps"),
@@ -88,18 +98,18 @@ def add_policy(
     ``training_minutes``: default, the training wall time in ``train_log.csv`` beside the checkpoint.
     ``act_steps``: the actions per chunk the entry executes by default (its recipe's, when the training
     checkpoint predates that default; :func:`~dm1.train.save_policy_checkpoint`).
-    ``ValueError`` for a name that is not a plain file stem, a result of another task, or a file over
+    :class:`ZooError` for a name that is not a plain file stem, a result of another task, or a file over
     :data:`MAX_BYTES` (nothing is kept then)."""
     from dm1.train import load_trained_policy, save_policy_checkpoint
     from dm1.train.logs import training_seconds
 
     if not name or Path(name).name != name or name.startswith(".") or name.endswith(".pt"):
-        raise ValueError(f"zoo name must be a plain file stem like 'square_mf_disp', got {name!r}")
+        raise ZooError(f"zoo name must be a plain file stem like 'square_mf_disp', got {name!r}")
     zoo, checkpoint = Path(zoo), Path(checkpoint)
     trained = load_trained_policy(checkpoint)
     entries = [_result_entry(Path(p), trained.spec.task) for p in results]
     if not entries:
-        raise ValueError("a zoo row needs at least one evaluation result (results=[...eval_nfe1.json])")
+        raise ZooError("a zoo row needs at least one evaluation result (results=[...eval_nfe1.json])")
     if training_minutes is None:
         seconds = training_seconds(checkpoint.parent)
         training_minutes = max(seconds.values()) / 60 if seconds else None
@@ -111,7 +121,7 @@ def add_policy(
     size = target.stat().st_size
     if size > MAX_BYTES:
         target.unlink()
-        raise ValueError(
+        raise ZooError(
             f"{checkpoint}: its inference-only checkpoint is {size} bytes, over the zoo's {MAX_BYTES}"
         )
     spec = trained.spec if act_steps is None else replace(trained.spec, act_steps=act_steps)

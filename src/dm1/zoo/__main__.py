@@ -1,5 +1,6 @@
 """``python -m dm1.zoo add NAME --checkpoint C --command "..." --commit SHA --results eval_nfe1.json ...``
-and ``python -m dm1.zoo check`` (exit 1 listing the problems): see :mod:`dm1.zoo`."""
+and ``python -m dm1.zoo check`` (exit 1 listing the problems; a bad file or flag: one line, exit 2): see
+:mod:`dm1.zoo`."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import platform
 import sys
 from collections.abc import Sequence
 
+from dm1.cli_errors import one_line_errors
 from dm1.zoo import add_policy, verify
 
 
@@ -37,10 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     sub.add_parser("check", help="verify every manifest row against its file")
     args = p.parse_args(argv)
-    from dm1.data import DatasetError
-    from dm1.train import CheckpointError
-
-    try:
+    with one_line_errors("dm1.zoo"):
         if args.verb == "add":
             row = add_policy(
                 args.zoo,
@@ -56,8 +55,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{args.zoo}/{row['file']}: {row['bytes']} bytes, sha256 {row['sha256']}")
             return 0
         problems = verify(args.zoo)
-    except (CheckpointError, DatasetError, ValueError, OSError) as err:
-        raise SystemExit(f"error: {err}") from None
     for problem in problems:
         print(problem, file=sys.stderr)
     print(f"{args.zoo}: {'ok' if not problems else f'{len(problems)} problem(s)'}")

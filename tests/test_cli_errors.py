@@ -1,0 +1,162 @@
+"""Faults become one line and an exit status (dm1.cli_errors), and nothing good is lost on the way.
+
+A full disk is made real with ``RLIMIT_FSIZE`` in a child process (``SIGXFSZ`` ignored, so a write past
+the limit fails as a full disk's does, with torch's own ``unexpected pos`` error)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from dm1.cli_errors import USER_ERROR
+from tiny_recipe import TINY
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run_with_file_size_limit(limit_bytes: int, code: str) -> subprocess.CompletedProcess:
+    prologue = textwrap.dedent(
+        f"""
+        import resource, signal, sys
+        sys.path.insert(0, {str(ROOT / "tests")!r})
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, ({limit_bytes}, {limit_bytes}))
+        """
+    )
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+    return subprocess.run(
+        [sys.executable, "-c", prologue + textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        cwd=ROOT,
+    )
+
+
+def test_a_refused_checkpoint_write_keeps_the_last_good_checkpoint(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    done = _run_with_file_size_limit(
+        100_000,
+        f"""
+        import torch
+        from dm1.train import CheckpointWriteError, save_checkpoint
+        save_checkpoint({{"weights": torch.zeros(10)}}, {str(path)!r})
+        try:
+            save_checkpoint({{"weights": torch.zeros(100_000)}}, {str(path)!r})
+        except CheckpointWriteError as err:
+            print(err)
+        """,
+    )
+    assert done.returncode == 0, done.stderr
+    message = done.stdout.strip()
+    assert "the file system refused the checkpoint (a full disk?" in message
+    assert message.endswith(f"the last good checkpoint {path} is unchanged")
+    from dm1.train import load_checkpoint
+
+    assert load_checkpoint(path)["weights"].shape == (10,)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
+
+
+def test_a_full_disk_during_training_is_one_line_and_exit_2(tmp_path):
+    from dm1.recipe import demonstrations
+
+    data = demonstrations(TINY, tmp_path / "data")
+    out = tmp_path / "run"
+    done = _run_with_file_size_limit(
+        60_000,  # the logs fit, the tiny net's ~150 kB checkpoint does not
+        f"""
+        import dm1.recipe
+        from tiny_recipe import TINY
+        dm1.recipe.main(TINY, ["--data", {str(data)!r}, "--out", {str(out)!r}, "--threads", "1"])
+        """,
+    )
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == USER_ERROR, done.stderr
+    assert lines[-1].startswith("mf_disp: error: ") and "a full disk?" in lines[-1], lines
+    assert "no checkpoint was written" in lines[-1] and "Traceback" not in done.stderr
+    assert not list(out.glob("*.tmp")) and not list(out.glob(".*.tmp"))
+
+
+def test_the_heartbeat_timeout_is_a_flag_of_dm1_eval_and_of_the_recipes(tmp_path, monkeypatch, capsys):
+    import dm1.eval.cli
+    from dm1.recipe import configure
+    from dm1.recipe.resume import RESUMABLE_CHANGES
+
+    seen = {}
+
+    class Loaded:
+        method, spec, normalizer = "mf", None, None
+
+        def resolve_task(self, task):
+            return "lift"
+
+        def evaluate(self, task, **kwargs):
+            seen.update(kwargs)
+            raise SystemExit(0)
+
+    monkeypatch.setattr(dm1.eval.cli, "load_policy", lambda path: Loaded())
+    argv = ["--checkpoint", "c.pt", "--out", str(tmp_path / "r.json"), "--heartbeat-timeout", "7.5"]
+    with pytest.raises(SystemExit):
+        dm1.eval.cli.main(argv)
+    assert seen["heartbeat_timeout_s"] == 7.5
+    with pytest.raises(SystemExit) as stop:
+        dm1.eval.cli.main([*argv[:-1], "0"])
+    assert stop.value.code == 2 and "must be finite and > 0 seconds" in capsys.readouterr().err
+    recipe, _ = configure(TINY, ["--heartbeat-timeout", "30"])
+    assert recipe.evaluation.heartbeat_timeout_s == 30 and "heartbeat_timeout_s" in RESUMABLE_CHANGES
+
+
+def test_sweep_refuses_an_unwritable_out_before_any_run(tmp_path, monkeypatch, capsys):
+    import dm1.sweep
+
+    monkeypatch.setattr(dm1.sweep, "run_or_collect", lambda *a, **k: pytest.fail("a run started"))
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(SystemExit) as stop:
+        dm1.sweep.main(["--tasks", "lift", "--recipes", "mf", "--out", str(tmp_path / "file" / "sweep")])
+    err = capsys.readouterr().err
+    assert stop.value.code == USER_ERROR and err.startswith("dm1.sweep: error: ")
+    assert "file/sweep: cannot write the sweep's runs and summary there" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("out", "extra", "message"),
+    [
+        ("folder", [], "is a folder; give the .hdf5 file"),
+        ("existing.hdf5", [], "exists; give --overwrite to replace it"),
+        ("file/demos.hdf5", ["--overwrite"], "cannot write the --out demonstrations there"),
+    ],
+)
+def test_experts_refuse_an_out_they_cannot_or_should_not_write_before_collecting(
+    tmp_path, monkeypatch, capsys, out, extra, message
+):
+    import dm1.experts.__main__ as experts_cli
+
+    monkeypatch.setattr(experts_cli, "collect", lambda *a, **k: pytest.fail("a collection started"))
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "existing.hdf5").write_bytes(b"kept")
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(SystemExit) as stop:
+        experts_cli.main(["--task", "lift", "--episodes", "1", "--out", str(tmp_path / out), *extra])
+    err = capsys.readouterr().err
+    assert stop.value.code == USER_ERROR and message in err.splitlines()[-1]
+    assert (tmp_path / "existing.hdf5").read_bytes() == b"kept"
+
+
+def test_a_file_that_is_not_a_result_is_named(tmp_path):
+    from dm1.eval import ResultFileError, read_result
+
+    for name, text, message in (
+        ("log.json", "success 9/10", "not JSON"),
+        ("other.json", json.dumps({"task": "lift"}), "no success_rate"),
+        ("list.json", "[0.5]", "no success_rate"),
+    ):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(ResultFileError, match=f"{name}: not a dm1 evaluation result.*{message}"):
+            read_result(tmp_path / name)

@@ -1,4 +1,4 @@
-"""Tests for dm1.logging: MCAP episode logs written with foxglove-sdk, read back with the mcap reader."""
+"""Tests for dm1.logging: MCAP episode logs (foxglove schemas, the mcap writer), read back with the mcap reader."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from dm1.logging import (
     EpisodeLogger,
     PartialMCAPWarning,
     camera_topic,
+    partial_path,
     poses_from_mujoco_bodies,
     poses_from_robosuite_obs,
     read_mcap,
@@ -256,14 +257,14 @@ def test_steps_must_increase_and_logger_must_be_open(tmp_path):
 def test_existing_file_and_bad_constructor_arguments(tmp_path):
     path = tmp_path / "episode.mcap"
     path.write_bytes(b"old")
-    (tmp_path / "episode.mcap.tmp").write_bytes(b"stale, from a killed run")
+    (tmp_path / "episode.partial.mcap").write_bytes(b"stale, from a killed run")
     with pytest.raises(FileExistsError, match="overwrite=True"):
         with EpisodeLogger(path):
             pass
     with EpisodeLogger(path, overwrite=True) as log:
         log.log_step(0, reward=1.0)
     assert read_mcap(path)[REWARD_TOPIC] == [(0, {"step": 0, "value": 1.0})]
-    assert not (tmp_path / "episode.mcap.tmp").exists()
+    assert not (tmp_path / "episode.partial.mcap").exists()
     with pytest.raises(ValueError, match="camera name"):
         EpisodeLogger(path, cameras=("agent view",))
     with pytest.raises(TypeError, match="sequence of names"):
@@ -321,27 +322,37 @@ def test_obs_without_end_effector_is_rejected():
 
 
 KILLED_WRITER = """
-import os, sys
+import os, signal, sys
 import numpy as np
 from dm1.logging import EpisodeLogger
 log = EpisodeLogger(sys.argv[1]).__enter__()
 for i in range(int(sys.argv[2])):
     log.log_step(i, plan=np.zeros((16, 7), np.float32), action=np.full(7, i, np.float32), reward=0.0,
                  success=False, nfe=1)
-os._exit(0)  # like kill -9: no __exit__, no summary, the .tmp stays
+os.kill(os.getpid(), signal.SIGKILL)  # no __exit__, no summary: the partial file stays
 """
 
 
-def test_a_killed_writers_log_keeps_its_completed_chunks(tmp_path):
+def test_a_killed_writers_log_is_read_by_the_mcap_package_to_its_last_complete_chunk(tmp_path):
     import subprocess
     import sys
 
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import NonSeekingReader
+
     path = tmp_path / "episode.mcap"
-    subprocess.run([sys.executable, "-c", KILLED_WRITER, str(path), "3000"], check=True, timeout=120)
-    leftover = tmp_path / "episode.mcap.tmp"
-    assert leftover.exists() and not path.exists()
-    with pytest.warns(PartialMCAPWarning, match=r"episode\.mcap\.tmp: MCAP file cut short"):
-        topics = read_mcap(leftover)
-    actions = [float(msg["action"][0]) if isinstance(msg, dict) else None for _, msg in topics[ACTION_TOPIC]]
+    killed = subprocess.run([sys.executable, "-c", KILLED_WRITER, str(path), "3000"], timeout=120)
+    assert killed.returncode == -9
+    leftover = tmp_path / "episode.partial.mcap"
+    assert leftover.exists() and not path.exists() and partial_path(path) == leftover
+    actions = []
+    with leftover.open("rb") as stream:  # the reader Foxglove's tooling is built on, no dm1 code
+        with pytest.raises(EndOfFile):
+            for _, channel, message in NonSeekingReader(stream).iter_messages(log_time_order=False):
+                if channel.topic == ACTION_TOPIC:
+                    actions.append(json.loads(message.data)["action"][0])
     assert len(actions) > 2000  # all but the open chunk (64 KiB) of the ~3000 steps
-    assert actions == sorted(actions)
+    assert actions == list(range(len(actions)))
+    with pytest.warns(PartialMCAPWarning, match=r"episode\.partial\.mcap: MCAP file cut short"):
+        topics = read_mcap(leftover)
+    assert [msg["action"][0] for _, msg in topics[ACTION_TOPIC]] == actions

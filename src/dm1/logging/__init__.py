@@ -14,7 +14,7 @@ Needs the ``log`` extra (``foxglove-sdk``, ``mcap``, ``mcap-protobuf-support``) 
 
 from dm1.logging.episodes import EpisodeRecorder
 from dm1.logging.mcap_reader import JsonDecoderFactory, PartialMCAPWarning, read_mcap, read_mcap_metadata
-from dm1.logging.mcap_writer import EpisodeLogger, Pose
+from dm1.logging.mcap_writer import EpisodeLogger, Pose, partial_path
 from dm1.logging.robosuite_poses import poses_from_mujoco_bodies, poses_from_robosuite_obs
 from dm1.logging.topics import (
     ACTION_TOPIC,
@@ -40,6 +40,7 @@ __all__ = [
     "PartialMCAPWarning",
     "Pose",
     "camera_topic",
+    "partial_path",
     "poses_from_mujoco_bodies",
     "poses_from_robosuite_obs",
     "read_mcap",

@@ -40,7 +40,7 @@ def read_mcap(path: str | os.PathLike[str]) -> dict[str, list[tuple[int, Any]]]:
     """All messages of an MCAP file, ``{topic: [(log_time_ns, decoded message), ...]}`` in log-time order.
 
     Topics whose channel holds no message are absent. A file cut short (a writer killed before closing
-    it, e.g. a leftover ``<name>.mcap.tmp``) has no summary section; it is then read front to back up to
+    it, e.g. a leftover ``<stem>.partial.mcap``) has no summary section; it is then read front to back up to
     the break, and a :class:`PartialMCAPWarning` says how many messages were recovered.
     """
     decoders = [ProtobufDecoderFactory(), JsonDecoderFactory()]

@@ -2,15 +2,21 @@
 
 :class:`EpisodeLogger` is a context manager; each :meth:`EpisodeLogger.log_step` writes one control
 step on the topics listed in :mod:`dm1.logging.topics`, all stamped
-``start_time_ns + round(step * 1e9 / control_freq)`` (deterministic, never the wall clock).
+``start_time_ns + round(step * 1e9 / control_freq)`` (deterministic, never the wall clock). Messages are
+Foxglove's protobuf schemas (``foxglove.CompressedImage``, ``foxglove.FrameTransform``, encoded by the
+``foxglove`` SDK) and JSON with a JSON schema (:data:`~dm1.logging.topics.JSON_SCHEMAS`), written by the
+``mcap`` package's writer (zstd chunks of :data:`CHUNK_BYTES`).
 
-File safety: messages go to ``<path>.tmp`` and ``__exit__`` always finishes that file (summary, index,
-footer) and renames it to ``<path>`` with :func:`os.replace`, so ``<path>`` is either absent or a complete
-MCAP file. An episode whose ``with`` block raised is **kept**: the file holds every step logged before
-the error and its ``dm1.status`` metadata record says ``status: aborted`` with the error text (the error
-still propagates). Only a killed process (no ``__exit__``) can leave a ``<path>.tmp`` behind; ``<path>``
-is never half-written. Messages are written in chunks of :data:`CHUNK_BYTES`, so such a leftover holds
-every chunk completed before the kill (:func:`dm1.logging.read_mcap` reads it, with a warning), and the
+File safety: messages go to ``<stem>.partial.mcap`` (:func:`partial_path`) and ``__exit__`` always
+finishes that file (summary, index, footer) and renames it to ``<path>`` with :func:`os.replace`, so
+``<path>`` is either absent or a complete MCAP file. An episode whose ``with`` block raised is **kept**:
+the file holds every step logged before the error and its ``dm1.status`` metadata record says ``status:
+aborted`` with the error text (the error still propagates). Only a killed process (no ``__exit__``) can
+leave a ``<stem>.partial.mcap`` behind; ``<path>`` is never half-written. Each chunk reaches the file
+whole, with its length, in one unbuffered write once it is full, so such a leftover is a valid MCAP
+stream up to its last complete chunk: the ``mcap`` package reads it front to back
+(``NonSeekingReader(f).iter_messages(log_time_order=False)`` yields every message of the complete
+chunks, then raises ``EndOfFile``), so does :func:`dm1.logging.read_mcap` (with a warning), and the
 next logger of the same ``<path>`` overwrites it.
 
 MCAP metadata records: ``dm1.episode`` (written on open: ``control_freq_hz``, ``start_time_ns``,
@@ -20,6 +26,7 @@ MCAP metadata records: ``dm1.episode`` (written on open: ``control_freq_hz``, ``
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -28,11 +35,11 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-import foxglove
 import numpy as np
-from foxglove.channels import CompressedImageChannel, FrameTransformChannel
-from foxglove.mcap import MCAPWriteOptions
 from foxglove.messages import CompressedImage, FrameTransform, Quaternion, Timestamp, Vector3
+from mcap.writer import CompressionType, Writer
+
+import dm1
 
 from dm1.logging.image_encoding import IMAGE_FORMATS, encode_image, validate_image
 from dm1.logging.topics import (
@@ -46,7 +53,7 @@ from dm1.logging.topics import (
     transform_topic,
 )
 
-__all__ = ["EpisodeLogger", "Pose"]
+__all__ = ["CHUNK_BYTES", "EpisodeLogger", "Pose", "partial_path"]
 
 Pose = tuple[Sequence[float], Sequence[float]]
 """``(position[3] in metres, quaternion[4] as (x, y, z, w))`` of a frame in ``world``."""
@@ -54,8 +61,40 @@ Pose = tuple[Sequence[float], Sequence[float]]
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 _QUAT_NORM_TOL = 1e-3
 _NS_PER_S = 1_000_000_000
-#: MCAP chunk size: what a killed writer can lose at most (a low-dim step is a few hundred bytes)
+#: MCAP chunk size (uncompressed): what a killed writer can lose at most (a low-dim step is a few hundred bytes)
 CHUNK_BYTES = 64 * 1024
+_PARTIAL_SUFFIX = ".partial.mcap"
+
+
+def partial_path(path: str | os.PathLike[str]) -> Path:
+    """Where :class:`EpisodeLogger` writes ``path`` until the episode ends: ``<stem>.partial.mcap`` beside
+    it (what a killed writer leaves; it opens in Foxglove and the ``mcap`` reader like any ``.mcap``)."""
+    path = Path(path)
+    stem = path.name[: -len(".mcap")] if path.name.endswith(".mcap") else path.name
+    return path.with_name(stem + _PARTIAL_SUFFIX)
+
+
+class _WriteThrough:
+    """A file whose every ``write`` reaches the OS at once. The ``mcap`` writer writes each finished
+    chunk (and each metadata record) with one ``write``, so a killed process loses only the open chunk;
+    a raw unbuffered file would not do, since the writer wraps those in its own buffer."""
+
+    def __init__(self, path: Path) -> None:
+        self._file = path.open("wb")
+
+    def write(self, data: bytes) -> int:
+        written = self._file.write(data)
+        self._file.flush()
+        return written
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
 
 
 class EpisodeLogger:
@@ -116,36 +155,35 @@ class EpisodeLogger:
             if not isinstance(key, str) or not isinstance(value, str):
                 raise TypeError(f"metadata must map str to str, got {key!r}: {value!r}")
         self.path = Path(path)
-        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+        self.partial_path = partial_path(self.path)
         self.control_freq = float(control_freq)
         self.image_format = image_format
         self.start_time_ns = start_time_ns
         self.overwrite = overwrite
         self.num_steps = 0
         self._last_step: int | None = None
-        self._writer: Any = None
-        self._context: foxglove.Context | None = None
-        self._channels: dict[str, Any] = {}
+        self._writer: Writer | None = None
+        self._stream: _WriteThrough | None = None
+        self._entered = False
+        self._channels: dict[str, int] = {}  # topic -> MCAP channel id
+        self._sequence = 0
 
     def __enter__(self) -> EpisodeLogger:
-        if self._writer is not None or self._context is not None:
+        if self._entered:
             raise RuntimeError("EpisodeLogger can be entered only once")
         if self.path.exists() and not self.overwrite:
             raise FileExistsError(f"{self.path} exists; pass overwrite=True to replace it")
-        self._context = foxglove.Context()
-        # A stale .tmp can only come from a killed earlier run; it is incomplete, so overwrite it.
-        self._writer = foxglove.open_mcap(
-            self.tmp_path,
-            allow_overwrite=True,
-            context=self._context,
-            writer_options=MCAPWriteOptions(chunk_size=CHUNK_BYTES),
-        )
+        self._entered = True
+        # A stale partial file can only come from a killed earlier run; it is incomplete, so overwrite it.
+        self._stream = _WriteThrough(self.partial_path)
+        self._writer = Writer(self._stream, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         try:
+            self._writer.start(profile="", library=f"dm1/{dm1.__version__}")
             self._open_channels()
         except BaseException:
-            self._writer.close()
-            self._writer = None
-            self.tmp_path.unlink(missing_ok=True)
+            self._stream.close()
+            self._writer = self._stream = None
+            self.partial_path.unlink(missing_ok=True)
             raise
         return self
 
@@ -158,23 +196,36 @@ class EpisodeLogger:
         status = {"status": "completed" if exc is None else "aborted", "num_steps": str(self.num_steps)}
         if exc is not None:
             status["error"] = f"{type(exc).__name__}: {exc}"
-        writer, self._writer = self._writer, None
+        writer, stream, self._writer, self._stream = self._writer, self._stream, None, None
         try:
-            writer.write_metadata("dm1.status", status)
-            writer.close()
+            writer.add_metadata("dm1.status", status)
+            writer.finish()
+            stream.close()
         except BaseException:
-            self.tmp_path.unlink(missing_ok=True)
+            stream.close()
+            self.partial_path.unlink(missing_ok=True)
             raise
-        os.replace(self.tmp_path, self.path)
+        os.replace(self.partial_path, self.path)
+
+    def _channel(self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, **kw: Any) -> int:
+        """Register ``topic`` with its schema (once) and return its channel id."""
+        if topic not in self._channels:
+            schema_id = self._writer.register_schema(schema_name, schema_encoding, schema)
+            message_encoding = "json" if schema_encoding == "jsonschema" else schema_encoding
+            self._channels[topic] = self._writer.register_channel(topic, message_encoding, schema_id, **kw)
+        return self._channels[topic]
+
+    def _message(self, channel_id: int, log_time: int, data: bytes) -> None:
+        self._sequence += 1
+        self._writer.add_message(channel_id, log_time, data, log_time, sequence=self._sequence)
 
     def _open_channels(self) -> None:
+        image = CompressedImage.get_schema()
         for camera in self.cameras:
-            self._channels[camera_topic(camera)] = CompressedImageChannel(
-                camera_topic(camera), context=self._context
-            )
+            self._channel(camera_topic(camera), image.name, image.encoding, image.data)
         for topic, schema in JSON_SCHEMAS.items():
-            self._channels[topic] = foxglove.Channel(topic, schema=schema, context=self._context)
-        self._writer.write_metadata(
+            self._channel(topic, schema["title"], "jsonschema", json.dumps(schema).encode())
+        self._writer.add_metadata(
             "dm1.episode",
             {
                 "control_freq_hz": repr(self.control_freq),
@@ -184,7 +235,7 @@ class EpisodeLogger:
                 "world_frame": WORLD_FRAME,
             },
         )
-        self._writer.write_metadata("dm1.user", self.metadata)
+        self._writer.add_metadata("dm1.user", self.metadata)
 
     def time_ns(self, step: int) -> int:
         """Log time of control step ``step``: ``start_time_ns + round(step * 1e9 / control_freq)``."""
@@ -250,20 +301,18 @@ class EpisodeLogger:
         for camera, image in frames.items():
             data = encode_image(image, self.image_format)
             message = CompressedImage(timestamp=stamp, frame_id=camera, data=data, format=self.image_format)
-            self._channels[camera_topic(camera)].log(message, log_time=log_time)
+            self._message(self._channels[camera_topic(camera)], log_time, message.encode())
         for frame, (position, quaternion) in transforms.items():
-            self._transform_channel(frame).log(
-                FrameTransform(
-                    timestamp=stamp,
-                    parent_frame_id=WORLD_FRAME,
-                    child_frame_id=frame,
-                    translation=Vector3(x=position[0], y=position[1], z=position[2]),
-                    rotation=Quaternion(x=quaternion[0], y=quaternion[1], z=quaternion[2], w=quaternion[3]),
-                ),
-                log_time=log_time,
+            transform = FrameTransform(
+                timestamp=stamp,
+                parent_frame_id=WORLD_FRAME,
+                child_frame_id=frame,
+                translation=Vector3(x=position[0], y=position[1], z=position[2]),
+                rotation=Quaternion(x=quaternion[0], y=quaternion[1], z=quaternion[2], w=quaternion[3]),
             )
+            self._message(self._transform_channel(frame), log_time, transform.encode())
         for topic, message in messages.items():
-            self._channels[topic].log(message, log_time=log_time)
+            self._message(self._channels[topic], log_time, json.dumps(message).encode())
         self._last_step = step
         self.num_steps += 1
 
@@ -277,15 +326,15 @@ class EpisodeLogger:
             checked[camera] = validate_image(camera, image)
         return checked
 
-    def _transform_channel(self, frame: str) -> FrameTransformChannel:
-        topic = transform_topic(frame)
-        if topic not in self._channels:
-            self._channels[topic] = FrameTransformChannel(
-                topic,
-                context=self._context,
-                metadata={"parent_frame_id": WORLD_FRAME, "child_frame_id": frame},
-            )
-        return self._channels[topic]
+    def _transform_channel(self, frame: str) -> int:
+        schema = FrameTransform.get_schema()
+        return self._channel(
+            transform_topic(frame),
+            schema.name,
+            schema.encoding,
+            schema.data,
+            metadata={"parent_frame_id": WORLD_FRAME, "child_frame_id": frame},
+        )
 
 
 def _check_name(kind: str, name: object) -> None:

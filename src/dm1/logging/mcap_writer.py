@@ -40,7 +40,6 @@ from foxglove.messages import CompressedImage, FrameTransform, Quaternion, Times
 from mcap.writer import CompressionType, Writer
 
 import dm1
-
 from dm1.logging.image_encoding import IMAGE_FORMATS, encode_image, validate_image
 from dm1.logging.topics import (
     ACTION_TOPIC,

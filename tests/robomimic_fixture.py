@@ -65,6 +65,9 @@ def write_robomimic(
             demo.attrs["num_samples"] = n
             arrays = {"actions": rng.uniform(-1.0, 1.0, (n, action_dim))}
             arrays.update({key: rng.normal(size=(n, width)) for key, width in obs_dims.items()})
+            for key in obs_dims:
+                if key.endswith("quat"):  # a quaternion is a unit vector, as in every robomimic file
+                    arrays[key] /= np.linalg.norm(arrays[key], axis=-1, keepdims=True)
             arrays.update(
                 {key: rng.integers(0, 256, (n, *image_hw, 3), dtype=np.uint8) for key in image_keys}
             )

@@ -116,6 +116,66 @@ def test_a_mask_naming_a_demo_twice_is_refused(tmp_path):
         RobomimicDataset(path, split="train")
 
 
+@pytest.mark.parametrize(
+    ("masks", "message"),
+    [
+        ({"train": ["demo_0"], "valid": []}, r"'mask/valid' is empty"),
+        (
+            {"train": ["demo_0", "demo_1"], "valid": ["demo_1", "demo_2"]},
+            r"'mask/train' and 'mask/valid' share demos: \['demo_1'\]",
+        ),
+        (
+            {"train": ["demo_0"], "20_percent_train": ["demo_1"], "20_percent_valid": ["demo_1"]},
+            r"'mask/20_percent_train' and 'mask/20_percent_valid' share demos",
+        ),
+    ],
+)
+def test_masks_are_checked_even_when_the_split_is_not_used(tmp_path, masks, message):
+    path = tmp_path / "masks.hdf5"
+    write_robomimic(path, masks=masks)
+    with pytest.raises(DatasetError, match=rf"masks\.hdf5: {message}"):
+        RobomimicDataset(path)  # split=None: every demo, masks unused
+
+
+def test_actions_outside_the_action_space_are_refused_or_clipped_on_request(tmp_path):
+    path = tmp_path / "loud.hdf5"
+    write_robomimic(path, lengths=(5, 6, 4))
+    with h5py.File(path, "r+") as file:
+        file["data/demo_1/actions"][3, 2] = 2.0
+    with pytest.raises(
+        DatasetError,
+        match=r"loud\.hdf5: 'data/demo_1/actions'\[3, 2\] = 2 lies outside the action space \[-1, 1\]",
+    ):
+        RobomimicDataset(path)
+    with pytest.warns(UserWarning, match=r"clipped 1 action entries to the action space \[-1, 1\]"):
+        clipped = RobomimicDataset(path, clip_actions=True)
+    raw = clipped.normalizer.denormalize_tensor("action", clipped.frames["action"])
+    assert raw.max() <= 1.0 + 1e-6 and torch.isclose(raw[5 + 3, 2], torch.tensor(1.0), atol=1e-5)
+    write_robomimic(path, lengths=(5, 6, 4), env_name="Door", obs_dims={"a": 2})  # action space unknown
+    with h5py.File(path, "r+") as file:
+        file["data/demo_0/actions"][0, 0] = 5.0
+    assert RobomimicDataset(path, obs_keys=["a"]).meta["task"] is None
+
+
+def test_quaternion_keys_must_hold_unit_quaternions(tmp_path):
+    path = tmp_path / "quat.hdf5"
+    write_robomimic(path, lengths=(5, 6))
+    with h5py.File(path, "r+") as file:
+        file["data/demo_1/obs/robot0_eef_quat"][4] *= 1.5
+    with pytest.raises(
+        DatasetError, match=r"quat\.hdf5: 'data/demo_1/obs/robot0_eef_quat'\[4\] has norm 1\.5, not a unit"
+    ):
+        RobomimicDataset(path)
+    write_robomimic(path, lengths=(5, 6))
+    with h5py.File(path, "r+") as file:  # position and quaternion datasets swapped
+        for group in ("data/demo_0/obs", "data/demo_1/obs"):
+            file[group].move("robot0_eef_pos", "tmp")
+            file[group].move("robot0_eef_quat", "robot0_eef_pos")
+            file[group].move("tmp", "robot0_eef_quat")
+    with pytest.raises(DatasetError, match=r"robot0_eef_quat' must hold quaternions \[N, 4\], got width 3"):
+        RobomimicDataset(path)
+
+
 def test_an_outlier_is_refused_unless_normalization_is_robust(tmp_path):
     path = tmp_path / "outlier.hdf5"
     write_robomimic(path, lengths=(50, 40, 60))

@@ -14,7 +14,8 @@ A batch (from ``dataset.replay_buffer(...).sample()`` or ``dataset[index]``) is 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,12 @@ ROBUST_QUANTILE = 0.005
 OUTLIER_QUANTILE = 0.001
 OUTLIER_WIDTHS = 10.0
 OUTLIER_MIN_WIDTH = 0.1
+#: the action space of every dm1 task (robosuite's controllers take each action entry in [-1, 1])
+ACTION_BOUNDS = (-1.0, 1.0)
+#: how far past :data:`ACTION_BOUNDS` an action may lie (float rounding of files written elsewhere)
+ACTION_BOUND_TOL = 1e-6
+#: how far from 1 the norm of a quaternion key (a name ending in ``quat``) may be
+QUAT_NORM_TOL = 1e-3
 
 
 def task_for_env(env_name: str | None) -> str | None:
@@ -72,6 +79,13 @@ class RobomimicDataset:
             maximum, after refusing values far outside the rest of the data (:data:`OUTLIER_WIDTHS`; a
             single 1e6 would otherwise squash a feature to a point); ``"quantile"`` the 0.5% and 99.5%
             quantiles, robust to a few outliers (values beyond map outside ``[-1, 1]``).
+        clip_actions: a file of a dm1 task whose actions leave the task's action space
+            (:data:`ACTION_BOUNDS`) is refused, naming the demo, step and value; ``True`` clips them to it
+            instead, with a warning that counts them.
+
+    Every file is also checked for what shapes cannot show: a low-dim key named ``*quat`` must hold unit
+    quaternions (width 4, norm within :data:`QUAT_NORM_TOL` of 1), so that, e.g., swapped position and
+    quaternion datasets are refused; the file's masks must be non-empty and ``train``/``valid`` disjoint.
 
     Attributes:
         normalizer: the :class:`~dm1.normalize.MinMaxNormalizer` (keys ``observation``, ``action``).
@@ -99,6 +113,7 @@ class RobomimicDataset:
         split: str | None = None,
         normalizer: MinMaxNormalizer | None = None,
         normalization: str = "minmax",
+        clip_actions: bool = False,
     ) -> None:
         if chunk_len < 1 or obs_horizon < 1:
             raise ValueError(f"chunk_len and obs_horizon must be >= 1, got {chunk_len} and {obs_horizon}")
@@ -111,11 +126,19 @@ class RobomimicDataset:
             low_dim_keys = _low_dim_keys(file, obs_keys, task)
             _check_unique([*low_dim_keys, *image_keys])
             self.demo_names = _split_demos(file, split)
-            demos = file.read_demos(self.demo_names, low_dim_keys, image_keys)
+
+            def read(names: Sequence[str], images: Sequence[str]) -> list[Demo]:
+                demos = file.read_demos(names, low_dim_keys, images)
+                _check_quaternions(file.path, demos, low_dim_keys)
+                if task is not None:  # the action space is known
+                    _check_action_bounds(file.path, demos, clip_actions)
+                return demos
+
+            demos = read(self.demo_names, image_keys)
             if normalizer is None:
                 if normalization == "minmax":
                     _check_outliers(file.path, demos, low_dim_keys)
-                normalizer = _fit_normalizer(file, demos, low_dim_keys, split, normalization)
+                normalizer = _fit_normalizer(file, demos, low_dim_keys, read, split, normalization)
             self.env_args = file.env_args
         shapes = demos[0].feature_shapes()
         self.meta = {
@@ -214,6 +237,50 @@ def _split_demos(file: RobomimicFile, split: str | None) -> list[str]:
     return file.masks[split]
 
 
+def _check_quaternions(path: Path, demos: Sequence[Demo], low_dim_keys: Sequence[str]) -> None:
+    """:class:`DatasetError` naming the demo, key and step of the first non-unit quaternion of a key
+    named ``*quat`` (module doc of :class:`RobomimicDataset`)."""
+    for key in [key for key in low_dim_keys if key.endswith("quat")]:
+        for demo in demos:
+            quats = demo.low_dim[key]
+            if quats.shape[1] != 4:
+                raise DatasetError(
+                    f"{path}: 'data/{demo.name}/obs/{key}' must hold quaternions [N, 4], got width "
+                    f"{quats.shape[1]} (are two observation datasets swapped?)"
+                )
+            error = np.abs(np.linalg.norm(quats.astype(np.float64), axis=1) - 1.0)
+            if error.max() > QUAT_NORM_TOL:
+                step = int(error.argmax())
+                raise DatasetError(
+                    f"{path}: 'data/{demo.name}/obs/{key}'[{step}] has norm "
+                    f"{np.linalg.norm(quats[step]):.6g}, not a unit quaternion"
+                )
+
+
+def _check_action_bounds(path: Path, demos: Sequence[Demo], clip: bool) -> None:
+    """Refuse (or, with ``clip``, clip in place with a warning) actions outside :data:`ACTION_BOUNDS`."""
+    low, high = ACTION_BOUNDS
+    outside = 0
+    for demo in demos:
+        bad = (demo.actions < low - ACTION_BOUND_TOL) | (demo.actions > high + ACTION_BOUND_TOL)
+        if not bad.any():
+            continue
+        if not clip:
+            step, dim = (int(i) for i in np.argwhere(bad)[0])
+            raise DatasetError(
+                f"{path}: 'data/{demo.name}/actions'[{step}, {dim}] = {demo.actions[step, dim]:.6g} lies "
+                f"outside the action space [{low:g}, {high:g}] ({int(bad.sum())} entries of this demo); "
+                "fix the file, or load with clip_actions=True"
+            )
+        outside += int(bad.sum())
+        np.clip(demo.actions, low, high, out=demo.actions)
+    if outside:
+        warnings.warn(
+            f"{path}: clipped {outside} action entries to the action space [{low:g}, {high:g}]",
+            stacklevel=3,
+        )
+
+
 def _check_outliers(path: Path, demos: Sequence[Demo], low_dim_keys: Sequence[str]) -> None:
     """:class:`DatasetError` naming the demo, key and value of the first entry more than
     :data:`OUTLIER_WIDTHS` widths outside its feature's central range (module constants)."""
@@ -238,14 +305,20 @@ def _check_outliers(path: Path, demos: Sequence[Demo], low_dim_keys: Sequence[st
 
 
 def _fit_normalizer(
-    file: RobomimicFile, demos: list[Demo], low_dim_keys: list[str], split: str | None, normalization: str
+    file: RobomimicFile,
+    demos: list[Demo],
+    low_dim_keys: list[str],
+    read: Callable[[Sequence[str], Sequence[str]], list[Demo]],
+    split: str | None,
+    normalization: str,
 ) -> MinMaxNormalizer:
     """Min-max statistics over the training demos: ``mask/train`` when ``split`` is given and the file has
-    that mask (demos not yet read are read without images), else ``demos``."""
+    that mask (demos not yet read are read, and checked, by ``read(names, image_keys)``, without
+    images), else ``demos``."""
     if split is not None and "train" in file.masks:
         loaded = {demo.name: demo for demo in demos}
         missing = [name for name in file.masks["train"] if name not in loaded]
-        extra = file.read_demos(missing, low_dim_keys) if missing else []
+        extra = read(missing, ()) if missing else []
         file.check_same_shapes([*demos, *extra])
         loaded.update((demo.name, demo) for demo in extra)
         demos = [loaded[name] for name in file.masks["train"]]

@@ -184,7 +184,14 @@ class RobomimicFile:
             unknown = sorted(set(names) - set(self.demo_names))
             if unknown:
                 raise self._fail(f"'mask/{split}' names demos absent from 'data': {unknown[:5]}")
+            if not names:
+                raise self._fail(f"'mask/{split}' is empty (a split names at least one demo)")
             masks[split] = sorted(names, key=_demo_sort_key)
+        for train in [split for split in masks if split.endswith("train")]:
+            valid = train[: -len("train")] + "valid"  # robomimic's pairs: train/valid, 20_percent_train/...
+            shared = sorted(set(masks[train]) & set(masks.get(valid, ())), key=_demo_sort_key)
+            if shared:
+                raise self._fail(f"'mask/{train}' and 'mask/{valid}' share demos: {shared[:5]}")
         return masks
 
     def available_obs_keys(self, demo: str | None = None) -> tuple[list[str], list[str]]:

@@ -225,6 +225,18 @@ def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tm
             lambda s: s["extra"]["policy_spec"].update(method="rf"),
             r"method label 'rf' is not its recipe's name",
         ),
+        (lambda s: s["extra"]["policy_spec"].update(task="can"), r"task 'can' is not its recipe's 'lift'"),
+        (
+            lambda s: s["extra"]["policy_spec"].update(obs_keys=s["extra"]["policy_spec"]["obs_keys"][::-1]),
+            r"observation keys \['object', .*\] are not those its recipe trained on, task 'lift'",
+        ),
+        (
+            lambda s: (
+                s["extra"]["policy_spec"].update(task="stack"),
+                s["extra"]["recipe"].update(task="stack"),
+            ),
+            r"unknown task 'stack'",
+        ),
     ]
     for change, message in cases:
         bad = rewritten(path, tmp_path / "bad.pt", change)

@@ -117,6 +117,21 @@ def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -
         raise CheckpointError(
             f"{path}: the spec's method label {spec.method!r} is not its recipe's name {recipe['name']!r}"
         )
+    if recipe.get("task") is not None and spec.task != recipe["task"]:
+        raise CheckpointError(f"{path}: the spec's task {spec.task!r} is not its recipe's {recipe['task']!r}")
+    if spec.task is not None and spec.obs_keys:  # a recipe reads its task's keys, in the task's order
+        from dm1.data.robomimic_file import file_obs_key
+        from dm1.tasks import get_task
+
+        try:
+            task_keys = tuple(file_obs_key(key) for key in get_task(spec.task).low_dim_keys)
+        except KeyError as err:
+            raise CheckpointError(f"{path}: {err.args[0]}") from None
+        if tuple(spec.obs_keys) != task_keys:
+            raise CheckpointError(
+                f"{path}: the spec's observation keys {list(spec.obs_keys)} are not those its recipe "
+                f"trained on, task {spec.task!r}'s {list(task_keys)}"
+            )
 
 
 def save_policy_checkpoint(

@@ -19,9 +19,10 @@ import torch
 from dm1.nn import build_velocity_net
 from dm1.recipe import Recipe, load_dataset, objective, policy_spec, train, train_config
 from dm1.train import CheckpointError, Trainer, load_checkpoint, load_trained_policy, save_checkpoint
+from fuzz_scale import fuzz_scale
 from robomimic_fixture import write_robomimic
 
-BIT_FLIPS = 250
+BIT_FLIPS = 250 * fuzz_scale()
 
 RECIPE = Recipe(name="mf", task="lift").with_(
     demos=3,

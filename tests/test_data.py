@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from dm1.data import DatasetError, RobomimicDataset, chunk_indices, task_for_env
 from dm1.normalize import MinMaxNormalizer
+from fuzz_scale import fuzz_scale
 from robomimic_fixture import LIFT_OBS_DIMS, write_robomimic
 
 LIFT_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
@@ -503,7 +504,7 @@ MUTATIONS = [
 ]
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300 * fuzz_scale(), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     kind=st.sampled_from(MUTATIONS),
     pick=st.integers(0, 10_000),

@@ -14,6 +14,8 @@ import warnings
 from collections.abc import Callable
 from typing import Any
 
+import zstandard
+from google.protobuf.message import DecodeError
 from mcap.decoder import DecoderFactory
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
@@ -21,6 +23,11 @@ from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 __all__ = ["JsonDecoderFactory", "PartialMCAPWarning", "read_mcap", "read_mcap_metadata"]
+
+
+#: what the ``mcap`` reader and its decoders raise on a file cut short or damaged: a record or chunk
+#: that ends early or fails its CRC, a chunk that does not decompress, a message that does not decode
+_DAMAGED = (McapError, EndOfFile, ValueError, struct.error, zstandard.ZstdError, DecodeError, RuntimeError)
 
 
 class PartialMCAPWarning(UserWarning):
@@ -39,30 +46,33 @@ class JsonDecoderFactory(DecoderFactory):
 def read_mcap(path: str | os.PathLike[str]) -> dict[str, list[tuple[int, Any]]]:
     """All messages of an MCAP file, ``{topic: [(log_time_ns, decoded message), ...]}`` in log-time order.
 
-    Topics whose channel holds no message are absent. A file cut short (a writer killed before closing
-    it, e.g. a leftover ``<stem>.partial.mcap``) has no summary section; it is then read front to back up to
-    the break, and a :class:`PartialMCAPWarning` says how many messages were recovered.
+    Topics whose channel holds no message are absent. Chunk CRCs are checked. A file cut short (a writer
+    killed before closing it, e.g. a leftover ``<stem>.partial.mcap``) has no summary section, and a
+    damaged one has a chunk that fails its CRC, does not decompress or does not decode: it is then read
+    front to back up to the break, and a :class:`PartialMCAPWarning` says how many messages were
+    recovered (never a message of a damaged chunk).
     """
     decoders = [ProtobufDecoderFactory(), JsonDecoderFactory()]
-    messages: dict[str, list[tuple[int, Any]]] = {}
     try:
         with open(path, "rb") as stream:
-            reader = make_reader(stream, decoder_factories=decoders)
+            reader = make_reader(stream, validate_crcs=True, decoder_factories=decoders)
+            messages: dict[str, list[tuple[int, Any]]] = {}
             for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
                 messages.setdefault(channel.topic, []).append((message.log_time, decoded))
         return messages
-    except (McapError, EndOfFile, ValueError, struct.error, OSError):
+    except _DAMAGED:
         pass
     messages = {}
     with open(path, "rb") as stream:
-        reader = NonSeekingReader(stream, decoder_factories=decoders)
+        reader = NonSeekingReader(stream, validate_crcs=True, decoder_factories=decoders)
         try:
             for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
                 messages.setdefault(channel.topic, []).append((message.log_time, decoded))
-        except (McapError, EndOfFile, ValueError, struct.error) as err:
+        except _DAMAGED as err:
             count = sum(len(m) for m in messages.values())
             warnings.warn(
-                f"{path}: MCAP file cut short ({type(err).__name__}); read the {count} messages before the break",
+                f"{path}: MCAP file cut short or damaged ({type(err).__name__}); read the {count} messages "
+                "before the break",
                 PartialMCAPWarning,
                 stacklevel=2,
             )

@@ -17,42 +17,8 @@ import argparse
 import json
 from pathlib import Path
 
-import torch
-
-from dm1.analysis import (
-    demo_batch,
-    effective_rank,
-    layer_embeddings,
-    mean_pairwise_distance,
-    pca_2d,
-    save_scatter_png,
-)
-from dm1.losses import LogitNormal, sample_interval
+from dm1.analysis import embedding_stats, pca_2d, save_scatter_png
 from dm1.train import load_trained_policy
-
-LAYERS = ("time_embed", "interval_embed", "cond_embed")
-
-
-def measure(
-    checkpoint: Path, data: Path, split: str, max_samples: int
-) -> tuple[dict, torch.Tensor, torch.Tensor]:
-    trained = load_trained_policy(checkpoint)
-    net = trained.policy.velocity_net
-    batch = demo_batch(trained, data, split, max_samples)
-    features = layer_embeddings(net, batch, ["cond_embed"])
-    r, t = sample_interval(
-        LogitNormal(), batch.batch_size[0], 0.5, generator=torch.Generator().manual_seed(0)
-    )
-    features |= layer_embeddings(net, batch, ["time_embed", "interval_embed"], t=t, r=r)
-    stats = {
-        layer: {
-            "effective_rank": effective_rank(f),
-            "mean_pairwise_distance": mean_pairwise_distance(f),
-            "dim": int(f[0].numel()),
-        }
-        for layer, f in features.items()
-    }
-    return stats, features["cond_embed"], batch["episode"]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -70,7 +36,8 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(args.out)
     summary = {}
     for label, checkpoint in zip(labels, args.checkpoints, strict=True):
-        stats, cond, episodes = measure(Path(checkpoint), Path(args.data), args.split, args.max_samples)
+        trained = load_trained_policy(checkpoint)
+        stats, cond, episodes = embedding_stats(trained, Path(args.data), args.split, args.max_samples)
         save_scatter_png(
             pca_2d(cond), episodes, out / f"pca_cond_{label}.png", title=f"{label}: cond_embed PCA"
         )

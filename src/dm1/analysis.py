@@ -25,6 +25,7 @@ from dm1.losses.meanflow import meanflow_target
 __all__ = [
     "demo_batch",
     "effective_rank",
+    "embedding_stats",
     "layer_embeddings",
     "mean_pairwise_distance",
     "meanflow_residual",
@@ -139,6 +140,32 @@ def layer_embeddings(
         net.train(was_training)
         hooks.remove()
     return {name: features[name][0].detach() for name in layers}
+
+
+def embedding_stats(trained, path, split: str | None = "valid", max_samples: int = 1024):
+    """``(stats, cond, episode)`` of a trained policy (:func:`~dm1.train.load_trained_policy`) on the demos
+    of ``path`` (``split``; ``None``: all): per layer of :data:`~dm1.nn.EMBEDDING_LAYERS`, ``{"effective_rank",
+    "mean_pairwise_distance", "dim"}``, with ``cond_embed`` at the one-step query ``(r, t) = (0, 1)`` and
+    the time embeddings at ``(r, t)`` drawn as in MeanFlow training (seed 0); ``cond`` ``[B, D]`` the
+    condition embeddings and ``episode`` ``[B]`` their demo index (for :func:`pca_2d` scatters)."""
+    from dm1.losses import LogitNormal, sample_interval
+
+    net = trained.policy.velocity_net
+    batch = demo_batch(trained, path, split, max_samples)
+    features = layer_embeddings(net, batch, ["cond_embed"])
+    r, t = sample_interval(
+        LogitNormal(), batch.batch_size[0], 0.5, generator=torch.Generator().manual_seed(0)
+    )
+    features |= layer_embeddings(net, batch, ["time_embed", "interval_embed"], t=t, r=r)
+    stats = {
+        layer: {
+            "effective_rank": effective_rank(f),
+            "mean_pairwise_distance": mean_pairwise_distance(f),
+            "dim": int(f[0].numel()),
+        }
+        for layer, f in features.items()
+    }
+    return stats, features["cond_embed"], batch["episode"]
 
 
 def pca_2d(features: Tensor) -> Tensor:

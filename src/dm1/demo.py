@@ -13,7 +13,7 @@ import time
 import torch
 
 from dm1.losses import OBJECTIVES, Dispersion, InfoNCEL2
-from dm1.nn import FlowPolicy, FlowVelocityNet, MLPObsEncoder
+from dm1.nn import EMBEDDING_LAYERS, FlowPolicy, FlowVelocityNet, MLPObsEncoder
 from dm1.samplers import SAMPLERS
 from dm1.toy import ReferencePolicy, ToyMixture, evaluate_toy
 from dm1.train import TrainConfig, train
@@ -22,7 +22,6 @@ __all__ = ["METHODS", "train_toy_policy"]
 
 #: toy method name -> (objective, key of :data:`dm1.losses.OBJECTIVES`; with dispersion)
 METHODS = {"mf_disp": ("mf", True), "mf": ("mf", False), "reflow": ("rf", False), "shortcut": ("sc", False)}
-_DISPERSED_LAYERS = ["time_embed", "interval_embed", "cond_embed"]
 
 
 def _objective(method: str, net: FlowVelocityNet, alpha: float):
@@ -30,7 +29,7 @@ def _objective(method: str, net: FlowVelocityNet, alpha: float):
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {list(METHODS)}")
     name, dispersed = METHODS[method]
-    dispersion = Dispersion(net, _DISPERSED_LAYERS, InfoNCEL2(0.5), alpha) if dispersed else None
+    dispersion = Dispersion(net, list(EMBEDDING_LAYERS), InfoNCEL2(0.5), alpha) if dispersed else None
     objective = OBJECTIVES[name](net, dispersion=dispersion)
     return objective, SAMPLERS[objective.default_sampler]()
 

@@ -10,10 +10,11 @@ from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.mlp import ResidualMLP
 from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
 from dm1.nn.policy import FlowPolicy
-from dm1.nn.velocity import FlowVelocityNet
+from dm1.nn.velocity import EMBEDDING_LAYERS, FlowVelocityNet
 from dm1.nn.vit import RandomShift, ViTEncoder
 
 __all__ = [
+    "EMBEDDING_LAYERS",
     "FlatObsEncoder",
     "FlowPolicy",
     "FlowVelocityNet",

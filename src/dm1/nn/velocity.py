@@ -15,7 +15,10 @@ from dm1.nn.embeddings import TimeEmbedding
 from dm1.nn.jvp import PrimalInputs, nonlinear_layers, record_primal, supports_tangent, tangent
 from dm1.nn.mlp import ResidualMLP
 
-__all__ = ["INTERVALS", "FlowVelocityNet"]
+__all__ = ["EMBEDDING_LAYERS", "INTERVALS", "FlowVelocityNet"]
+
+#: the embedding layers of :class:`FlowVelocityNet` DM1 hooks its dispersion on (``Dispersion(net, list(...))``)
+EMBEDDING_LAYERS = ("time_embed", "interval_embed", "cond_embed")
 
 #: what the second time embedding embeds: ``t - r`` or ``r``
 INTERVALS = ("length", "start")

@@ -19,7 +19,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 
 from dm1.eval.workers import HEARTBEAT_TIMEOUT_S
 from dm1.losses import REGULARIZERS, check_objective_options
-from dm1.nn import PolicySpec
+from dm1.nn import EMBEDDING_LAYERS, PolicySpec
 from dm1.robosuite_import import OBS_MODES
 from dm1.tasks import get_task
 
@@ -150,7 +150,7 @@ class ObjectiveConfig:
     dispersion: str | None = None
     alpha: float = 0.5
     dispersion_kwargs: dict = field(default_factory=dict)
-    layers: tuple[str, ...] = ("time_embed", "interval_embed", "cond_embed")
+    layers: tuple[str, ...] = EMBEDDING_LAYERS
     dispersion_rows: int | None = 64
 
     def __post_init__(self) -> None:

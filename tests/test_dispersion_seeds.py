@@ -1,0 +1,35 @@
+"""``recipes/dispersion_seeds.py``: its runs are the presets at their defaults, evaluated on the held-out
+seed, and its table pools the seeds of each method."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+import dispersion_seeds
+from dm1.presets import preset
+
+
+def test_each_run_is_its_preset_at_the_defaults_with_the_held_out_evaluation():
+    recipe = dispersion_seeds.run_recipe("mf_cos", "square", 2, 50)
+    expected = preset("mf_cos", "square").with_(seed=2, nfe=(1,), eval_seed=7, num_envs=1)
+    assert recipe == expected
+    assert recipe.training.train_steps == 34_000 and recipe.policy.act_steps == 2
+    assert recipe.objective.dispersion == "infonce_cos"
+
+
+def test_collect_pools_the_finished_seeds_of_each_method(tmp_path, capsys):
+    for run, wins in (("mf_s0", 40), ("mf_s1", 35), ("mf_disp_s0", 42)):
+        (tmp_path / run).mkdir()
+        result = {"task": "square", "nfe": 1, "episodes": 50, "success_rate": wins / 50, "seed": 7}
+        (tmp_path / run / "eval_nfe1.json").write_text(json.dumps(result))
+    dispersion_seeds.main(["--collect", "--out", str(tmp_path)])
+    rows = {row["preset"]: row for row in json.loads((tmp_path / "dispersion_seeds.json").read_text())}
+    assert rows["mf"]["pooled"] == [75, 100] and rows["mf_disp"]["pooled"] == [42, 50]
+    assert rows["mf_cos"]["pooled"] == [0, 0] and rows["mf_cos"]["pooled_ci95"] is None
+    lo, hi = rows["mf"]["pooled_ci95"]
+    assert lo < 0.75 < hi
+    table = (tmp_path / "dispersion_seeds.md").read_text()
+    assert "| mf | 40/50 | 35/50 | - | **0.75** (75/100)" in table and table in capsys.readouterr().out

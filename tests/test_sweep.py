@@ -39,11 +39,14 @@ def test_a_low_dim_preset_takes_its_tasks_defaults_and_leaves_them_on_another_ta
     from dm1.presets import TASK_DEFAULTS
     from dm1.recipe import Recipe
 
-    square, can, defaults = preset("mf_disp", "square"), preset("mf_disp", "can"), Recipe("x").flat()
-    assert TASK_DEFAULTS["square"]
-    for name, value in TASK_DEFAULTS["square"].items():
-        assert square.flat()[name] == value != defaults[name], name
-        assert can.flat()[name] == defaults[name], name  # the preset's own value is Square's default task's
+    defaults, lift = Recipe("x").flat(), preset("mf_disp", "lift").flat()
+    for task in ("square", "can"):
+        assert TASK_DEFAULTS[task]
+        recipe = preset("mf_disp", task).flat()
+        for name, value in TASK_DEFAULTS[task].items():
+            assert recipe[name] == value != defaults[name], (task, name)
+            assert lift[name] == defaults[name], name  # the preset's own value is Square's default task's
+    assert preset("mf_disp", "can").flat()["act_steps"] is None  # Square's act_steps stays on Square
     assert preset("mf_disp_image", "square").training == preset("mf_disp_image").training  # its own
 
 

@@ -160,3 +160,18 @@ def test_a_file_that_is_not_a_result_is_named(tmp_path):
         (tmp_path / name).write_text(text)
         with pytest.raises(ResultFileError, match=f"{name}: not a dm1 evaluation result.*{message}"):
             read_result(tmp_path / name)
+
+
+def test_eval_refuses_act_steps_beyond_the_chunk_before_building_envs(tmp_path, monkeypatch, capsys):
+    import dm1.eval.cli
+    from dm1.eval.policy_loading import LoadedPolicy
+
+    monkeypatch.setattr(LoadedPolicy, "evaluate", lambda *a, **k: pytest.fail("the evaluation started"))
+    checkpoint = ROOT / "zoo" / "square_mf.pt"
+    with pytest.raises(SystemExit) as stop:
+        dm1.eval.cli.main(
+            ["--checkpoint", str(checkpoint), "--act-steps", "9", "--out", str(tmp_path / "r.json")]
+        )
+    err = capsys.readouterr().err
+    assert stop.value.code == USER_ERROR
+    assert "--act-steps 9: the policy plans chunks of 4 actions" in err.splitlines()[-1]

@@ -103,6 +103,11 @@ def _evaluate(args: argparse.Namespace) -> dict:
         task = loaded.resolve_task(args.task)
     except ValueError as err:
         parser().error(f"{args.checkpoint or args.policy}: {err} (--task)")
+    if args.act_steps is not None and args.act_steps > loaded.spec.chunk_len:
+        parser().error(
+            f"--act-steps {args.act_steps}: the policy plans chunks of {loaded.spec.chunk_len} actions "
+            f"({args.checkpoint or args.policy})"
+        )
     distributed = DistributedContext.from_env(backend="gloo")
     try:
         recorder = _mcap_recorder(args, loaded, task) if args.mcap and distributed.is_main else None

@@ -175,3 +175,20 @@ def test_eval_refuses_act_steps_beyond_the_chunk_before_building_envs(tmp_path, 
     err = capsys.readouterr().err
     assert stop.value.code == USER_ERROR
     assert "--act-steps 9: the policy plans chunks of 4 actions" in err.splitlines()[-1]
+
+
+def test_a_recipe_refuses_a_data_dir_it_cannot_write_before_collecting(tmp_path, monkeypatch, capsys):
+    import dm1.experts
+    import dm1.recipe
+
+    monkeypatch.setattr(dm1.experts, "collect", lambda *a, **k: pytest.fail("a collection started"))
+    (tmp_path / "file").write_text("not a folder")
+    argv = ["--data-dir", str(tmp_path / "file"), "--out", str(tmp_path / "run")]
+    with pytest.raises(SystemExit) as stop:
+        dm1.recipe.main(TINY, argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert stop.value.code == USER_ERROR
+    assert (
+        err[-1]
+        == f"mf_disp: error: {tmp_path / 'file'}: cannot write the demonstrations (--data-dir) there (File exists)"
+    )

@@ -55,6 +55,8 @@ def demonstrations(recipe: Recipe, data_dir: Path) -> Path:
     if not path.exists():
         from dm1.experts import CollectSpec, ExpertConfig, collect
 
+        check_writable(data_dir, "demonstrations (--data-dir)")  # before the collection, not after it
+
         config = ExpertConfig(action_noise=data.demo_action_noise)
         spec = CollectSpec(recipe.task, data.obs, tuple(data.cameras), data.image_size, config)
         print(f"generating {recipe.data.demos} {recipe.task} demonstrations -> {path}")

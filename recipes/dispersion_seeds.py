@@ -76,7 +76,9 @@ def _table(rows: list[dict]) -> str:
     head += " | ".join(f"eff. rank {layer}" for layer in EMBEDDING_LAYERS) + " |"
     lines = [head, "|" + "---|" * (2 + len(SEEDS) + len(EMBEDDING_LAYERS))]
     for row in rows:
-        cells = [f"{row['successes'][s]}/{row['episodes'][s]}" if s in row["successes"] else "-" for s in SEEDS]
+        cells = [
+            f"{row['successes'][s]}/{row['episodes'][s]}" if s in row["successes"] else "-" for s in SEEDS
+        ]
         wins, episodes = row["pooled"]
         pooled = "-"
         if episodes:

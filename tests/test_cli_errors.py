@@ -192,3 +192,45 @@ def test_a_recipe_refuses_a_data_dir_it_cannot_write_before_collecting(tmp_path,
         err[-1]
         == f"mf_disp: error: {tmp_path / 'file'}: cannot write the demonstrations (--data-dir) there (File exists)"
     )
+
+
+def test_export_and_zoo_refuse_an_unwritable_out_before_loading(tmp_path, monkeypatch, capsys):
+    import dm1.export
+    from dm1.zoo.__main__ import main as zoo_main
+
+    monkeypatch.setattr(dm1.export, "export_policy", lambda *a, **k: pytest.fail("the export started"))
+    (tmp_path / "file").write_text("not a folder")
+    checkpoint = str(ROOT / "zoo" / "square_mf.pt")
+    for command, prog in (
+        (
+            lambda: dm1.export.main(["--checkpoint", checkpoint, "--out", str(tmp_path / "file" / "p.pt2")]),
+            "dm1.export",
+        ),
+        (
+            lambda: zoo_main(
+                [
+                    "--zoo",
+                    str(tmp_path / "file"),
+                    "add",
+                    "p",
+                    "--checkpoint",
+                    checkpoint,
+                    "--command",
+                    "c",
+                    "--commit",
+                    "x",
+                    "--results",
+                    "r.json",
+                ]
+            ),
+            "dm1.zoo",
+        ),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            command()
+        err = capsys.readouterr().err.strip().splitlines()
+        assert (
+            stop.value.code == USER_ERROR
+            and err[-1].startswith(f"{prog}: error: ")
+            and "cannot write" in err[-1]
+        )

@@ -35,7 +35,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from dm1.atomic import atomic_path
+from dm1.atomic import atomic_path, check_writable
 from dm1.cli_types import at_least
 from dm1.nn import FlowPolicy, PolicySpec
 from dm1.normalize import MinMaxNormalizer
@@ -224,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     from dm1.eval import load_policy
 
     with one_line_errors("dm1.export"):
+        check_writable(Path(args.out).parent, "--out program")
+        if args.aoti is not None:
+            check_writable(Path(args.aoti).parent, "--aoti package")
         loaded = load_policy(args.checkpoint)
     if args.nfe is not None:
         loaded.policy.nfe = args.nfe

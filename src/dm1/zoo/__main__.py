@@ -9,6 +9,7 @@ import platform
 import sys
 from collections.abc import Sequence
 
+from dm1.atomic import check_writable
 from dm1.cli_errors import one_line_errors
 from dm1.zoo import add_policy, verify
 
@@ -41,6 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     with one_line_errors("dm1.zoo"):
         if args.verb == "add":
+            check_writable(args.zoo, "zoo entry")
             row = add_policy(
                 args.zoo,
                 args.name,

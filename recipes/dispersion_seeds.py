@@ -26,6 +26,7 @@ import torch
 
 from dm1.analysis import embedding_stats
 from dm1.atomic import atomic_path
+from dm1.cli_types import shard_spec
 from dm1.eval import read_result, wilson_interval
 from dm1.nn import EMBEDDING_LAYERS
 from dm1.presets import preset
@@ -95,13 +96,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--task", default="square")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument(
-        "--shard", default="0/1", help="K/N: run every N-th run starting at K (parallel processes)"
+        "--shard",
+        type=shard_spec,
+        default=(0, 1),
+        help="K/N: run every N-th run starting at K (parallel processes)",
     )
     p.add_argument("--collect", action="store_true", help="run nothing; tabulate the finished runs")
     p.add_argument("--out", default="runs/dispersion_seeds")
     p.add_argument("--data-dir", default="data")
     args = p.parse_args(argv)
-    shard, shards = (int(x) for x in args.shard.split("/"))
+    shard, shards = args.shard
     torch.set_num_threads(1)
     out, data_dir = Path(args.out), Path(args.data_dir)
     runs: dict[str, dict[int, tuple[dict | None, dict | None]]] = {name: {} for name in PRESETS}

@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 from dm1.atomic import atomic_path
+from dm1.cli_types import shard_spec
 from dm1.eval import read_result
 from dm1.losses import objective_options
 from dm1.presets import preset
@@ -168,14 +169,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--only", nargs="+", default=None, help="run only these row names")
     p.add_argument(
-        "--shard", default="0/1", help="K/N: run every N-th row starting at K (parallel processes)"
+        "--shard",
+        type=shard_spec,
+        default=(0, 1),
+        help="K/N: run every N-th row starting at K (parallel processes)",
     )
     p.add_argument("--collect", action="store_true", help="run nothing; tabulate the finished rows")
     p.add_argument("--resume", action="store_true", help="continue unfinished rows from their checkpoints")
     p.add_argument("--out", default="runs/ablation_can")
     p.add_argument("--data-dir", default="data")
     args = p.parse_args(argv)
-    shard, shards = (int(x) for x in args.shard.split("/"))
+    shard, shards = args.shard
     torch.set_num_threads(1)
     base = preset(args.recipe, args.task).with_(
         train_steps=args.train_steps,

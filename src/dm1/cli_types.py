@@ -18,6 +18,7 @@ __all__ = [
     "default_threads",
     "device_name",
     "positive_seconds",
+    "shard_spec",
     "task_name",
     "torch_threads",
     "weight",
@@ -118,6 +119,17 @@ def positive_seconds(text: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be finite and > 0 seconds, got {text}")
     return value
+
+
+def shard_spec(text: str) -> tuple[int, int]:
+    """argparse type: ``K/N`` (``0 <= K < N``), this process's share of runs split among N processes."""
+    try:
+        shard, shards = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected K/N, e.g. 0/2, got {text!r}") from None
+    if not 0 <= shard < shards:
+        raise argparse.ArgumentTypeError(f"K/N needs 0 <= K < N, got {text}")
+    return shard, shards
 
 
 def task_name(text: str) -> str:

@@ -11,6 +11,7 @@ Examples::
     python recipes/dispersion_seeds.py --shard 0/2 &    # two processes (1 thread each) share the runs
     python recipes/dispersion_seeds.py --shard 1/2
     python recipes/dispersion_seeds.py --collect        # tabulate the finished runs, run nothing
+    python recipes/dispersion_seeds.py --seeds 1 2 --shard 0/2   # only seeds 1 and 2
 
 Finished runs are skipped and an interrupted one resumes from its checkpoint, so the command can be
 stopped and restarted; the table goes to ``<out>/dispersion_seeds.md`` and ``.json``.
@@ -101,6 +102,14 @@ def main(argv: list[str] | None = None) -> None:
         default=(0, 1),
         help="K/N: run every N-th run starting at K (parallel processes)",
     )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        choices=SEEDS,
+        default=list(SEEDS),
+        help="training seeds to run (the table lists every finished one)",
+    )
     p.add_argument("--collect", action="store_true", help="run nothing; tabulate the finished runs")
     p.add_argument("--out", default="runs/dispersion_seeds")
     p.add_argument("--data-dir", default="data")
@@ -109,11 +118,11 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     out, data_dir = Path(args.out), Path(args.data_dir)
     runs: dict[str, dict[int, tuple[dict | None, dict | None]]] = {name: {} for name in PRESETS}
-    order = [(seed, name) for seed in SEEDS for name in PRESETS]  # seed 0 of every method first
-    for i, (seed, name) in enumerate(order):
+    to_run = [(seed, name) for seed in args.seeds for name in PRESETS]  # one seed of every method first
+    for seed, name in ((seed, name) for seed in SEEDS for name in PRESETS):
         recipe = run_recipe(name, args.task, seed, args.episodes)
         run_dir = out / f"{name}_s{seed}"
-        if i % shards == shard and not args.collect:
+        if (seed, name) in to_run[shard::shards] and not args.collect:
             resume = (run_dir / "checkpoint.pt").exists()
             run_or_collect(recipe, run_dir, data_dir, resume=resume)
         done = [read_result(path) for path in eval_paths(recipe, run_dir) if path.exists()]

@@ -33,3 +33,14 @@ def test_collect_pools_the_finished_seeds_of_each_method(tmp_path, capsys):
     assert lo < 0.75 < hi
     table = (tmp_path / "dispersion_seeds.md").read_text()
     assert "| mf | 40/50 | 35/50 | - | **0.75** (75/100)" in table and table in capsys.readouterr().out
+
+
+def test_seeds_and_shards_split_the_chosen_runs_between_processes(tmp_path, monkeypatch):
+    started = []
+    monkeypatch.setattr(
+        dispersion_seeds, "run_or_collect", lambda recipe, run_dir, *a, **k: started.append(run_dir.name)
+    )
+    for shard in ("0/2", "1/2"):
+        dispersion_seeds.main(["--seeds", "1", "2", "--shard", shard, "--out", str(tmp_path)])
+        started.append("|")
+    assert started == ["mf_s1", "mf_cos_s1", "mf_disp_s2", "|", "mf_disp_s1", "mf_s2", "mf_cos_s2", "|"]

@@ -22,9 +22,9 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python recipes/mf_disp_lift.py --quick --out runs/demo --overwrite
 
-# Issue-2 sanity check: MF+Disp, MF and ReFlow on a 2-D multimodal toy.
+# Sanity check: MF+Disp, MF and ReFlow on a 2-D multimodal toy.
 toy: $(STAMP)
-	$(BIN)/python -m dm1.demo
+	$(BIN)/python -m dm1.toy
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks recipes

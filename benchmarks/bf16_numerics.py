@@ -16,7 +16,7 @@ from tensordict import TensorDict
 
 sys.path.insert(0, str(Path(__file__).parent))
 from dm1.nn import PolicySpec, build_velocity_net
-from dm1.presets import preset
+from dm1.recipe.presets import preset
 from dm1.recipe.runner import objective
 from dm1.train import total_loss
 from timing import interleaved_medians

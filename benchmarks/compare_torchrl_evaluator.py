@@ -23,10 +23,10 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from dm1.atomic import atomic_path
 from dm1.envs import execute_chunks, make_env
 from dm1.eval import load_policy
 from dm1.eval.seeds import eval_base_seed
+from dm1.utils.atomic import atomic_path
 
 OUT = Path(__file__).parent / "out" / "torchrl_evaluator.json"
 EVAL_SEED = 100

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import torch
 
-from dm1.atomic import atomic_path
-from dm1.presets import preset
 from dm1.recipe import runner
+from dm1.recipe.presets import preset
+from dm1.utils.atomic import atomic_path
 
 
 def device_label(device: str) -> str:
@@ -60,11 +60,13 @@ def main(argv: list[str] | None = None) -> dict:
     steps = max(1, math.ceil(args.epochs * len(dataset) / recipe.training.batch_size))
     recipe = recipe.with_(train_steps=steps, num_envs=args.eval_workers, eval_episodes=args.episodes)
     tic = time.perf_counter()
-    trainer, spec = runner.train(recipe, dataset, Path(args.run_dir), device=args.device, progress=False)
+    trainer, spec = runner.train_policy(
+        recipe, dataset, Path(args.run_dir), device=args.device, progress=False
+    )
     if torch.device(args.device).type == "cuda":
         torch.cuda.synchronize()
     train_s = time.perf_counter() - tic
-    from dm1.cli_types import torch_threads
+    from dm1.cli.types import torch_threads
     from dm1.eval import LoadedPolicy
     from dm1.nn import build_policy
 

@@ -8,9 +8,9 @@ thread, interleaved medians. Rows:
   embeddings, trunk: ``velocity_from_features(x, time_features(r, t), cond_embed(obs))``), the unit
   the 1-NFE targets are stated in;
 - ``policy MF(1)``: :class:`~dm1.nn.FlowPolicy` on a normalised observation TensorDict (the eval loop);
-- ``deployed MF(1)``: :class:`~dm1.export.DeployablePolicy`, raw observation -> normalised -> 1
+- ``deployed MF(1)``: :class:`~dm1.deploy.DeployablePolicy`, raw observation -> normalised -> 1
   evaluation -> de-normalised chunk; ``exported MF(1)``: its ``torch.export`` program;
-  ``compiled MF(1)``: that program compiled by AOTInductor (:func:`~dm1.export.compile_program`);
+  ``compiled MF(1)``: that program compiled by AOTInductor (:func:`~dm1.deploy.compile_program`);
 - ``deployed RF(128)``: the same deployed form with ReFlow's 128 Euler steps (the lean path on both
   sides of the ratio);
 - ``total X``: normalising the raw TensorDict, then the policy with sampler X.
@@ -27,9 +27,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.export import DeployablePolicy, compile_program, export_policy
+from dm1.data.normalize import MinMaxNormalizer
+from dm1.deploy import DeployablePolicy, compile_program, export_policy
 from dm1.nn import PolicySpec, build_policy
-from dm1.normalize import MinMaxNormalizer
 from dm1.samplers import SAMPLERS
 from timing import interleaved_medians, write_result
 

@@ -111,7 +111,7 @@ def test_step_cost_ratios(threads):
 
 
 def test_recipe_step_cost(threads):
-    from dm1.presets import preset
+    from dm1.recipe.presets import preset
     from dm1.recipe.runner import objective
 
     td = make_batch()

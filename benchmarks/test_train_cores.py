@@ -36,10 +36,10 @@ def _worker(threads: int, steps: int, warmup: int = 20) -> None:
     import torch
     from tensordict import TensorDict
 
-    from dm1.distributed import DistributedContext
     from dm1.nn import build_velocity_net
-    from dm1.presets import preset
+    from dm1.recipe.presets import preset
     from dm1.recipe.runner import objective, policy_spec, train_config
+    from dm1.utils.distributed import DistributedContext
 
     torch.set_num_threads(threads)
     context = DistributedContext.from_env()
@@ -98,7 +98,7 @@ def _launch(kind: str, cores: int, steps: int) -> float:
 
 
 def test_train_cores(benchmark):
-    from dm1.cli_types import available_cores
+    from dm1.cli.types import available_cores
     from timing import write_result
 
     cores = available_cores()

@@ -8,7 +8,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from dm1.atomic import atomic_path
+from dm1.utils.atomic import atomic_path
 
 OUT_DIR = Path(__file__).parent / "out"
 

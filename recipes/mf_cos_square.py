@@ -3,8 +3,8 @@
 InfoNCE-L2 without positive pairs is unbounded below and can be lowered by inflating the embedding;
 cosine only sees directions (docs/conventions.md). The image recipe uses it for that reason."""
 
-from dm1.presets import preset
 from dm1.recipe import main
+from dm1.recipe.presets import preset
 
 RECIPE = preset("mf_cos", task="square")
 

@@ -8,8 +8,8 @@ effective rank from 16 to 26. The demonstrations are the scripted expert's with 
 executed actions (std 0.1; the demos record the clean actions), as on Square: 1.00 (50/50) at 1 NFE on
 held-out evaluation seed 7 against 0.88 on clean demos (docs/results.md)."""
 
-from dm1.presets import preset
 from dm1.recipe import main
+from dm1.recipe.presets import preset
 
 RECIPE = preset("mf_disp", task="can")
 

@@ -2,8 +2,8 @@
 
 Why alpha 0.02 and not the paper's 0.5: ``recipes/mf_disp_can.py`` and ``docs/results.md``."""
 
-from dm1.presets import preset
 from dm1.recipe import main
+from dm1.recipe.presets import preset
 
 RECIPE = preset("mf_disp", task="lift")
 

@@ -7,8 +7,8 @@ below, and on the ViT condition the encoder minimises it by inflating its output
 dispersion after 400 steps) while the flow loss stalls; cosine is scale-invariant (docs/results.md, image
 pipeline)."""
 
-from dm1.presets import preset
 from dm1.recipe import main
+from dm1.recipe.presets import preset
 
 RECIPE = preset("mf_disp_image", task="lift")
 

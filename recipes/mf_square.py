@@ -1,7 +1,7 @@
 """MeanFlow without dispersion on low-dim Square."""
 
-from dm1.presets import preset
 from dm1.recipe import main
+from dm1.recipe.presets import preset
 
 RECIPE = preset("mf", task="square")
 

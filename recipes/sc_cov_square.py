@@ -1,7 +1,7 @@
 """ShortCut + covariance dispersion (alpha 0.1) on low-dim Square."""
 
-from dm1.presets import preset
 from dm1.recipe import main
+from dm1.recipe.presets import preset
 
 RECIPE = preset("sc_cov", task="square")
 

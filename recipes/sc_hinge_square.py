@@ -1,7 +1,7 @@
 """ShortCut + hinge dispersion (margin 2.0, alpha 0.5) on low-dim Square."""
 
-from dm1.presets import preset
 from dm1.recipe import main
+from dm1.recipe.presets import preset
 
 RECIPE = preset("sc_hinge", task="square")
 

@@ -17,10 +17,10 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from dm1.distributed import DistributedContext
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss, ReFlowLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 from dm1.train import total_loss
+from dm1.utils.distributed import DistributedContext
 
 BATCH, STEPS = 8, 3
 METHODS = ("rf", "mf", "mf_disp", "mf_torch_jvp", "mf_fused", "mf_fused_disp")

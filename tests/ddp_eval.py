@@ -15,10 +15,10 @@ from pathlib import Path
 
 import torch
 
-from dm1.distributed import DistributedContext
 from dm1.eval import evaluate
 from dm1.eval.cli import main as cli_main
 from dm1.eval.sharding import ShardedEvaluationError
+from dm1.utils.distributed import DistributedContext
 from test_eval import ToyModule
 
 EVALUATION = dict(task="lift", episodes=4, num_envs=3, seed=2, max_episode_steps=6, act_steps=2)

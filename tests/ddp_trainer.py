@@ -13,10 +13,10 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from dm1.distributed import DistributedContext
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 from dm1.train import TrainConfig, Trainer
+from dm1.utils.distributed import DistributedContext
 
 
 class _Stop(Exception):

@@ -8,11 +8,11 @@ import subprocess
 import sys
 import time
 
-from dm1.atomic import atomic_path
+from dm1.utils.atomic import atomic_path
 
 WRITER = """
 import sys, time
-from dm1.atomic import atomic_path
+from dm1.utils.atomic import atomic_path
 with atomic_path(sys.argv[1]) as tmp:
     tmp.write_text("half")
     print("writing", flush=True)

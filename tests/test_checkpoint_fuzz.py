@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from dm1.nn import build_velocity_net
-from dm1.recipe import Recipe, load_dataset, objective, policy_spec, train, train_config
+from dm1.recipe import Recipe, load_dataset, objective, policy_spec, train_config, train_policy
 from dm1.train import CheckpointError, Trainer, load_checkpoint, load_trained_policy, save_checkpoint
 from fuzz_scale import fuzz_scale
 from robomimic_fixture import write_robomimic
@@ -44,7 +44,7 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("fuzz")
     write_robomimic(root / "lift.hdf5", lengths=(6, 5, 7))
     dataset = load_dataset(RECIPE, root / "lift.hdf5")
-    train(RECIPE, dataset, root / "run", progress=False)
+    train_policy(RECIPE, dataset, root / "run", progress=False)
     return root / "run" / "checkpoint.pt", dataset
 
 

@@ -1,4 +1,4 @@
-"""Faults become one line and an exit status (dm1.cli_errors), and nothing good is lost on the way.
+"""Faults become one line and an exit status (dm1.cli.errors), and nothing good is lost on the way.
 
 A full disk is made real with ``RLIMIT_FSIZE`` in a child process (``SIGXFSZ`` ignored, so a write past
 the limit fails as a full disk's does, with torch's own ``unexpected pos`` error)."""
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from dm1.cli_errors import USER_ERROR
+from dm1.cli.errors import USER_ERROR
 from tiny_recipe import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,14 +114,14 @@ def test_the_heartbeat_timeout_is_a_flag_of_dm1_eval_and_of_the_recipes(tmp_path
 
 
 def test_sweep_refuses_an_unwritable_out_before_any_run(tmp_path, monkeypatch, capsys):
-    import dm1.sweep
+    import dm1.cli.sweep
 
-    monkeypatch.setattr(dm1.sweep, "run_or_collect", lambda *a, **k: pytest.fail("a run started"))
+    monkeypatch.setattr(dm1.cli.sweep, "run_or_collect", lambda *a, **k: pytest.fail("a run started"))
     (tmp_path / "file").write_text("not a folder")
     with pytest.raises(SystemExit) as stop:
-        dm1.sweep.main(["--tasks", "lift", "--recipes", "mf", "--out", str(tmp_path / "file" / "sweep")])
+        dm1.cli.sweep.main(["--tasks", "lift", "--recipes", "mf", "--out", str(tmp_path / "file" / "sweep")])
     err = capsys.readouterr().err
-    assert stop.value.code == USER_ERROR and err.startswith("dm1.sweep: error: ")
+    assert stop.value.code == USER_ERROR and err.startswith("dm1.cli.sweep: error: ")
     assert "file/sweep: cannot write the sweep's runs and summary there" in err and len(err.splitlines()) == 1
 
 
@@ -195,16 +195,16 @@ def test_a_recipe_refuses_a_data_dir_it_cannot_write_before_collecting(tmp_path,
 
 
 def test_export_and_zoo_refuse_an_unwritable_out_before_loading(tmp_path, monkeypatch, capsys):
-    import dm1.export
+    import dm1.deploy
     from dm1.zoo.__main__ import main as zoo_main
 
-    monkeypatch.setattr(dm1.export, "export_policy", lambda *a, **k: pytest.fail("the export started"))
+    monkeypatch.setattr(dm1.deploy, "export_policy", lambda *a, **k: pytest.fail("the export started"))
     (tmp_path / "file").write_text("not a folder")
     checkpoint = str(ROOT / "zoo" / "square_mf.pt")
     for command, prog in (
         (
-            lambda: dm1.export.main(["--checkpoint", checkpoint, "--out", str(tmp_path / "file" / "p.pt2")]),
-            "dm1.export",
+            lambda: dm1.deploy.main(["--checkpoint", checkpoint, "--out", str(tmp_path / "file" / "p.pt2")]),
+            "dm1.deploy",
         ),
         (
             lambda: zoo_main(

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dm1.data import DatasetError, RobomimicDataset, chunk_indices, task_for_env
-from dm1.normalize import MinMaxNormalizer
+from dm1.data.normalize import MinMaxNormalizer
 from fuzz_scale import fuzz_scale
 from robomimic_fixture import LIFT_OBS_DIMS, write_robomimic
 

@@ -1,15 +1,12 @@
-"""``recipes/dispersion_seeds.py``: its runs are the presets at their defaults, evaluated on the held-out
+"""``dm1.analysis.dispersion_seeds``: its runs are the presets at their defaults, evaluated on the held-out
 seed, and its table pools the seeds of each method."""
 
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-import dispersion_seeds
-from dm1.presets import preset
+from dm1.analysis import dispersion_seeds
+from dm1.recipe.presets import preset
 
 
 def test_each_run_is_its_preset_at_the_defaults_with_the_held_out_evaluation():

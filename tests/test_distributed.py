@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from ddp_equivalence import METHODS, train
-from dm1.distributed import DistributedContext
+from dm1.utils.distributed import DistributedContext
 
 
 def _free_port() -> int:

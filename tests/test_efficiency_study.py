@@ -1,16 +1,14 @@
-"""``recipes/efficiency_study.py``: rows are valid recipes, plans are kept, and the table ranks by 1-NFE success."""
+"""``dm1.analysis.efficiency_study``: rows are valid recipes, plans are kept, and the table ranks by 1-NFE success."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-import efficiency_study
-from dm1.presets import preset
+from dm1.analysis import efficiency_study
+from dm1.recipe.presets import preset
 
 
 @pytest.mark.parametrize("wave", sorted(efficiency_study.WAVES))

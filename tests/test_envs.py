@@ -11,9 +11,9 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
 from dm1.data import file_obs_key
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.envs import env_seeds, execute_chunks, make_env
-from dm1.normalize import MinMaxNormalizer
-from dm1.tasks import get_task
+from dm1.envs.tasks import get_task
 
 LIFT_OBS_DIM = 3 + 4 + 2 + 10  # eef pos, eef quat, gripper qpos, object-state (cube pos, quat, rel pos)
 ACTION_DIM = 7
@@ -235,8 +235,7 @@ def test_demonstration_and_evaluation_envs_agree_on_a_seed(task):
     MuJoCo state for the same scene seed (both reload the model at every reset, so model-level randomness
     such as Lift's cube size is drawn alike), whatever episodes the evaluation env ran before."""
     from dm1.envs.robosuite_gym import RobosuiteGymEnv
-    from dm1.experts.envs import make_env as make_expert_env
-    from dm1.experts.envs import reset_with_seed
+    from dm1.experts.envs import make_expert_env, reset_with_seed
 
     spec = get_task(task)
     expert_env, eval_env = make_expert_env(task), RobosuiteGymEnv(spec, seed=0)
@@ -256,8 +255,7 @@ def test_expert_demonstration_replays_through_the_evaluation_env(task, seed):
     """A demonstration's actions (Lift; Transport, both arms), played open loop in the evaluation env
     reset to the demonstration's seed, reproduce its observations step for step and its success."""
     from dm1.envs.robosuite_gym import RobosuiteGymEnv
-    from dm1.experts import make_env as make_expert_env
-    from dm1.experts import make_expert
+    from dm1.experts import make_expert, make_expert_env
     from dm1.experts.rollout import run_episode
 
     spec = get_task(task)

@@ -9,13 +9,14 @@ import h5py
 import numpy as np
 import pytest
 
+from dm1.envs.tasks import get_task
 from dm1.experts import (
     CollectSpec,
     ExpertConfig,
     collect,
     demo_seed,
-    make_env,
     make_expert,
+    make_expert_env,
     reset_with_seed,
     run_episode,
 )
@@ -23,8 +24,7 @@ from dm1.experts.__main__ import main
 from dm1.experts.geometry import finger_angle, quat_to_mat, yaw_of_quat
 from dm1.experts.rollout import _select
 from dm1.experts.seeds import expert_rng
-from dm1.seeds import EVAL_SEED_OFFSET
-from dm1.tasks import get_task
+from dm1.utils.seeds import EVAL_SEED_OFFSET
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def envs():
 
     def get(task: str, config: ExpertConfig | None = None):
         if task not in built:
-            env = make_env(task)
+            env = make_expert_env(task)
             built[task] = (env, make_expert(task, env))
         env, expert = built[task]
         if config is not None:
@@ -97,7 +97,7 @@ def test_transport_first_phases_follow_the_observation():
     from dm1.experts.servo import ArmState
     from dm1.experts.transport import _grasp_from_above
 
-    env = make_env("transport")
+    env = make_expert_env("transport")
     expert = make_expert("transport", env)
     obs = reset_with_seed(env, demo_seed(0, 0))
     expert.reset(np.random.default_rng(0))
@@ -243,7 +243,7 @@ def test_cli_errors(tmp_path, capsys, argv, message):
 
 def test_reset_observation_has_no_zeroed_relative_entries():
     """robosuite's reset() zeroes relative observables; demonstrations must start from the real ones."""
-    from dm1.experts import make_env as make_robosuite_env
+    from dm1.experts import make_expert_env as make_robosuite_env
     from dm1.experts import reset_with_seed
 
     env = make_robosuite_env("lift")

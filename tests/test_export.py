@@ -1,4 +1,4 @@
-"""dm1.export: the deployed policy as a torch.export program, runnable with plain torch."""
+"""dm1.deploy: the deployed policy as a torch.export program, runnable with plain torch."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.export import (
+from dm1.data.normalize import MinMaxNormalizer
+from dm1.deploy import (
     DeployablePolicy,
     compile_program,
     example_inputs,
@@ -22,7 +23,6 @@ from dm1.export import (
     save_program,
 )
 from dm1.nn import PolicySpec, build_policy
-from dm1.normalize import MinMaxNormalizer
 from dm1.train.checkpoint import save_checkpoint
 
 SETUPS = {

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 import torch
 
+import dm1.deploy
 import dm1.eval.cli
-import dm1.export
 import dm1.recipe
 from dm1.eval.policy_loading import LoadedPolicy
-from dm1.recipe import Recipe, load_dataset, train
+from dm1.recipe import Recipe, load_dataset, train_policy
 from dm1.train import CheckpointError, load_trained_policy
 from dm1.zoo.__main__ import main as zoo_main
 from fuzz_scale import fuzz_scale
@@ -68,7 +68,7 @@ class _Payload:
 def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("trial")
     write_robomimic(root / "lift.hdf5", lengths=(6, 5, 7))
-    train(RECIPE, load_dataset(RECIPE, root / "lift.hdf5"), root / "run", progress=False)
+    train_policy(RECIPE, load_dataset(RECIPE, root / "lift.hdf5"), root / "run", progress=False)
     result = root / "eval_nfe1.json"
     result.write_text(
         json.dumps(
@@ -129,8 +129,8 @@ def _commands(root, data, result):
             dm1.eval.cli.main,
             ["--checkpoint", str(ckpt), "--out", str(out / "r.json"), "--quiet"],
         ),
-        "dm1.export": lambda ckpt, out: (
-            dm1.export.main,
+        "dm1.deploy": lambda ckpt, out: (
+            dm1.deploy.main,
             ["--checkpoint", str(ckpt), "--out", str(out / "p.pt2"), "--check", "0"],
         ),
         "dm1.zoo add": lambda ckpt, out: (
@@ -204,7 +204,7 @@ def test_every_command_reports_every_damaged_checkpoint_in_one_line(trained, tmp
         raise _Reached
 
     monkeypatch.setattr(LoadedPolicy, "evaluate", reached)
-    monkeypatch.setattr(dm1.export, "export_policy", reached)
+    monkeypatch.setattr(dm1.deploy, "export_policy", reached)
     monkeypatch.setattr("dm1.recipe.runner.Trainer.run", reached)
     mutants = list(_mutants(checkpoint, data, tmp_path / "mutants"))
     counts = collections.defaultdict(collections.Counter)
@@ -228,7 +228,7 @@ def test_every_command_reports_every_damaged_checkpoint_in_one_line(trained, tmp
 
 
 def _logged_file(path):
-    from dm1.logging import EpisodeLogger
+    from dm1.rollout_log import EpisodeLogger
 
     with EpisodeLogger(path, cameras=("agentview",)) as log:
         for step in range(400):
@@ -269,7 +269,7 @@ def _comparable(topics: dict) -> dict:
 
 
 def test_damaged_mcap_logs_read_to_the_break_with_a_warning(tmp_path, capsys):
-    from dm1.logging import PartialMCAPWarning, read_mcap
+    from dm1.rollout_log import PartialMCAPWarning, read_mcap
 
     path = tmp_path / "episode.mcap"
     _logged_file(path)

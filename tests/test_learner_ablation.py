@@ -1,12 +1,8 @@
-"""``recipes/learner_ablation.py``: its rows lead from the former defaults to today's ``Recipe`` defaults."""
+"""``dm1.analysis.learner_ablation``: its rows lead from the former defaults to today's ``Recipe`` defaults."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-import learner_ablation
+from dm1.analysis import learner_ablation
 from dm1.losses import objective_options
 from dm1.recipe import Recipe
 

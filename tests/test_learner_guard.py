@@ -11,20 +11,16 @@ step) and 0.178-0.198 for the former learner, so the threshold 0.14 has a margin
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 import torch
 
+from dm1.analysis.learner_ablation import FORMER_DEFAULTS
 from dm1.nn import build_policy, build_velocity_net
 from dm1.recipe import Recipe, objective, policy_spec, train_config
 from dm1.toy import ChunkMixture
 from dm1.train import train
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-from learner_ablation import FORMER_DEFAULTS
 
 THRESHOLD = 0.14
 TOY = ChunkMixture(n_modes=1, obs_dim=8)

@@ -1,4 +1,4 @@
-"""Tests for dm1.logging: MCAP episode logs (foxglove schemas, the mcap writer), read back with the mcap reader."""
+"""Tests for dm1.rollout_log: MCAP episode logs (foxglove schemas, the mcap writer), read back with the mcap reader."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 from mcap.reader import make_reader
 from PIL import Image
 
-from dm1.logging import (
+from dm1.envs.robosuite_import import import_robosuite
+from dm1.rollout_log import (
     ACTION_TOPIC,
     PLAN_TOPIC,
     REWARD_TOPIC,
@@ -26,7 +27,6 @@ from dm1.logging import (
     read_mcap_metadata,
     transform_topic,
 )
-from dm1.robosuite_import import import_robosuite
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 NUM_STEPS = 6
@@ -324,7 +324,7 @@ def test_obs_without_end_effector_is_rejected():
 KILLED_WRITER = """
 import os, signal, sys
 import numpy as np
-from dm1.logging import EpisodeLogger
+from dm1.rollout_log import EpisodeLogger
 log = EpisodeLogger(sys.argv[1]).__enter__()
 for i in range(int(sys.argv[2])):
     log.log_step(i, plan=np.zeros((16, 7), np.float32), action=np.full(7, i, np.float32), reward=0.0,

@@ -1,4 +1,4 @@
-"""dm1.logging.EpisodeRecorder: evaluate() episodes written to MCAP and read back."""
+"""dm1.rollout_log.EpisodeRecorder: evaluate() episodes written to MCAP and read back."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from PIL import Image
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.eval import Episode, evaluate
-from dm1.logging import EpisodeRecorder, read_mcap, read_mcap_metadata
-from dm1.logging.episodes import observation_pose_slices
-from dm1.normalize import MinMaxNormalizer
+from dm1.rollout_log import EpisodeRecorder, read_mcap, read_mcap_metadata
+from dm1.rollout_log.episodes import observation_pose_slices
 
 CHUNK, ACTION_DIM, OBS_DIM, HORIZON, NFE = 4, 7, 19, 12, 3
 STEP_NS = 50_000_000  # 1 / 20 Hz

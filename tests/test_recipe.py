@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,13 +11,11 @@ import pytest
 import torch
 
 from checkpoint_mutation import rewritten
+from dm1.envs.tasks import get_task
 from dm1.recipe import QUICK_LOW_DIM, RecipeError, check_resume, configure, run
-from dm1.tasks import get_task
 from dm1.train import CheckpointError, load_trained_policy
 from robomimic_fixture import write_robomimic
 from tiny_recipe import TINY
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
 
 def test_recipe_runs_end_to_end(tmp_path):
@@ -136,11 +133,11 @@ def test_bad_command_line_fails_before_any_work(tmp_path, monkeypatch, capsys):
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
     """A trained TINY run (no evaluation): its output folder and demonstration file."""
-    from dm1.recipe import demonstrations, load_dataset, train
+    from dm1.recipe import demonstrations, load_dataset, train_policy
 
     root = tmp_path_factory.mktemp("tiny")
     data = demonstrations(TINY, root / "data")
-    train(TINY, load_dataset(TINY, data), root / "run", progress=False)
+    train_policy(TINY, load_dataset(TINY, data), root / "run", progress=False)
     return root / "run", data
 
 
@@ -250,7 +247,7 @@ def test_resume_on_other_demonstrations_is_refused(tiny_checkpoint, tmp_path):
 
     import h5py
 
-    from dm1.recipe import load_dataset, train
+    from dm1.recipe import load_dataset, train_policy
 
     out, data = tiny_checkpoint
     run_dir, other = tmp_path / "run", tmp_path / data.name
@@ -259,8 +256,10 @@ def test_resume_on_other_demonstrations_is_refused(tiny_checkpoint, tmp_path):
     with h5py.File(other, "r+") as file:
         file["data/demo_0/actions"][0, 0] = 0.123  # same size, same names: only the content differs
     with pytest.raises(RecipeError, match="was trained on other demonstrations"):
-        train(TINY, load_dataset(TINY, other), run_dir, resume=True, progress=False)
-    train(TINY, load_dataset(TINY, data), run_dir, resume=True, progress=False)  # the same data resumes
+        train_policy(TINY, load_dataset(TINY, other), run_dir, resume=True, progress=False)
+    train_policy(
+        TINY, load_dataset(TINY, data), run_dir, resume=True, progress=False
+    )  # the same data resumes
     damaged = tmp_path / "damaged"
     shutil.copytree(out, damaged)
     rewritten(
@@ -269,15 +268,15 @@ def test_resume_on_other_demonstrations_is_refused(tiny_checkpoint, tmp_path):
         lambda s: s["extra"]["policy_spec"].update(width=64),
     )
     with pytest.raises(RecipeError, match="stores a policy_spec that differs"):
-        train(TINY, load_dataset(TINY, data), damaged, resume=True, progress=False)
+        train_policy(TINY, load_dataset(TINY, data), damaged, resume=True, progress=False)
 
 
 def test_init_from_starts_a_new_configuration_from_old_weights(tiny_checkpoint, tmp_path, capsys):
-    from dm1.recipe import load_dataset, train
+    from dm1.recipe import load_dataset, train_policy
 
     out, data = tiny_checkpoint
     longer = TINY.with_(alpha=0.1, train_steps=5)
-    trainer, _ = train(
+    trainer, _ = train_policy(
         longer, load_dataset(longer, data), tmp_path / "new", progress=False, init_from=out / "checkpoint.pt"
     )
     assert trainer.step == 5 and trainer.extra_state["init_from"] == str(out / "checkpoint.pt")
@@ -426,15 +425,12 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
 
 
 def test_task_progress_reads_the_transport_milestones_from_the_observation():
-    """recipes/task_progress.py: lid lifted and off, trash lifted, hammer out of the bin and over
+    """dm1.analysis.task_progress: lid lifted and off, trash lifted, hammer out of the bin and over
     the gap, in-bin flags, read from the right places of the 59-value observation."""
-    import runpy
-    from pathlib import Path
-
-    script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "task_progress.py"))
+    from dm1.analysis import task_progress
 
     def milestones(obs, success):
-        return script["milestones"]("transport", obs, success)
+        return task_progress.milestones("transport", obs, success)
 
     obs = torch.zeros(3, 59)
     obs[:, 18:21] = torch.tensor([0.2, -0.45, 0.83])  # hammer in the start bin
@@ -460,52 +456,52 @@ def test_task_progress_reads_the_transport_milestones_from_the_observation():
 
 def test_task_progress_reads_the_square_milestones_from_the_observation():
     """Square: a grasp that closed on nothing, the nut lifted, over the peg, down on it."""
-    import runpy
+    from dm1.analysis import task_progress
 
-    script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "task_progress.py"))
     obs = torch.zeros(4, 23)
     obs[:, 7:9] = torch.tensor([0.04, -0.04])  # fingers open
     obs[:, 16:19] = torch.tensor([-0.11, 0.15, 0.83])  # the nut on the table
-    assert not any(script["milestones"]("square", obs, False).values())
+    assert not any(task_progress.milestones("square", obs, False).values())
     obs[1, 7:9] = torch.tensor([0.001, -0.001])  # closed, the nut still down: missed
     obs[2, 16:19] = torch.tensor([0.22, 0.11, 0.95])  # lifted, over the peg
     obs[3, 16:19] = torch.tensor([0.23, 0.10, 0.84])  # down on it
-    assert script["milestones"]("square", obs, True) == dict.fromkeys(script["MILESTONES"]["square"], True)
+    assert task_progress.milestones("square", obs, True) == dict.fromkeys(
+        task_progress.MILESTONES["square"], True
+    )
     obs[1, 7:9] = torch.tensor([0.015, -0.015])  # closed on the handle's width: not a miss
-    assert not script["milestones"]("square", obs, True)["grasp_missed"]
+    assert not task_progress.milestones("square", obs, True)["grasp_missed"]
 
 
 def test_task_progress_curve_reuses_finished_points_and_tabulates(tmp_path, capsys):
     """Several checkpoints: a stored point made from the same checkpoint bytes with the same NFE, seed
     and episode count is read back (no evaluation); other settings or a rewritten checkpoint are not
     reused; the table lists every milestone in order."""
-    import runpy
+    from dm1.analysis import task_progress
 
-    script = runpy.run_path(str(Path(__file__).parents[1] / "recipes" / "task_progress.py"))
-    names = script["MILESTONES"]["transport"]
+    names = task_progress.MILESTONES["transport"]
     obs = torch.zeros(2, 59)
     obs[:, 32:35] = torch.tensor([0.2, -0.45, 0.96])
-    assert tuple(script["milestones"]("transport", obs, False)) == names  # the table's columns
+    assert tuple(task_progress.milestones("transport", obs, False)) == names  # the table's columns
     checkpoints = [tmp_path / f"step_{k}.pt" for k in (10, 20)]
     for k, checkpoint in enumerate(checkpoints):
         checkpoint.write_bytes(bytes([k]) * 64)
         stored = {
             "checkpoint": str(checkpoint),
-            "checkpoint_sha256": script["file_sha256"](checkpoint),
+            "checkpoint_sha256": task_progress.file_sha256(checkpoint),
             "nfe": 1,
             "seed": 100,
             "counts": {name: k for name in names},
             "episodes": [{}] * 3,
         }
         (tmp_path / f"{checkpoint.stem}_progress_nfe1.json").write_text(json.dumps(stored))
-    finished = script["finished"]
+    finished = task_progress.finished
     point, later = tmp_path / "step_20_progress_nfe1.json", str(checkpoints[1])
     assert finished(point, later, 3, 1, 100)["counts"]["success"] == 1
     assert finished(point, later, 10, 1, 100) is None  # another episode count
     assert finished(point, later, 3, 5, 100) is None  # another NFE
     assert finished(point, later, 3, 1, 7) is None  # another evaluation seed
     assert finished(tmp_path / "missing.json", later, 3, 1, 100) is None
-    script["main"](["--checkpoint", *map(str, checkpoints), "--episodes", "3"])
+    task_progress.main(["--checkpoint", *map(str, checkpoints), "--episodes", "3"])
     table = capsys.readouterr().out.splitlines()[-4:]
     assert table[0] == "| checkpoint | episodes | " + " | ".join(names) + " |"
     assert table[3] == f"| {checkpoints[1]} | 3 | " + " | ".join(["1"] * len(names)) + " |"
@@ -515,13 +511,10 @@ def test_task_progress_curve_reuses_finished_points_and_tabulates(tmp_path, caps
 
 @pytest.mark.parametrize("task", ["can", "transport"])
 def test_plain_reference_concatenates_the_observation_in_the_env_order(task, tmp_path):
-    """recipes/plain_reference.py reads each arm's keys, then the objects, in the order of the env's
-    ``observation`` (dm1.tasks), and normalises every value into [-1, 1]."""
-    sys.path.insert(0, str(Path(__file__).parents[1] / "recipes"))
-    try:
-        import plain_reference
-    finally:
-        sys.path.pop(0)
+    """dm1.analysis.plain_reference reads each arm's keys, then the objects, in the order of the env's
+    ``observation`` (dm1.envs.tasks), and normalises every value into [-1, 1]."""
+    from dm1.analysis import plain_reference
+
     spec = get_task(task)
     widths = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2}
     dims = {f"robot{i}_{k}": w for i in range(len(spec.robots)) for k, w in widths.items()}
@@ -542,7 +535,7 @@ def test_plain_reference_concatenates_the_observation_in_the_env_order(task, tmp
 
 
 def test_training_threads_default_to_omp_num_threads_or_every_core(monkeypatch):
-    from dm1.cli_types import available_cores, default_threads, torch_threads
+    from dm1.cli.types import available_cores, default_threads, torch_threads
 
     monkeypatch.setenv("OMP_NUM_THREADS", "3")
     assert default_threads() == 3

@@ -1,4 +1,4 @@
-"""``python -m dm1.sweep``: recipes come from the presets, finished runs are collected, not rerun."""
+"""``python -m dm1.cli.sweep``: recipes come from the presets, finished runs are collected, not rerun."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 import dm1.recipe
 from dm1 import sweep
-from dm1.presets import PRESETS, preset
+from dm1.recipe.presets import PRESETS, preset
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
@@ -36,8 +36,8 @@ def test_a_preset_moves_to_another_task():
 
 
 def test_a_low_dim_preset_takes_its_tasks_defaults_and_leaves_them_on_another_task():
-    from dm1.presets import TASK_DEFAULTS
     from dm1.recipe import Recipe
+    from dm1.recipe.presets import TASK_DEFAULTS
 
     defaults, lift = Recipe("x").flat(), preset("mf_disp", "lift").flat()
     for task in ("square", "can"):
@@ -121,7 +121,7 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
 
 
 def test_a_preset_runs_from_the_package(monkeypatch, tmp_path, capsys):
-    from dm1.run import main as run_main
+    from dm1.cli.run import main as run_main
 
     seen = []
     monkeypatch.setattr(
@@ -133,6 +133,6 @@ def test_a_preset_runs_from_the_package(monkeypatch, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         run_main(["mf_dips"])
     assert stop.value.code == 2
-    assert "dm1.run: error: unknown preset 'mf_dips' (did you mean 'mf_disp'" in capsys.readouterr().err
+    assert "dm1.cli.run: error: unknown preset 'mf_dips' (did you mean 'mf_disp'" in capsys.readouterr().err
     run_main(["--list"])
     assert "mf_disp (mf on square)" in capsys.readouterr().out

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from dm1.demo import train_toy_policy
 from dm1.toy import ToyMixture, evaluate_toy, mode_coverage, sliced_wasserstein
+from dm1.toy.demo import train_toy_policy
 
 
 def test_metrics_detect_collapse_and_dropped_modes():

@@ -11,9 +11,9 @@ import torch
 from tensordict import TensorDict
 
 from checkpoint_mutation import rewritten
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss, ReFlowLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
-from dm1.normalize import MinMaxNormalizer
 from dm1.train import (
     EMA,
     CheckpointError,

@@ -8,10 +8,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.eval import ResultFileError, load_policy
 from dm1.losses import MeanFlowLoss
 from dm1.nn import PolicySpec, build_velocity_net
-from dm1.normalize import MinMaxNormalizer
 from dm1.train import (
     CheckpointError,
     TrainConfig,
@@ -20,7 +20,7 @@ from dm1.train import (
     load_trained_policy,
     save_checkpoint,
 )
-from dm1.train.export import POLICY_ENTRIES, save_policy_checkpoint
+from dm1.train.inference_checkpoint import POLICY_ENTRIES, save_policy_checkpoint
 from dm1.zoo import MANIFEST_NAME, MAX_BYTES, ZooError, add_policy, read_manifest, verify
 from dm1.zoo.__main__ import main as zoo_main
 

@@ -1,14 +1,106 @@
 """dm1: MeanFlow with dispersive regularization for one-step robot policies, as torchrl pieces.
 
-Subpackages (import what you need; nothing heavy is imported here):
+Packages (import what you need; nothing heavy is imported here):
 
 - :mod:`dm1.losses`: flow objectives (``MeanFlowLoss``, ``ShortCutLoss``, ``ReFlowLoss``) and
-  dispersive regularizers (``InfoNCEL2``, ``InfoNCECosine``, ``Hinge``, ``Covariance``, ``Dispersion``).
+  dispersive regularizers (``InfoNCEL2``, ``InfoNCECosine``, ``Hinge``, ``Covariance``) with the
+  ``Dispersion`` hook that puts them on named layers.
+- :mod:`dm1.paths`: the linear flow path (interpolation, velocity target) the objectives train on.
 - :mod:`dm1.samplers`: multi-step samplers (``MeanFlowSampler``, ``EulerSampler``, ``ShortCutSampler``).
-- :mod:`dm1.nn`: embeddings, velocity trunks, ViT encoder and the ``FlowPolicy`` actor.
-- :mod:`dm1.normalize`: min-max normalisation of TensorDict entries to [-1, 1].
+- :mod:`dm1.nn`: embeddings, velocity trunks, observation encoders, ``FlowPolicy`` and ``PolicySpec``.
+- :mod:`dm1.data`, :mod:`dm1.train`, :mod:`dm1.envs`, :mod:`dm1.eval`, :mod:`dm1.experts`,
+  :mod:`dm1.rollout_log`, :mod:`dm1.recipe`, :mod:`dm1.deploy`, :mod:`dm1.zoo`: demonstrations to
+  replay buffer, trainer, robosuite envs, evaluation, scripted experts, MCAP logs, recipes and presets,
+  export, pretrained policies.
+- :mod:`dm1.analysis`, :mod:`dm1.toy`, :mod:`dm1.cli`, :mod:`dm1.utils`: measurements and study programs,
+  the 2-D toy, the command lines, shared helpers.
 
 See ``docs/conventions.md`` for the time convention, shapes and key names.
+
+Modules moved in 0.2.0 keep their old import paths (and ``python -m`` names) for one release, with a
+:class:`DeprecationWarning`: :data:`MOVED` lists them.
 """
 
-__version__ = "0.1.0"
+from __future__ import annotations
+
+import importlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import sys
+import warnings
+
+__version__ = "0.2.0"
+
+#: old module path -> new one (its submodules follow: ``dm1.logging.topics`` -> ``dm1.rollout_log.topics``)
+MOVED = {
+    "dm1.atomic": "dm1.utils.atomic",
+    "dm1.digest": "dm1.utils.digest",
+    "dm1.seeds": "dm1.utils.seeds",
+    "dm1.distributed": "dm1.utils.distributed",
+    "dm1.cli_types": "dm1.cli.types",
+    "dm1.cli_errors": "dm1.cli.errors",
+    "dm1.run": "dm1.cli.run",
+    "dm1.sweep": "dm1.cli.sweep",
+    "dm1.tasks": "dm1.envs.tasks",
+    "dm1.robosuite_import": "dm1.envs.robosuite_import",
+    "dm1.normalize": "dm1.data.normalize",
+    "dm1.demo": "dm1.toy.demo",
+    "dm1.presets": "dm1.recipe.presets",
+    "dm1.export": "dm1.deploy",
+    "dm1.train.export": "dm1.train.inference_checkpoint",
+    "dm1.losses.dispersive": "dm1.losses.dispersive_regularizers",
+    "dm1.losses.dispersion": "dm1.losses.dispersion_hooks",
+    "dm1.logging": "dm1.rollout_log",
+}
+
+
+def _new_name(name: str) -> str | None:
+    for old, new in MOVED.items():
+        if name == old or name.startswith(old + "."):
+            return new + name[len(old) :]
+    return None
+
+
+class _MovedModuleLoader(importlib.abc.Loader):
+    """Loads an old name as the module at its new name (one module object under both names)."""
+
+    def __init__(self, new_name: str, new_spec: importlib.machinery.ModuleSpec):
+        self.new_name, self.new_spec = new_name, new_spec
+
+    def _warn(self, old_name: str) -> None:
+        warnings.warn(
+            f"{old_name} moved to {self.new_name}; the old name is removed in dm1 0.3",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+
+    def create_module(self, spec):
+        self._warn(spec.name)
+        return importlib.import_module(self.new_name)
+
+    def exec_module(self, module) -> None:
+        module.__spec__ = self.new_spec  # the import machinery set the old name's spec on it
+
+    def get_code(self, fullname: str):  # ``python -m <old name>`` runs the new module's code
+        self._warn(fullname)
+        return self.new_spec.loader.get_code(self.new_name)
+
+
+class _MovedModuleFinder(importlib.abc.MetaPathFinder):
+    def find_spec(self, fullname, path=None, target=None):
+        new_name = _new_name(fullname)
+        if new_name is None:
+            return None
+        new_spec = importlib.util.find_spec(new_name)
+        if new_spec is None:
+            return None
+        return importlib.util.spec_from_loader(
+            fullname,
+            _MovedModuleLoader(new_name, new_spec),
+            is_package=new_spec.submodule_search_locations is not None,
+        )
+
+
+if not any(isinstance(finder, _MovedModuleFinder) for finder in sys.meta_path):
+    sys.meta_path.insert(0, _MovedModuleFinder())

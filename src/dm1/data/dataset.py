@@ -26,10 +26,10 @@ from torchrl.data import RandomSampler, SamplerWithoutReplacement, TensorDictRep
 
 from dm1.data.chunks import GatherChunks, chunk_indices
 from dm1.data.errors import DatasetError
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.data.robomimic_file import Demo, RobomimicFile, file_obs_key
-from dm1.digest import tensor_digest
-from dm1.normalize import MinMaxNormalizer
-from dm1.tasks import TASKS
+from dm1.envs.tasks import TASKS
+from dm1.utils.digest import tensor_digest
 
 __all__ = ["RobomimicDataset", "task_for_env"]
 
@@ -54,7 +54,7 @@ QUAT_NORM_TOL = 1e-3
 
 
 def task_for_env(env_name: str | None) -> str | None:
-    """dm1's task name (key of :data:`dm1.tasks.TASKS`) for robosuite environment ``env_name``, or None."""
+    """dm1's task name (key of :data:`dm1.envs.tasks.TASKS`) for robosuite environment ``env_name``, or None."""
     return next((name for name, spec in TASKS.items() if spec.env_name == env_name), None)
 
 
@@ -65,14 +65,14 @@ class RobomimicDataset:
         path: the HDF5 file (robomimic ``low_dim`` or ``image`` layout, or one written by ``dm1.experts``).
         obs_keys: low-dim observation keys concatenated, in this order, into ``observation``. robosuite's
             ``object-state`` may be given for the file's ``object``. Default: the task's
-            :attr:`~dm1.tasks.TaskSpec.low_dim_keys` when ``env_args.env_name`` names a dm1 task; a file
+            :attr:`~dm1.envs.tasks.TaskSpec.low_dim_keys` when ``env_args.env_name`` names a dm1 task; a file
             without ``env_args``, or of another environment, needs them named (the order decides what
             the policy sees, so it is never guessed).
         image_keys: image observation keys (``"agentview_image"``...) to return as uint8 ``[3, H, W]``.
         chunk_len: action chunk length (>= 1).
         obs_horizon: observation history length (>= 1).
         split: ``None`` for all demos, or the name of a mask in the file (``"train"``, ``"valid"``...).
-        normalizer: a :class:`~dm1.normalize.MinMaxNormalizer` with ``observation`` and ``action`` statistics
+        normalizer: a :class:`~dm1.data.normalize.MinMaxNormalizer` with ``observation`` and ``action`` statistics
             (e.g. the training set's, for a validation set). Default: fitted on the training demos, i.e. the
             file's ``mask/train`` when ``split`` is given and the file has one, else the selected demos.
         normalization: how a fitted normaliser takes its bounds: ``"minmax"`` (default) the minimum and
@@ -88,7 +88,7 @@ class RobomimicDataset:
     quaternion datasets are refused; the file's masks must be non-empty and ``train``/``valid`` disjoint.
 
     Attributes:
-        normalizer: the :class:`~dm1.normalize.MinMaxNormalizer` (keys ``observation``, ``action``).
+        normalizer: the :class:`~dm1.data.normalize.MinMaxNormalizer` (keys ``observation``, ``action``).
         meta: plain dict for checkpoints: ``obs_keys``, ``obs_key_dims``, ``image_keys``, ``image_shapes``
             (``{key: [3, H, W]}``), ``obs_dim``, ``action_dim``, ``chunk_len``, ``obs_horizon``, ``task``,
             ``env_name``, ``split``.

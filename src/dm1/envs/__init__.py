@@ -9,7 +9,7 @@ from dm1.envs.chunking import ChunkExecution, execute_chunks, probe_chunk_len
 from dm1.envs.factory import env_seeds, make_env
 from dm1.envs.normalization import MinMaxTransform
 from dm1.envs.robosuite_gym import CONTROL_FREQ, RobosuiteGymEnv, image_key
-from dm1.robosuite_import import OBS_MODES
+from dm1.envs.robosuite_import import OBS_MODES
 
 __all__ = [
     "CONTROL_FREQ",

@@ -40,11 +40,11 @@ from torchrl.envs import (
 )
 from torchrl.envs.gym_like import default_info_dict_reader
 
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.envs.normalization import MinMaxTransform
 from dm1.envs.robosuite_gym import RobosuiteGymEnv, image_key
-from dm1.normalize import MinMaxNormalizer
-from dm1.robosuite_import import resolve_cameras
-from dm1.tasks import TaskSpec, get_task
+from dm1.envs.robosuite_import import resolve_cameras
+from dm1.envs.tasks import TaskSpec, get_task
 
 __all__ = ["env_seeds", "make_env"]
 
@@ -104,8 +104,8 @@ def make_env(
     """A dm1 task as a torchrl environment (pipeline and keys: module docstring).
 
     Args:
-        task: a name from :data:`dm1.tasks.TASKS`.
-        obs: one of :data:`~dm1.robosuite_import.OBS_MODES` (``"image"`` adds camera images).
+        task: a name from :data:`dm1.envs.tasks.TASKS`.
+        obs: one of :data:`~dm1.envs.robosuite_import.OBS_MODES` (``"image"`` adds camera images).
         cameras: cameras for ``obs="image"`` (default: the task's first camera).
         image_size: image height and width.
         num_envs: 1 gives a plain env with batch size ``[]``; more gives a ``ParallelEnv`` of worker

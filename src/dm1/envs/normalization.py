@@ -1,4 +1,4 @@
-"""A torchrl transform that puts a :class:`~dm1.normalize.MinMaxNormalizer` between policy and env.
+"""A torchrl transform that puts a :class:`~dm1.data.normalize.MinMaxNormalizer` between policy and env.
 
 Forward (env -> policy): ``"observation"`` is mapped to ``[-1, 1]`` with the dataset statistics.
 Inverse (policy -> env): ``"action"`` is mapped back from ``[-1, 1]`` to robosuite's action units.
@@ -12,7 +12,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Unbounded
 from torchrl.envs.transforms import Transform
 
-from dm1.normalize import MinMaxNormalizer
+from dm1.data.normalize import MinMaxNormalizer
 
 __all__ = ["MinMaxTransform"]
 

@@ -19,8 +19,8 @@ from collections.abc import Sequence
 import gymnasium as gym
 import numpy as np
 
-from dm1.robosuite_import import CONTROL_FREQ, make_robosuite, reseed
-from dm1.tasks import TaskSpec
+from dm1.envs.robosuite_import import CONTROL_FREQ, make_robosuite, reseed
+from dm1.envs.tasks import TaskSpec
 
 __all__ = ["CONTROL_FREQ", "RobosuiteGymEnv", "image_key"]
 

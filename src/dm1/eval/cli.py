@@ -12,13 +12,13 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from dm1.atomic import check_writable
-from dm1.cli_errors import one_line_errors
-from dm1.cli_types import at_least, positive_seconds, task_name
-from dm1.distributed import DistributedContext
+from dm1.cli.errors import one_line_errors
+from dm1.cli.types import at_least, positive_seconds, task_name
+from dm1.envs.tasks import TASKS
 from dm1.eval.policy_loading import load_factory, load_policy
 from dm1.eval.workers import HEARTBEAT_TIMEOUT_S
-from dm1.tasks import TASKS
+from dm1.utils.atomic import check_writable
+from dm1.utils.distributed import DistributedContext
 
 __all__ = ["main", "parser"]
 
@@ -72,9 +72,9 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def _mcap_recorder(args: argparse.Namespace, loaded, task: str):
-    """An :class:`~dm1.logging.EpisodeRecorder` of the first ``--mcap`` episodes."""
-    from dm1.logging import EpisodeRecorder
+def _episode_recorder_from_args(args: argparse.Namespace, loaded, task: str):
+    """An :class:`~dm1.rollout_log.EpisodeRecorder` of the first ``--mcap`` episodes."""
+    from dm1.rollout_log import EpisodeRecorder
 
     out = Path(args.out)
     return EpisodeRecorder(
@@ -90,7 +90,7 @@ def _mcap_recorder(args: argparse.Namespace, loaded, task: str):
 
 def main(argv: Sequence[str] | None = None) -> dict:
     """Run the evaluation described by ``argv``, write ``--out`` and print a one-line summary. A bad
-    checkpoint or a failed evaluation is one line on stderr (:mod:`dm1.cli_errors`)."""
+    checkpoint or a failed evaluation is one line on stderr (:mod:`dm1.cli.errors`)."""
     args = parser().parse_args(argv)
     with one_line_errors("dm1.eval"):
         return _evaluate(args)
@@ -110,7 +110,9 @@ def _evaluate(args: argparse.Namespace) -> dict:
         )
     distributed = DistributedContext.from_env(backend="gloo")
     try:
-        recorder = _mcap_recorder(args, loaded, task) if args.mcap and distributed.is_main else None
+        recorder = (
+            _episode_recorder_from_args(args, loaded, task) if args.mcap and distributed.is_main else None
+        )
         result = loaded.evaluate(
             task,
             act_steps=args.act_steps,

@@ -27,8 +27,9 @@ from collections.abc import Callable, Sequence
 
 from tensordict.nn import TensorDictModuleBase
 
-from dm1.distributed import DistributedContext
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.envs import env_seeds
+from dm1.envs.tasks import get_task
 from dm1.eval.progress import ProgressBar
 from dm1.eval.results import EvalResult, write_json
 from dm1.eval.rollout import EnvConfig, EnvRollout, Episode, roll_out_env
@@ -36,8 +37,7 @@ from dm1.eval.seeds import eval_base_seed
 from dm1.eval.sharding import gather_rollouts
 from dm1.eval.stats import wilson_interval
 from dm1.eval.workers import HEARTBEAT_TIMEOUT_S, roll_out_in_workers
-from dm1.normalize import MinMaxNormalizer
-from dm1.tasks import get_task
+from dm1.utils.distributed import DistributedContext
 
 __all__ = ["Episode", "EpisodeCallback", "evaluate"]
 
@@ -127,7 +127,7 @@ def evaluate(
         policy: TensorDict module reading the env's observation keys (``"observation"``
             ``[*B, T_obs, obs_dim]``, images) and writing ``"action"`` ``[*B, H, action_dim]`` in ``[-1, 1]``.
             It is put in eval mode; with ``nfe`` given, ``policy.nfe`` is set to it.
-        task: a name from :data:`dm1.tasks.TASKS`.
+        task: a name from :data:`dm1.envs.tasks.TASKS`.
         episodes: episodes to count (module docstring).
         num_envs: envs, each with its own worker process and copy of the policy when > 1 (the policy
             must then be picklable); capped at ``episodes``.

@@ -13,12 +13,12 @@ from dataclasses import dataclass
 
 from tensordict.nn import TensorDictModuleBase
 
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.data.robomimic_file import file_obs_key
+from dm1.envs.tasks import get_task
 from dm1.eval.evaluate import evaluate
 from dm1.eval.results import EvalResult
 from dm1.nn import PolicySpec
-from dm1.normalize import MinMaxNormalizer
-from dm1.tasks import get_task
 
 __all__ = ["LoadedPolicy", "check_obs_keys", "load_factory", "load_policy"]
 

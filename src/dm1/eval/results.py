@@ -7,7 +7,7 @@ import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from dm1.atomic import atomic_path
+from dm1.utils.atomic import atomic_path
 
 __all__ = ["EvalResult", "ResultFileError", "read_result", "write_json"]
 

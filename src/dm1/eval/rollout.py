@@ -21,11 +21,11 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
+from dm1.data.normalize import MinMaxNormalizer
 from dm1.envs import execute_chunks, make_env
 from dm1.eval.finite import FiniteActions
 from dm1.eval.progress import EpisodeProgress
 from dm1.eval.timing import TimedPolicy
-from dm1.normalize import MinMaxNormalizer
 
 __all__ = ["EnvConfig", "EnvRollout", "Episode", "roll_out_env"]
 

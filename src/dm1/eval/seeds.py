@@ -8,7 +8,7 @@ different ``s`` never share an env seed.
 
 from __future__ import annotations
 
-from dm1.seeds import EVAL_SEED_OFFSET
+from dm1.utils.seeds import EVAL_SEED_OFFSET
 
 __all__ = ["EVAL_SEED_OFFSET", "EVAL_SEED_STRIDE", "eval_base_seed"]
 

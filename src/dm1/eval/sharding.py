@@ -1,6 +1,6 @@
 """Gathering the env rollouts of an evaluation sharded over the ranks of a ``torch.distributed`` group.
 
-Each rank rolls out its own envs (:meth:`dm1.distributed.DistributedContext.owned`) and
+Each rank rolls out its own envs (:meth:`dm1.utils.distributed.DistributedContext.owned`) and
 :func:`gather_rollouts` puts every rank's rollouts, in env order, on every rank. The rollouts' start and
 end times are made relative to a moment all ranks share (just after a barrier), so that throughput over
 the collection windows can be computed across machines whose monotonic clocks are unrelated.
@@ -17,8 +17,8 @@ import time
 import traceback
 from collections.abc import Callable, Sequence
 
-from dm1.distributed import DistributedContext
 from dm1.eval.rollout import EnvRollout
+from dm1.utils.distributed import DistributedContext
 
 __all__ = ["ShardedEvaluationError", "gather_rollouts"]
 

@@ -34,9 +34,9 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from dm1.atomic import atomic_path
 from dm1.eval.progress import EpisodeProgress
 from dm1.eval.rollout import EnvConfig, EnvRollout, roll_out_env
+from dm1.utils.atomic import atomic_path
 
 __all__ = ["HEARTBEAT_TIMEOUT_S", "EvaluationWorkerError", "roll_out_in_workers"]
 

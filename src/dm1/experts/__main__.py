@@ -14,11 +14,11 @@ import signal
 import sys
 from pathlib import Path
 
-from dm1.atomic import check_writable
-from dm1.cli_errors import one_line_errors
+from dm1.cli.errors import one_line_errors
+from dm1.envs.tasks import TASKS, get_task
 from dm1.experts.collect import CollectSpec, collect
 from dm1.experts.config import ExpertConfig
-from dm1.tasks import TASKS, get_task
+from dm1.utils.atomic import check_writable
 
 
 def _positive(text: str) -> int:

@@ -15,13 +15,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from dm1.envs.tasks import get_task
 from dm1.experts.config import ExpertConfig
-from dm1.experts.envs import env_args, make_env
+from dm1.experts.envs import env_args, make_expert_env
 from dm1.experts.registry import make_expert
-from dm1.experts.rollout import Episode, run_episode
+from dm1.experts.rollout import ExpertEpisode, run_episode
 from dm1.experts.seeds import EPISODES_PER_BASE, demo_seed
 from dm1.experts.writer import RobomimicWriter
-from dm1.tasks import get_task
 
 __all__ = ["CollectResult", "CollectSpec", "collect", "iter_episodes"]
 
@@ -73,11 +73,11 @@ class _Roller:
 
     def __init__(self, spec: CollectSpec) -> None:
         self.spec = spec
-        self.env = make_env(spec.task, spec.obs, spec.cameras, spec.image_size)
+        self.env = make_expert_env(spec.task, spec.obs, spec.cameras, spec.image_size)
         self.expert = make_expert(spec.task, self.env, spec.config)
         self.keys = spec.obs_keys()
 
-    def __call__(self, seed: int) -> Episode:
+    def __call__(self, seed: int) -> ExpertEpisode:
         config = self.spec.config
         return run_episode(
             self.env, self.expert, seed, self.keys, config.steps_after_success, config.action_noise
@@ -92,11 +92,11 @@ def _init_worker(spec: CollectSpec) -> None:
     _WORKER = _Roller(spec)
 
 
-def _run_in_worker(seed: int) -> Episode:
+def _run_in_worker(seed: int) -> ExpertEpisode:
     return _WORKER(seed)
 
 
-def iter_episodes(spec: CollectSpec, seeds: list[int], workers: int = 1) -> Iterator[Episode]:
+def iter_episodes(spec: CollectSpec, seeds: list[int], workers: int = 1) -> Iterator[ExpertEpisode]:
     """Roll out one episode per scene seed, yielding them in the order of ``seeds``.
 
     ``workers == 1`` runs in this process; more start that many ``spawn`` processes, stopped when the

@@ -38,7 +38,7 @@ class ExpertConfig:
             demonstration records the expert's own action for the state it saw: DART-style noise
             injection (Laskey et al. 2017), so the demonstrations show the corrections back to the
             expert's path, and re-grasps after a slip, that a learned policy's own errors call for.
-            Kept by :attr:`~dm1.experts.rollout.Episode.executed_actions`. Not a diversity knob: it
+            Kept by :attr:`~dm1.experts.rollout.ExpertEpisode.executed_actions`. Not a diversity knob: it
             applies with ``multimodal=False`` too. Defaults to ``0.0`` (none).
     """
 

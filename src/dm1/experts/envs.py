@@ -1,14 +1,14 @@
 """robosuite environments for the experts: construction kwargs, per-episode reseeding, observation keys.
 
-Built on the one robosuite wing the evaluation envs use too (:mod:`dm1.robosuite_import`: constructor,
-camera check, reseeding); observation modes :data:`~dm1.robosuite_import.OBS_MODES`.
+Built on the one robosuite wing the evaluation envs use too (:mod:`dm1.envs.robosuite_import`: constructor,
+camera check, reseeding); observation modes :data:`~dm1.envs.robosuite_import.OBS_MODES`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from dm1.robosuite_import import (
+from dm1.envs.robosuite_import import (
     CONTROL_FREQ,
     OBS_MODES,
     make_robosuite,
@@ -16,9 +16,9 @@ from dm1.robosuite_import import (
     resolve_cameras,
     robosuite_kwargs,
 )
-from dm1.tasks import get_task
+from dm1.envs.tasks import get_task
 
-__all__ = ["CONTROL_FREQ", "OBS_MODES", "env_args", "make_env", "reset_with_seed"]
+__all__ = ["CONTROL_FREQ", "OBS_MODES", "env_args", "make_expert_env", "reset_with_seed"]
 
 
 def env_args(
@@ -26,7 +26,7 @@ def env_args(
 ) -> dict:
     """robomimic's ``env_args``: ``{"env_name", "type": 1, "env_kwargs"}``, JSON-serialisable.
 
-    ``env_kwargs`` are the keyword arguments :func:`make_env` passes to ``robosuite.make`` (besides
+    ``env_kwargs`` are the keyword arguments :func:`make_expert_env` passes to ``robosuite.make`` (besides
     ``hard_reset=True``, robosuite's default). ``obs="image"`` without cameras renders the task's first.
     """
     task = get_task(task_name)
@@ -37,8 +37,10 @@ def env_args(
     return {"env_name": task.env_name, "type": 1, "env_kwargs": kwargs}
 
 
-def make_env(task_name: str, obs: str = "low_dim", cameras: tuple[str, ...] = (), image_size: int = 84):
-    """The experts' robosuite environment for ``task_name``: :func:`~dm1.robosuite_import.make_robosuite`
+def make_expert_env(
+    task_name: str, obs: str = "low_dim", cameras: tuple[str, ...] = (), image_size: int = 84
+):
+    """The experts' robosuite environment for ``task_name``: :func:`~dm1.envs.robosuite_import.make_robosuite`
     with :func:`env_args`'s cameras (the constructor of the evaluation envs too)."""
     task = get_task(task_name)
     if image_size < 8:
@@ -47,7 +49,7 @@ def make_env(task_name: str, obs: str = "low_dim", cameras: tuple[str, ...] = ()
 
 
 def reset_with_seed(env, seed: int) -> dict[str, np.ndarray]:
-    """Reset ``env`` to the scene of ``seed`` (:func:`~dm1.robosuite_import.reseed`); returns the observation.
+    """Reset ``env`` to the scene of ``seed`` (:func:`~dm1.envs.robosuite_import.reseed`); returns the observation.
 
     The observation is recomputed after the reset: robosuite's ``reset()`` returns some entries zeroed
     (relative positions such as ``gripper_to_cube_pos``, and for Can even ``Can_pos``), which would make

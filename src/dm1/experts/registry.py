@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+from dm1.envs.tasks import get_task
 from dm1.experts.base import Expert
 from dm1.experts.can import CanExpert
 from dm1.experts.config import ExpertConfig
 from dm1.experts.lift import LiftExpert
 from dm1.experts.square import SquareExpert
 from dm1.experts.transport import TransportExpert
-from dm1.tasks import get_task
 
 __all__ = ["EXPERTS", "make_expert"]
 

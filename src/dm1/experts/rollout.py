@@ -11,11 +11,11 @@ from dm1.experts.base import Expert
 from dm1.experts.envs import reset_with_seed
 from dm1.experts.seeds import expert_rng
 
-__all__ = ["Episode", "run_episode"]
+__all__ = ["ExpertEpisode", "run_episode"]
 
 
 @dataclass
-class Episode:
+class ExpertEpisode:
     """One rollout of ``N`` control steps.
 
     Attributes:
@@ -67,7 +67,7 @@ def run_episode(
     obs_keys: tuple[str, ...],
     steps_after_success: int,
     action_noise: float = 0.0,
-) -> Episode:
+) -> ExpertEpisode:
     """Roll ``expert`` out in ``env`` from the scene of ``seed``.
 
     The episode ends ``steps_after_success`` steps after success first holds, or at the env's horizon.
@@ -108,7 +108,7 @@ def run_episode(
     success = first_success is not None and bool(env._check_success())
     dones = np.zeros(len(actions), dtype=np.int64)
     dones[-1] = int(success)
-    return Episode(
+    return ExpertEpisode(
         seed=seed,
         success=success,
         obs={key: np.stack([f[key] for f in frames]) for key in frames[0]},

@@ -3,7 +3,7 @@
 * Demonstrations use scene seeds in ``[0, EVAL_SEED_OFFSET)`` = ``[0, 10**6)``:
   ``demo_seed(base_seed, episode) = base_seed * EPISODES_PER_BASE + episode`` with ``base_seed`` in
   ``[0, 100)`` and ``episode`` in ``[0, 10**4)``.
-* Evaluation uses env seeds ``>= EVAL_SEED_OFFSET`` (:mod:`dm1.seeds`; the scheme is
+* Evaluation uses env seeds ``>= EVAL_SEED_OFFSET`` (:mod:`dm1.utils.seeds`; the scheme is
   :func:`dm1.eval.eval_base_seed`).
 
 The scene seed reseeds robosuite's generator before ``reset()`` (object placement, initial joint noise);
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dm1.seeds import EVAL_SEED_OFFSET
+from dm1.utils.seeds import EVAL_SEED_OFFSET
 
 __all__ = ["EPISODES_PER_BASE", "demo_seed", "expert_rng"]
 

@@ -23,8 +23,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from dm1.atomic import atomic_path
-from dm1.experts.rollout import Episode
+from dm1.experts.rollout import ExpertEpisode
+from dm1.utils.atomic import atomic_path
 
 __all__ = ["RobomimicWriter", "split_masks"]
 
@@ -75,7 +75,7 @@ class RobomimicWriter:
         self._file.create_group("data")
         return self
 
-    def add(self, episode: Episode) -> str:
+    def add(self, episode: ExpertEpisode) -> str:
         """Append ``episode`` as the next ``demo_<i>``; returns its name."""
         if self._file is None:
             raise RuntimeError("RobomimicWriter.add outside its `with` block")

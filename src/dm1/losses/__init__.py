@@ -4,8 +4,8 @@ Objectives return ``loss_<name>`` (and ``loss_dispersive`` with a :class:`Disper
 diagnostics; torchrl's convention is to optimise the sum of the ``loss_*`` entries.
 """
 
-from dm1.losses.dispersion import Dispersion, FeatureStore
-from dm1.losses.dispersive import Covariance, DispersiveLoss, Hinge, InfoNCECosine, InfoNCEL2
+from dm1.losses.dispersion_hooks import Dispersion, FeatureStore
+from dm1.losses.dispersive_regularizers import Covariance, DispersiveLoss, Hinge, InfoNCECosine, InfoNCEL2
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.meanflow import MeanFlowLoss, meanflow_target
 from dm1.losses.reflow import ReFlowLoss

@@ -1,6 +1,7 @@
 """Shared machinery of the flow objectives (ReFlow, ShortCut, MeanFlow).
 
-Time convention (``docs/conventions.md``): data at ``t = 0``, noise at ``t = 1``,
+Time convention (``docs/conventions.md``, the path in :mod:`dm1.paths.linear`): data at ``t = 0``,
+noise at ``t = 1``,
 
     x_t = (1 - t) a + t eps,        v = dx_t/dt = eps - a,
 
@@ -21,7 +22,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.objectives import LossModule
 
-from dm1.losses.dispersion import Dispersion, FeatureStore
+from dm1.losses.dispersion_hooks import Dispersion, FeatureStore
 
 __all__ = ["FlowLoss"]
 
@@ -243,16 +244,6 @@ class FlowLoss(LossModule):
         for name, value in diagnostics.items():
             out.set(name, value.detach())
         return out
-
-    @staticmethod
-    def _expand_time(t: Tensor, like: Tensor) -> Tensor:
-        """``[B]`` times broadcastable against ``[B, ...]``."""
-        return t.reshape(-1, *([1] * (like.ndim - 1)))
-
-    def _interpolate(self, action: Tensor, noise: Tensor, t: Tensor) -> Tensor:
-        """``x_t = (1 - t) a + t eps``."""
-        tt = self._expand_time(t, action)
-        return (1 - tt) * action + tt * noise
 
 
 def _dispersion_list(dispersion: Dispersion | Sequence[Dispersion] | None) -> list[Dispersion]:

@@ -13,9 +13,10 @@ from torch.func import jvp
 from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from dm1.losses.checks import check_real
-from dm1.losses.dispersion import Dispersion, FeatureStore
+from dm1.losses.dispersion_hooks import Dispersion, FeatureStore
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.time_sampling import LogitNormal, TimeSampler, as_time_sampler, sample_interval
+from dm1.paths import conditional_velocity, interpolate
 
 __all__ = ["MeanFlowLoss", "meanflow_target"]
 
@@ -192,8 +193,8 @@ class MeanFlowLoss(FlowLoss):
         else:  # a given t without a given r means r = t
             r = self._given(tensordict, "given_interval_start", lambda: t)
             rows = _rows_below(r, t)
-        x_t = self._interpolate(action, noise, t)
-        v = noise - action
+        x_t = interpolate(action, noise, t)
+        v = conditional_velocity(action, noise)
         compute = self._split_target if self.jvp == "split" else self._fused_target
         u, target, features = compute(tensordict, x_t, r, t, v, rows)
         sq_error = self._per_sample_sq_error(u, target, mask)

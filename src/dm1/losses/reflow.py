@@ -8,9 +8,10 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from dm1.losses.dispersion import Dispersion
+from dm1.losses.dispersion_hooks import Dispersion
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.time_sampling import TimeSampler, Uniform, as_time_sampler
+from dm1.paths import conditional_velocity, interpolate
 
 __all__ = ["ReFlowLoss"]
 
@@ -67,8 +68,8 @@ class ReFlowLoss(FlowLoss):
         t = self._given(
             tensordict, "given_time", lambda: self.time_sampler(action.shape[0], device=action.device)
         )
-        x_t = self._interpolate(action, noise, t)
+        x_t = interpolate(action, noise, t)
         with self._capture() as features:
             u = self._velocity(tensordict, x_t, t, t)
-        per_sample = self._per_sample_sq_error(u, noise - action, mask)
+        per_sample = self._per_sample_sq_error(u, conditional_velocity(action, noise), mask)
         return self._output(per_sample, features, mse=per_sample.mean())

@@ -11,7 +11,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Mapping
 
-from dm1.losses.dispersive import Covariance, DispersiveLoss, Hinge, InfoNCECosine, InfoNCEL2
+from dm1.losses.dispersive_regularizers import Covariance, DispersiveLoss, Hinge, InfoNCECosine, InfoNCEL2
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.meanflow import MeanFlowLoss
 from dm1.losses.reflow import ReFlowLoss

@@ -10,9 +10,10 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
-from dm1.losses.dispersion import Dispersion
+from dm1.losses.dispersion_hooks import Dispersion
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.time_sampling import TimeSampler, Uniform, as_time_sampler
+from dm1.paths import conditional_velocity, interpolate
 
 __all__ = ["ShortCutLoss", "shortcut_target"]
 
@@ -96,9 +97,9 @@ class ShortCutLoss(FlowLoss):
         t_boot, d_boot = self._bootstrap_times(n_boot, action.device)
         t = torch.cat([t_boot, t_flow])
         r = torch.cat([t_boot - d_boot, t_flow])
-        x_t = self._interpolate(action, noise, t)
+        x_t = interpolate(action, noise, t)
 
-        target_flow = (noise - action)[n_boot:]
+        target_flow = conditional_velocity(action, noise)[n_boot:]
         if n_boot:
             boot_td = tensordict[:n_boot]
             target_boot = shortcut_target(

@@ -2,7 +2,7 @@
 it (:mod:`dm1.recipe.runner`), the ``--resume`` checks (:mod:`dm1.recipe.resume`) and the command line of
 every recipe file (:mod:`dm1.recipe.cli`: ``main(RECIPE)``).
 
-A recipe file is ``main(preset(name, task))`` (:mod:`dm1.presets`); ``main`` parses the command-line
+A recipe file is ``main(preset(name, task))`` (:mod:`dm1.recipe.presets`); ``main`` parses the command-line
 overrides (``--task --alpha --nfe --train-steps --chunk-len --quick --data --out ...``) and runs
 :func:`run`: demonstrations -> training -> evaluation per NFE -> MCAP -> table.
 """
@@ -28,9 +28,10 @@ from dm1.recipe.runner import (
     print_table,
     run,
     run_or_collect,
-    train,
     train_config,
+    train_policy,
 )
+from dm1.utils.deprecation import renamed_attributes
 
 __all__ = [
     "QUICK_IMAGE",
@@ -54,6 +55,8 @@ __all__ = [
     "print_table",
     "run",
     "run_or_collect",
-    "train",
     "train_config",
+    "train_policy",
 ]
+
+__getattr__ = renamed_attributes(__name__, {"train": "train_policy"})

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import torch
 
-from dm1.cli_errors import one_line_errors
-from dm1.cli_types import (
+from dm1.cli.errors import one_line_errors
+from dm1.cli.types import (
     at_least,
     default_device,
     default_threads,
@@ -144,7 +144,7 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
 
 
 def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
-    from dm1.presets import on_task
+    from dm1.recipe.presets import on_task
 
     if args.task is not None:
         recipe = on_task(recipe, args.task)

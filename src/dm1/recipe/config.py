@@ -17,11 +17,11 @@ from __future__ import annotations
 import math
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 
+from dm1.envs.robosuite_import import OBS_MODES
+from dm1.envs.tasks import get_task
 from dm1.eval.workers import HEARTBEAT_TIMEOUT_S
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, PolicySpec
-from dm1.robosuite_import import OBS_MODES
-from dm1.tasks import get_task
 
 __all__ = [
     "QUICK_IMAGE",

@@ -9,7 +9,7 @@ import torch
 
 from dm1.nn import PolicySpec
 from dm1.recipe.config import FIELD_DEFAULTS, Recipe
-from dm1.train.export import stored_spec
+from dm1.train.inference_checkpoint import stored_spec
 from dm1.train.trainer import CHECKPOINT_NAME
 
 __all__ = ["RESUMABLE_CHANGES", "RecipeError", "check_resume", "check_same_run"]

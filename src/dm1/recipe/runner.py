@@ -21,16 +21,16 @@ from pathlib import Path
 
 import torch
 
-from dm1.atomic import check_writable
-from dm1.cli_types import default_device, torch_threads
-from dm1.distributed import DistributedContext
+from dm1.cli.types import default_device, torch_threads
+from dm1.envs.tasks import get_task
 from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.recipe.config import Recipe
 from dm1.recipe.resume import RecipeError, check_resume, check_same_run
-from dm1.tasks import get_task
 from dm1.train import TrainConfig, Trainer
 from dm1.train.trainer import CHECKPOINT_NAME
+from dm1.utils.atomic import check_writable
+from dm1.utils.distributed import DistributedContext
 
 __all__ = [
     "demonstrations",
@@ -41,8 +41,8 @@ __all__ = [
     "print_table",
     "run",
     "run_or_collect",
-    "train",
     "train_config",
+    "train_policy",
 ]
 
 
@@ -82,7 +82,7 @@ def objective(recipe: Recipe, net):
 def check_demonstrations(path: Path, task: str) -> None:
     """:class:`~dm1.data.DatasetError` naming ``path`` unless it holds demonstrations of ``task`` (its
     ``env_args`` name the task's env) whose low-dim observations have the task env's size
-    (:attr:`~dm1.tasks.TaskSpec.obs_dim`). Reads the header and the first demo only."""
+    (:attr:`~dm1.envs.tasks.TaskSpec.obs_dim`). Reads the header and the first demo only."""
     from dm1.data import DatasetError
     from dm1.data.dataset import task_for_env
     from dm1.data.robomimic_file import RobomimicFile, file_obs_key
@@ -142,7 +142,7 @@ def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
 
 def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
     """The recipe's optimisation settings (its :class:`~dm1.recipe.config.TrainingConfig` but the batch size and seed, which
-    the replay buffer and :func:`train` take), logging 100 rows and checkpointing every 10% of the run."""
+    the replay buffer and :func:`train_policy` take), logging 100 rows and checkpointing every 10% of the run."""
     training = {k: v for k, v in asdict(recipe.training).items() if k not in ("batch_size", "seed")}
     steps = recipe.training.train_steps
     return TrainConfig(
@@ -150,7 +150,7 @@ def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
     )
 
 
-def train(
+def train_policy(
     recipe: Recipe,
     dataset,
     out: Path | None = None,
@@ -229,7 +229,7 @@ def run(
     ``resume``: continue from ``out``'s checkpoint, which must exist and match (:func:`check_resume`).
     Without it, an ``out`` that holds a checkpoint is refused before any work (a finished or running
     run is not overwritten) unless ``overwrite``; ``out`` must be writable.
-    ``init_from``: start from another checkpoint's weights (:func:`train`). ``data``: a robomimic HDF5
+    ``init_from``: start from another checkpoint's weights (:func:`train_policy`). ``data``: a robomimic HDF5
     file of the recipe's task to train on (every demo, or its ``recipe.data.split`` mask), instead of the
     scripted demonstrations cached in ``data_dir``. ``device``: where training runs (default: CUDA when
     available, else the CPU); evaluation always runs the policy on the CPU beside its envs.
@@ -255,7 +255,7 @@ def run(
     device = default_device() if device is None else device
     if distributed.world_size > 1 and torch.device(device).type == "cuda":
         device = f"cuda:{distributed.local_rank}"
-    trainer, spec = train(
+    trainer, spec = train_policy(
         recipe, dataset, out, resume=resume, init_from=init_from, device=device, distributed=distributed
     )
     if distributed.is_main:
@@ -268,7 +268,7 @@ def run(
     try:
         for i, nfe in enumerate(recipe.evaluation.nfe):
             recorder = (
-                _mcap_recorder(recipe, out, nfe, dataset.normalizer)
+                _run_episode_recorder(recipe, out, nfe, dataset.normalizer)
                 if i == 0 and recipe.evaluation.mcap_episodes and distributed.is_main
                 else None
             )
@@ -294,8 +294,8 @@ def run(
     return results
 
 
-def _mcap_recorder(recipe: Recipe, out: Path, nfe: int, normalizer):
-    from dm1.logging import EpisodeRecorder
+def _run_episode_recorder(recipe: Recipe, out: Path, nfe: int, normalizer):
+    from dm1.rollout_log import EpisodeRecorder
 
     return EpisodeRecorder(
         out / "mcap",

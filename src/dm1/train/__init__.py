@@ -9,7 +9,7 @@ from dm1.train.checkpoint import (
     save_checkpoint,
 )
 from dm1.train.ema import EMA
-from dm1.train.export import TrainedPolicy, load_trained_policy, save_policy_checkpoint
+from dm1.train.inference_checkpoint import TrainedPolicy, load_trained_policy, save_policy_checkpoint
 from dm1.train.logs import CSVLog, TensorBoardLog
 from dm1.train.schedule import warmup_cosine
 from dm1.train.trainer import NonFiniteLossError, TrainConfig, Trainer, TrainResult, total_loss, train

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
-from dm1.atomic import UnwritableError, atomic_path
-from dm1.digest import tensor_digest
+from dm1.utils.atomic import UnwritableError, atomic_path
+from dm1.utils.digest import tensor_digest
 
 __all__ = [
     "CHECKPOINT_FORMAT",

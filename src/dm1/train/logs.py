@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from dm1.atomic import atomic_path
+from dm1.utils.atomic import atomic_path
 
 __all__ = [
     "CSV_NAME",

@@ -13,11 +13,11 @@ from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
-from dm1.distributed import DistributedContext
 from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
 from dm1.train.ema import EMA
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.schedule import warmup_cosine
+from dm1.utils.distributed import DistributedContext
 
 __all__ = [
     "FiniteGuard",
@@ -200,7 +200,7 @@ class Trainer:
         device: where the objective trains (it is moved there; each batch too). Default: where the
             objective's parameters already are. Checkpoints hold CPU tensors whatever the device, and the
             CUDA generator's state beside the CPU one when training on CUDA.
-        distributed: this process's :class:`~dm1.distributed.DistributedContext` when several
+        distributed: this process's :class:`~dm1.utils.distributed.DistributedContext` when several
             processes train together (``torchrun``): the objective runs under DDP, ``next_batch`` must
             return this rank's shard, only rank 0 writes checkpoints and logs, and checkpoints record the
             ``world_size`` and every rank's RNG states, so that each rank resumes exactly (a checkpoint

@@ -25,7 +25,7 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
-from dm1.atomic import atomic_path
+from dm1.utils.atomic import atomic_path
 
 __all__ = [
     "MANIFEST_NAME",

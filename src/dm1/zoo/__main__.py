@@ -9,13 +9,13 @@ import platform
 import sys
 from collections.abc import Sequence
 
-from dm1.atomic import check_writable
-from dm1.cli_errors import one_line_errors
+from dm1.cli.errors import one_line_errors
+from dm1.utils.atomic import check_writable
 from dm1.zoo import add_policy, verify
 
 
 def _machine() -> str:
-    from dm1.cli_types import available_cores
+    from dm1.cli.types import available_cores
 
     return f"{platform.machine()} CPU, {available_cores()} cores"
 

@@ -1,0 +1,60 @@
+"""One place that turns the faults dm1 detects into one line on stderr and an exit status, for every
+command (``python -m dm1.eval``, ``dm1.deploy``, ``dm1.cli.run``, ``dm1.cli.sweep``, ``dm1.experts``, ``dm1.zoo``,
+the recipes).
+
+Exit statuses: :data:`USER_ERROR` (2, as argparse uses for a bad flag) for a bad or foreign file, a
+mismatched checkpoint, a missing or unwritable path; :data:`EVALUATION_FAILED` (3) for an evaluation that
+could not finish (a worker died or hung, the policy returned non-finite actions). Anything else is a bug
+and keeps its traceback. A command that only checks (``python -m dm1.zoo check``) exits 1 when the check
+finds problems.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+__all__ = ["EVALUATION_FAILED", "USER_ERROR", "one_line_errors"]
+
+USER_ERROR = 2
+EVALUATION_FAILED = 3
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from dm1.data.errors import DatasetError
+    from dm1.eval.results import ResultFileError
+    from dm1.recipe.resume import RecipeError
+    from dm1.train.checkpoint import CheckpointError
+    from dm1.utils.atomic import UnwritableError
+    from dm1.zoo import ZooError
+
+    # OSError: a missing, existing or unreadable path, a full disk (the file systems' own one-line messages)
+    return (CheckpointError, DatasetError, RecipeError, ResultFileError, UnwritableError, ZooError, OSError)
+
+
+def _evaluation_failures() -> tuple[type[BaseException], ...]:
+    from dm1.eval.finite import NonFiniteActionError
+    from dm1.eval.sharding import ShardedEvaluationError
+    from dm1.eval.workers import EvaluationWorkerError
+
+    return (EvaluationWorkerError, NonFiniteActionError, ShardedEvaluationError)
+
+
+def _one_line(err: BaseException) -> str:
+    """The message's first line, plus its last when it carries a worker's traceback."""
+    lines = [line for line in str(err).splitlines() if line.strip()] or [type(err).__name__]
+    return lines[0] if len(lines) == 1 else f"{lines[0]} ... {lines[-1].strip()}"
+
+
+@contextmanager
+def one_line_errors(prog: str) -> Iterator[None]:
+    """Run a command's body; a detected fault becomes ``<prog>: error: <message>`` and its exit status."""
+    try:
+        yield
+    except _user_errors() as err:
+        print(f"{prog}: error: {_one_line(err)}", file=sys.stderr)
+        raise SystemExit(USER_ERROR) from None
+    except _evaluation_failures() as err:
+        print(f"{prog}: evaluation failed: {_one_line(err)}", file=sys.stderr)
+        raise SystemExit(EVALUATION_FAILED) from None

@@ -1,0 +1,3 @@
+from dm1.deploy.export import main
+
+raise SystemExit(main())

@@ -1,0 +1,124 @@
+"""The paper's configurations, once: ``preset(name, task)`` is the :class:`~dm1.recipe.Recipe` that
+``recipes/<name>_<task>.py`` runs and that ``python -m dm1.cli.sweep`` sweeps.
+
+A preset fixes the method, its dispersion and the NFE it is evaluated at; the task is a parameter (each
+preset runs on every task). Why the weights are what they are is in ``docs/results.md``:
+
+- ``mf_disp``: InfoNCE-L2 on ``time_embed``, ``interval_embed``, ``cond_embed`` (DM1's layers) at alpha
+  0.02, not the paper's 0.5: against MeanFlow's plain MSE the regularizer at 0.5 pulls the one-step map
+  off its target (Can, 10 000 steps, 1 NFE: 0.98 without dispersion, 0.46 at 0.5, 0.76 at 0.1, 0.98 at
+  0.02); at 0.02 it still raises the condition embedding's effective rank from 16 to 26.
+- ``mf_cos``: the scale-invariant InfoNCE-cosine variant.
+- ``rf`` / ``sc``: the baselines, evaluated up to 128 / 32 NFE; ``sc_*``: ShortCut with each dispersive
+  regularizer at the paper's weights.
+- ``mf_disp_image``: one 84x84 eye-in-hand camera (ViT) plus proprioception; InfoNCE-cosine, because
+  L2 without positive pairs is unbounded below and the ViT condition inflated its output to minimise it;
+  the ViT patchifies to 36 patches through a 32-channel stem (``vit_stem=32, vit_stride=3``: half the
+  encoder's latency of the 81-patch one at equal success, ``docs/results.md``); it trains with the
+  constant lr 3e-4 it was measured with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from difflib import get_close_matches
+
+from dm1.recipe.config import (
+    QUICK_IMAGE,
+    QUICK_LOW_DIM,
+    DataConfig,
+    EvalConfig,
+    ObjectiveConfig,
+    PolicyConfig,
+    Recipe,
+    TrainingConfig,
+)
+
+__all__ = ["PRESETS", "TASK_DEFAULTS", "on_task", "preset"]
+
+#: the optimiser image Lift was measured with (constant lr 3e-4); the low-dim schedule is not tried on images
+_IMAGE_TRAINING = TrainingConfig(lr=3e-4, warmup_steps=0, min_lr_ratio=1.0)
+_RF_NFE = (1, 2, 5, 128)
+_SC_NFE = (1, 2, 5, 32)
+
+
+#: what a low-dim preset changes on a task (fields of :class:`~dm1.recipe.Recipe`; no entry: the parts'
+#: defaults). Square (``docs/results.md``, "Square in 30 minutes"): 34 000 steps, at most 30 minutes of
+#: training on the project's 2-core CPU at MeanFlow's step rate, on demonstrations whose expert executes its
+#: actions with DART-style noise (std 0.1; the demos record the clean actions): 0.70 against 0.45 on
+#: clean demos at equal training time; and 2 of the 4 actions of a chunk executed before re-planning
+#: (evaluation only: 0.94 against 0.80 at 1 NFE on the same checkpoint). Can: the same DART-style
+#: demonstrations (1.00 against 0.88 at 1 NFE on held-out evaluation seed 7, 30 000 steps each).
+TASK_DEFAULTS: dict[str, dict] = {
+    "square": {"train_steps": 34_000, "demo_action_noise": 0.1, "act_steps": 2},
+    "can": {"demo_action_noise": 0.1},
+}
+#: the parts' defaults of the fields some task changes (what another task gets back)
+_PER_TASK = {
+    k: v for k, v in Recipe("defaults").flat().items() if any(k in c for c in TASK_DEFAULTS.values())
+}
+
+
+def on_task(recipe: Recipe, task: str) -> Recipe:
+    """``recipe`` on ``task`` (what ``--task`` does): a low-dim recipe takes the task's
+    :data:`TASK_DEFAULTS` (the fields any task's entry names are reset to the parts' defaults first), an
+    image recipe keeps its own."""
+    recipe = replace(recipe, task=task)
+    if recipe.data.obs != "low_dim":
+        return recipe
+    return recipe.with_(**(_PER_TASK | TASK_DEFAULTS.get(task, {})))
+
+
+def _preset(name: str, method: str, nfe=(1, 2, 5), task: str = "square", quick=QUICK_LOW_DIM, **objective):
+    recipe = Recipe(
+        name=name,
+        task=task,
+        objective=ObjectiveConfig(method=method, **objective),
+        evaluation=EvalConfig(nfe=nfe),
+        quick=quick,
+    )
+    return on_task(recipe, task)
+
+
+#: preset name -> recipe (its ``task`` is the default one; :func:`preset` moves it to another)
+PRESETS: dict[str, Recipe] = {
+    recipe.name: recipe
+    for recipe in (
+        _preset("mf", "mf"),
+        _preset("mf_disp", "mf", dispersion="infonce_l2", alpha=0.02),
+        _preset("mf_cos", "mf", dispersion="infonce_cos", alpha=0.5),
+        _preset("rf", "rf", nfe=_RF_NFE),
+        _preset("sc", "sc", nfe=_SC_NFE),
+        _preset("sc_l2", "sc", nfe=_SC_NFE, dispersion="infonce_l2", alpha=0.5),
+        _preset("sc_cos", "sc", nfe=_SC_NFE, dispersion="infonce_cos", alpha=0.5),
+        _preset(
+            "sc_hinge", "sc", nfe=_SC_NFE, dispersion="hinge", alpha=0.5, dispersion_kwargs={"margin": 2.0}
+        ),
+        _preset("sc_cov", "sc", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
+        replace(
+            _preset(
+                "mf_disp_image",
+                "mf",
+                task="lift",
+                quick=QUICK_IMAGE,
+                dispersion="infonce_cos",
+                alpha=0.5,
+                options={"jvp": "fused"},
+            ),
+            data=DataConfig(obs="image", cameras=("robot0_eye_in_hand",), image_size=84),
+            policy=PolicyConfig(vit_stem=32, vit_stride=3),
+            training=_IMAGE_TRAINING,
+        ),
+    )
+}
+
+
+def preset(name: str, task: str | None = None) -> Recipe:
+    """The preset ``name`` on ``task`` (default: the preset's own); ``ValueError`` with the closest names
+    for an unknown one."""
+    if name not in PRESETS:
+        close = get_close_matches(name, PRESETS, n=3)
+        hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+        raise ValueError(f"unknown preset {name!r}{hint}; presets: {sorted(PRESETS)}")
+    recipe = PRESETS[name]
+    return recipe if task is None else on_task(recipe, task)

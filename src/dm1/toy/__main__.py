@@ -1,0 +1,3 @@
+from dm1.toy.demo import main
+
+main()

@@ -195,7 +195,7 @@ def test_a_recipe_refuses_a_data_dir_it_cannot_write_before_collecting(tmp_path,
 
 
 def test_export_and_zoo_refuse_an_unwritable_out_before_loading(tmp_path, monkeypatch, capsys):
-    import dm1.deploy
+    import dm1.deploy.export
     from dm1.zoo.__main__ import main as zoo_main
 
     monkeypatch.setattr(dm1.deploy, "export_policy", lambda *a, **k: pytest.fail("the export started"))
@@ -203,7 +203,9 @@ def test_export_and_zoo_refuse_an_unwritable_out_before_loading(tmp_path, monkey
     checkpoint = str(ROOT / "zoo" / "square_mf.pt")
     for command, prog in (
         (
-            lambda: dm1.deploy.main(["--checkpoint", checkpoint, "--out", str(tmp_path / "file" / "p.pt2")]),
+            lambda: dm1.deploy.export.main(
+                ["--checkpoint", checkpoint, "--out", str(tmp_path / "file" / "p.pt2")]
+            ),
             "dm1.deploy",
         ),
         (

@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from dm1.data.normalize import MinMaxNormalizer
-from dm1.deploy import (
+from dm1.deploy.export import (
     DeployablePolicy,
     compile_program,
     example_inputs,

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-import dm1.deploy
+import dm1.deploy.export
 import dm1.eval.cli
 import dm1.recipe
 from dm1.eval.policy_loading import LoadedPolicy
@@ -130,7 +130,7 @@ def _commands(root, data, result):
             ["--checkpoint", str(ckpt), "--out", str(out / "r.json"), "--quiet"],
         ),
         "dm1.deploy": lambda ckpt, out: (
-            dm1.deploy.main,
+            dm1.deploy.export.main,
             ["--checkpoint", str(ckpt), "--out", str(out / "p.pt2"), "--check", "0"],
         ),
         "dm1.zoo add": lambda ckpt, out: (

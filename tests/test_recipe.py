@@ -40,7 +40,7 @@ def test_recipe_runs_end_to_end(tmp_path):
 
 
 def test_kept_checkpoints_give_a_success_curve(tmp_path):
-    import success_curve
+    from dm1.analysis import success_curve
 
     out = tmp_path / "run"
     run(TINY.with_(keep_every=10, nfe=(1,), mcap_episodes=0), out, tmp_path / "data")

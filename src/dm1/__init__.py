@@ -47,7 +47,7 @@ MOVED = {
     "dm1.normalize": "dm1.data.normalize",
     "dm1.demo": "dm1.toy.demo",
     "dm1.presets": "dm1.recipe.presets",
-    "dm1.export": "dm1.deploy",
+    "dm1.export": "dm1.deploy.export",
     "dm1.train.export": "dm1.train.inference_checkpoint",
     "dm1.losses.dispersive": "dm1.losses.dispersive_regularizers",
     "dm1.losses.dispersion": "dm1.losses.dispersion_hooks",

@@ -40,7 +40,7 @@ def test_a_low_dim_preset_takes_its_tasks_defaults_and_leaves_them_on_another_ta
     from dm1.recipe.presets import TASK_DEFAULTS
 
     defaults, lift = Recipe("x").flat(), preset("mf_disp", "lift").flat()
-    for task in ("square", "can"):
+    for task in ("square", "can", "transport"):
         assert TASK_DEFAULTS[task]
         recipe = preset("mf_disp", task).flat()
         for name, value in TASK_DEFAULTS[task].items():

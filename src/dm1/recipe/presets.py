@@ -48,10 +48,13 @@ _SC_NFE = (1, 2, 5, 32)
 #: actions with DART-style noise (std 0.1; the demos record the clean actions): 0.70 against 0.45 on
 #: clean demos at equal training time; and 2 of the 4 actions of a chunk executed before re-planning
 #: (evaluation only: 0.94 against 0.80 at 1 NFE on the same checkpoint). Can: the same DART-style
-#: demonstrations (1.00 against 0.88 at 1 NFE on held-out evaluation seed 7, 30 000 steps each).
+#: demonstrations (1.00 against 0.88 at 1 NFE on held-out evaluation seed 7, 30 000 steps each). Transport:
+#: Square's lessons (DART-style demonstrations, 2 executed actions) on 100 demonstrations (the scripted
+#: two-arm expert succeeds in 66% of its noisy attempts, ~25 s each) and 40 000 steps.
 TASK_DEFAULTS: dict[str, dict] = {
     "square": {"train_steps": 34_000, "demo_action_noise": 0.1, "act_steps": 2},
     "can": {"demo_action_noise": 0.1},
+    "transport": {"demos": 100, "train_steps": 40_000, "demo_action_noise": 0.1, "act_steps": 2},
 }
 #: the parts' defaults of the fields some task changes (what another task gets back)
 _PER_TASK = {

@@ -63,7 +63,7 @@ def train_toy_policy(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="dm1-toy", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--train-steps", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=0)

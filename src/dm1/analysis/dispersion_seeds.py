@@ -118,15 +118,20 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     out, data_dir = Path(args.out), Path(args.data_dir)
     runs: dict[str, dict[int, tuple[dict | None, dict | None]]] = {name: {} for name in PRESETS}
-    to_run = [(seed, name) for seed in args.seeds for name in PRESETS]  # one seed of every method first
-    for seed, name in ((seed, name) for seed in SEEDS for name in PRESETS):
-        recipe = run_recipe(name, args.task, seed, args.episodes)
-        run_dir = out / f"{name}_s{seed}"
-        if (seed, name) in to_run[shard::shards] and not args.collect:
-            resume = (run_dir / "checkpoint.pt").exists()
-            run_or_collect(recipe, run_dir, data_dir, resume=resume)
-        done = [read_result(path) for path in eval_paths(recipe, run_dir) if path.exists()]
-        runs[name][seed] = (done[0] if done else None, _ranks(recipe, run_dir, data_dir) if done else None)
+    chosen = [(seed, name) for seed in args.seeds for name in PRESETS]  # one seed of every method first
+    mine = set() if args.collect else set(chosen[shard::shards])
+    for seed in SEEDS:
+        for name in PRESETS:
+            recipe = run_recipe(name, args.task, seed, args.episodes)
+            run_dir = out / f"{name}_s{seed}"
+            if (seed, name) in mine:
+                resume = (run_dir / "checkpoint.pt").exists()
+                run_or_collect(recipe, run_dir, data_dir, resume=resume)
+            done = [read_result(path) for path in eval_paths(recipe, run_dir) if path.exists()]
+            runs[name][seed] = (
+                done[0] if done else None,
+                _ranks(recipe, run_dir, data_dir) if done else None,
+            )
     rows = [_row(name, runs[name]) for name in PRESETS]
     table = _table(rows)
     print(table)

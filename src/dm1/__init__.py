@@ -23,12 +23,7 @@ Modules moved in 0.2.0 keep their old import paths (and ``python -m`` names) for
 
 from __future__ import annotations
 
-import importlib
-import importlib.abc
-import importlib.machinery
-import importlib.util
-import sys
-import warnings
+from dm1.utils.deprecation import install_moved_module_finder
 
 __version__ = "0.2.0"
 
@@ -54,53 +49,4 @@ MOVED = {
     "dm1.logging": "dm1.rollout_log",
 }
 
-
-def _new_name(name: str) -> str | None:
-    for old, new in MOVED.items():
-        if name == old or name.startswith(old + "."):
-            return new + name[len(old) :]
-    return None
-
-
-class _MovedModuleLoader(importlib.abc.Loader):
-    """Loads an old name as the module at its new name (one module object under both names)."""
-
-    def __init__(self, new_name: str, new_spec: importlib.machinery.ModuleSpec):
-        self.new_name, self.new_spec = new_name, new_spec
-
-    def _warn(self, old_name: str) -> None:
-        warnings.warn(
-            f"{old_name} moved to {self.new_name}; the old name is removed in dm1 0.3",
-            DeprecationWarning,
-            stacklevel=3,
-        )
-
-    def create_module(self, spec):
-        self._warn(spec.name)
-        return importlib.import_module(self.new_name)
-
-    def exec_module(self, module) -> None:
-        module.__spec__ = self.new_spec  # the import machinery set the old name's spec on it
-
-    def get_code(self, fullname: str):  # ``python -m <old name>`` runs the new module's code
-        self._warn(fullname)
-        return self.new_spec.loader.get_code(self.new_name)
-
-
-class _MovedModuleFinder(importlib.abc.MetaPathFinder):
-    def find_spec(self, fullname, path=None, target=None):
-        new_name = _new_name(fullname)
-        if new_name is None:
-            return None
-        new_spec = importlib.util.find_spec(new_name)
-        if new_spec is None:
-            return None
-        return importlib.util.spec_from_loader(
-            fullname,
-            _MovedModuleLoader(new_name, new_spec),
-            is_package=new_spec.submodule_search_locations is not None,
-        )
-
-
-if not any(isinstance(finder, _MovedModuleFinder) for finder in sys.meta_path):
-    sys.meta_path.insert(0, _MovedModuleFinder())
+install_moved_module_finder(MOVED)

@@ -24,7 +24,7 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 
 from dm1.envs import execute_chunks, make_env
-from dm1.eval import load_policy
+from dm1.eval import EvalSetup, evaluate, load_policy
 from dm1.eval.seeds import eval_base_seed
 from dm1.utils.atomic import atomic_path
 
@@ -120,14 +120,8 @@ def run_dm1(loaded, task, episodes, num_envs, ref):
         )
 
     t0 = time.perf_counter()
-    res = loaded.evaluate(
-        episodes=episodes,
-        num_envs=num_envs,
-        nfe=1,
-        seed=EVAL_SEED,
-        episode_callback=cb,
-        max_episode_steps=None,
-    )
+    setup = EvalSetup.for_policy(loaded, episodes=episodes, num_envs=num_envs, nfe=1, seed=EVAL_SEED)
+    res = evaluate(loaded.policy, setup, episode_callback=cb)
     wall = time.perf_counter() - t0
     return dict(
         mode=f"dm1.evaluate(num_envs={num_envs})",

@@ -67,19 +67,22 @@ def main(argv: list[str] | None = None) -> dict:
         torch.cuda.synchronize()
     train_s = time.perf_counter() - tic
     from dm1.cli.types import torch_threads
-    from dm1.eval import LoadedPolicy
+    from dm1.eval import EvalSetup, LoadedPolicy, evaluate
     from dm1.nn import build_policy
 
     net = trainer.ema.module.cpu()
     tic = time.perf_counter()
     with torch_threads(1):
-        result = LoadedPolicy(build_policy(spec, net), spec, dataset.normalizer).evaluate(
+        loaded = LoadedPolicy(build_policy(spec, net), spec, dataset.normalizer)
+        setup = EvalSetup.for_policy(
+            loaded,
             episodes=args.episodes,
             num_envs=args.eval_workers,
             nfe=1,
             seed=recipe.evaluation.eval_seed,
             max_episode_steps=args.max_episode_steps,
         )
+        result = evaluate(loaded.policy, setup)
     eval_s = time.perf_counter() - tic
     payload = {
         "device": device_label(args.device),

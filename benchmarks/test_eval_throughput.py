@@ -21,7 +21,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from dm1.eval import EvalResult, evaluate
+from dm1.eval import EvalResult, EvalSetup, evaluate
 
 torch.set_num_threads(1)
 
@@ -53,9 +53,10 @@ def _policy() -> TensorDictModule:
 
 def _evaluate(policy: TensorDictModule, num_envs: int) -> EvalResult:
     """One episode of HORIZON steps per env (the random MLP does not succeed, so none ends early)."""
-    return evaluate(
-        policy, "lift", episodes=num_envs, num_envs=num_envs, max_episode_steps=HORIZON, act_steps=CHUNK
+    setup = EvalSetup(
+        "lift", episodes=num_envs, num_envs=num_envs, max_episode_steps=HORIZON, act_steps=CHUNK
     )
+    return evaluate(policy, setup)
 
 
 def _median(values: list[float]) -> float:

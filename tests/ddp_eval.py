@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from dm1.eval import evaluate
+from dm1.eval import EvalSetup, evaluate
 from dm1.eval.cli import main as cli_main
 from dm1.eval.sharding import ShardedEvaluationError
 from dm1.utils.distributed import DistributedContext
@@ -37,13 +37,15 @@ def main(out: Path) -> None:
     seen = []
     result = evaluate(
         ToyModule(noisy=True),
-        **EVALUATION,
+        EvalSetup(**EVALUATION),
         out=str(out / "api.json"),
         episode_callback=seen.append if context.is_main else None,
         distributed=context,
     )
     try:
-        evaluate(FailingModule() if context.rank == 1 else ToyModule(), **FAILING, distributed=context)
+        evaluate(
+            FailingModule() if context.rank == 1 else ToyModule(), EvalSetup(**FAILING), distributed=context
+        )
         error = ""
     except ShardedEvaluationError as err:
         error = str(err)

@@ -5,7 +5,7 @@ Two generators, both seeded: single-bit flips at random byte offsets of a small 
 structural mutants of its entries (deleted keys, wrong types, out-of-range steps, non-finite weights,
 broken spec, normaliser, optimizer, scheduler or RNG state), written with a valid content hash so that
 they reach the semantic checks. Each mutant goes through both loaders: ``Trainer.load`` (resume) and
-``load_trained_policy`` (evaluation).
+``load_policy`` (evaluation).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import torch
 
 from dm1.nn import build_velocity_net
 from dm1.recipe import Recipe, load_dataset, objective, policy_spec, train_config, train_policy
-from dm1.train import CheckpointError, Trainer, load_checkpoint, load_trained_policy, save_checkpoint
+from dm1.train import CheckpointError, Trainer, load_checkpoint, load_policy, save_checkpoint
 from fuzz_scale import fuzz_scale
 from robomimic_fixture import write_robomimic
 
@@ -56,7 +56,7 @@ def _fresh_trainer(dataset):
 def _outcome(path, dataset):
     """For each loader: ``"refused"`` (CheckpointError naming ``path``) or the loaded weights."""
     results = []
-    for load in (lambda: _fresh_trainer(dataset).load(path), lambda: load_trained_policy(path)):
+    for load in (lambda: _fresh_trainer(dataset).load(path), lambda: load_policy(path)):
         try:
             loaded = load()
         except CheckpointError as err:
@@ -77,7 +77,7 @@ def _same_as_saved(outcomes, reference):
 
 def test_bit_flips_are_refused_or_harmless(trained, tmp_path):
     path, dataset = trained
-    reference = load_trained_policy(path).policy.state_dict()
+    reference = load_policy(path).policy.state_dict()
     data = path.read_bytes()
     rng = random.Random(0)
     refused = 0

@@ -86,26 +86,24 @@ def test_a_full_disk_during_training_is_one_line_and_exit_2(tmp_path):
 
 def test_the_heartbeat_timeout_is_a_flag_of_dm1_eval_and_of_the_recipes(tmp_path, monkeypatch, capsys):
     import dm1.eval.cli
+    from dm1.eval import LoadedPolicy
+    from dm1.nn import PolicySpec
     from dm1.recipe import configure
     from dm1.recipe.resume import RESUMABLE_CHANGES
 
     seen = {}
 
-    class Loaded:
-        method, spec, normalizer = "mf", None, None
+    def evaluate(policy, setup, **kwargs):
+        seen["setup"] = setup
+        raise SystemExit(0)
 
-        def resolve_task(self, task):
-            return "lift"
-
-        def evaluate(self, task, **kwargs):
-            seen.update(kwargs)
-            raise SystemExit(0)
-
-    monkeypatch.setattr(dm1.eval.cli, "load_policy", lambda path: Loaded())
+    loaded = LoadedPolicy(None, PolicySpec(4, 7, 19, task="lift", method="mf"))
+    monkeypatch.setattr(dm1.eval.cli, "load_policy", lambda path: loaded)
+    monkeypatch.setattr(dm1.eval.cli, "evaluate", evaluate)
     argv = ["--checkpoint", "c.pt", "--out", str(tmp_path / "r.json"), "--heartbeat-timeout", "7.5"]
     with pytest.raises(SystemExit):
         dm1.eval.cli.main(argv)
-    assert seen["heartbeat_timeout_s"] == 7.5
+    assert seen["setup"].heartbeat_timeout_s == 7.5
     with pytest.raises(SystemExit) as stop:
         dm1.eval.cli.main([*argv[:-1], "0"])
     assert stop.value.code == 2 and "must be finite and > 0 seconds" in capsys.readouterr().err
@@ -164,9 +162,8 @@ def test_a_file_that_is_not_a_result_is_named(tmp_path):
 
 def test_eval_refuses_act_steps_beyond_the_chunk_before_building_envs(tmp_path, monkeypatch, capsys):
     import dm1.eval.cli
-    from dm1.eval.policy_loading import LoadedPolicy
 
-    monkeypatch.setattr(LoadedPolicy, "evaluate", lambda *a, **k: pytest.fail("the evaluation started"))
+    monkeypatch.setattr(dm1.eval.cli, "evaluate", lambda *a, **k: pytest.fail("the evaluation started"))
     checkpoint = ROOT / "zoo" / "square_mf.pt"
     with pytest.raises(SystemExit) as stop:
         dm1.eval.cli.main(

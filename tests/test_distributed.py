@@ -84,7 +84,7 @@ def test_a_recipe_under_torchrun_trains_on_every_rank_and_rank0_writes(tmp_path)
     one-process one."""
     import csv
 
-    from dm1.train import load_checkpoint, load_trained_policy
+    from dm1.train import load_checkpoint, load_policy
 
     done = _torchrun("ddp_recipe.py", tmp_path / "run", tmp_path / "data", timeout=400)
     assert done.stdout.count("NFE  success") == 1  # one table: rank 0's
@@ -92,7 +92,7 @@ def test_a_recipe_under_torchrun_trains_on_every_rank_and_rank0_writes(tmp_path)
     with (tmp_path / "run" / "train_log.csv").open() as handle:
         assert [int(row["step"]) for row in csv.DictReader(handle)] == list(range(1, 21))
     assert (tmp_path / "run" / "eval_nfe1.json").exists()
-    assert load_trained_policy(tmp_path / "run" / "checkpoint.pt").spec.task == "lift"
+    assert load_policy(tmp_path / "run" / "checkpoint.pt").spec.task == "lift"
 
 
 @pytest.fixture(scope="module")
@@ -117,12 +117,12 @@ def test_sharded_evaluation_gives_the_one_process_episodes(sharded_evaluation):
     import json
 
     from ddp_eval import EVALUATION
-    from dm1.eval import evaluate
+    from dm1.eval import EvalSetup, evaluate
     from test_eval import ToyModule
 
     records, out = sharded_evaluation
     seen = []
-    one = evaluate(ToyModule(noisy=True), **EVALUATION, episode_callback=seen.append).to_dict()
+    one = evaluate(ToyModule(noisy=True), EvalSetup(**EVALUATION), episode_callback=seen.append).to_dict()
     for rank, record in enumerate(records):
         assert _outcome(record["result"]) == _outcome(one), f"rank {rank}"
     assert [(i, k) for i, k, _ in records[0]["episodes"]] == [(e.env_index, e.index) for e in seen]

@@ -20,6 +20,7 @@ from torch import nn
 
 from dm1.eval import (
     EVAL_SEED_OFFSET,
+    EvalSetup,
     EvaluationWorkerError,
     LoadedPolicy,
     NonFiniteActionError,
@@ -31,7 +32,7 @@ from dm1.eval import (
     write_json,
 )
 from dm1.eval.cli import main
-from dm1.eval.rollout import EnvConfig, roll_out_env
+from dm1.eval.rollout import roll_out_env
 from dm1.nn import PolicySpec
 from dm1.train import CheckpointError
 
@@ -142,19 +143,54 @@ def noisy_lift_factory() -> LoadedPolicy:
     return LoadedPolicy(ToyModule(noisy=True), PolicySpec(4, 7, 19, method="noisy", task="lift", act_steps=2))
 
 
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"task": "no_such_task"}, "no_such_task"),
+        ({"episodes": 0}, "episodes must be >= 1, got 0"),
+        ({"num_envs": 0}, "num_envs must be >= 1, got 0"),
+        ({"seed": -1}, "seed must be >= 0, got -1"),
+        ({"nfe": 0}, "nfe must be >= 1 or None, got 0"),
+        ({"act_steps": 5, "chunk_len": 4}, r"act_steps must be in \[1, chunk_len=4\], got 5"),
+        ({"obs": "depth"}, "obs must be one of"),
+        ({"deadline_s": 0.0}, "deadline_s must be > 0 seconds or None, got 0.0"),
+        ({"heartbeat_timeout_s": float("inf")}, "heartbeat_timeout_s must be > 0 seconds, got inf"),
+    ],
+)
+def test_an_evaluation_setup_refuses_what_it_cannot_run(changes, message):
+    with pytest.raises(ValueError, match=message):
+        EvalSetup(**{"task": "lift", **changes})
+
+
+def test_the_setup_of_a_loaded_policy_comes_from_its_spec_and_the_run_changes_only_what_it_names():
+    loaded = noisy_lift_factory()
+    setup = EvalSetup.for_policy(loaded, episodes=3, seed=4)
+    assert (setup.task, setup.method, setup.chunk_len, setup.act_steps) == ("lift", "noisy", 4, 2)
+    assert (setup.episodes, setup.seed, setup.obs, setup.cameras, setup.obs_horizon) == (
+        3,
+        4,
+        "low_dim",
+        (),
+        1,
+    )
+    assert setup.normalizer is loaded.normalizer and setup.episode_limit == 400  # Lift's robomimic horizon
+    assert EvalSetup.for_policy(loaded, act_steps=1, method="other").act_steps == 1
+    assert EvalSetup.for_policy(loaded, act_steps=None).act_steps == 2  # None keeps the spec's
+    with pytest.raises(
+        ValueError, match="task 'can' conflicts with the policy's, which was trained on 'lift'"
+    ):
+        EvalSetup.for_policy(loaded, "can")
+    with pytest.raises(ValueError, match="does not say which task"):
+        EvalSetup.for_policy(toy_factory())
+
+
 def test_evaluate_counts_episodes_and_writes_json(tmp_path):
     policy = ToyModule()
     seen = []
     out = tmp_path / "res.json"
     result = evaluate(
         policy,
-        "lift",
-        episodes=3,
-        num_envs=2,
-        nfe=3,
-        seed=1,
-        max_episode_steps=8,
-        method="toy",
+        EvalSetup("lift", episodes=3, num_envs=2, nfe=3, seed=1, max_episode_steps=8, method="toy"),
         out=out,
         episode_callback=seen.append,
     )
@@ -177,7 +213,9 @@ def test_evaluate_counts_episodes_and_writes_json(tmp_path):
 @pytest.mark.parametrize("num_envs", [1, 2])
 def test_progress_bar_counts_episodes_and_successes(num_envs, capsys):
     evaluate(
-        ToyModule(), "lift", episodes=3, num_envs=num_envs, max_episode_steps=6, method="toy", progress=True
+        ToyModule(),
+        EvalSetup("lift", episodes=3, num_envs=num_envs, max_episode_steps=6, method="toy"),
+        progress=True,
     )
     err = capsys.readouterr().err
     assert "eval lift toy nfe=1" in err and "3/3" in err and "success=0/3" in err and "steps_s=" in err
@@ -189,20 +227,15 @@ def test_workers_match_single_env_rollouts():
     seen = []
     result = evaluate(
         ToyModule(),
-        "lift",
-        episodes=3,
-        num_envs=2,
-        seed=2,
-        max_episode_steps=6,
-        act_steps=2,
+        EvalSetup("lift", episodes=3, num_envs=2, seed=2, max_episode_steps=6, act_steps=2),
         episode_callback=seen.append,
     )
     assert [(e.env_index, e.index) for e in seen] == [(0, 0), (0, 1), (1, 0)]
-    config = EnvConfig("lift", max_episode_steps=6, act_steps=2)
+    setup = EvalSetup("lift", max_episode_steps=6, act_steps=2)
     alone = [
         e
         for i, (env_seed, quota) in enumerate(zip(result.env_seeds, [2, 1], strict=True))
-        for e in roll_out_env(ToyModule(), config, i, env_seed, quota, keep_trajectories=True).episodes
+        for e in roll_out_env(ToyModule(), setup, i, env_seed, quota, keep_trajectories=True).episodes
     ]
     assert result.episode_success == [e.success for e in alone]
     assert result.episode_length == [e.length for e in alone]
@@ -213,7 +246,9 @@ def test_workers_match_single_env_rollouts():
     # the seeds matter: the two envs start from different scenes
     assert not torch.equal(seen[0].trajectory["observation"][0], seen[2].trajectory["observation"][0])
     # env 0 of a 2-env evaluation is env 0 of a 1-env evaluation with the same seed
-    one = evaluate(ToyModule(), "lift", episodes=2, num_envs=1, seed=2, max_episode_steps=6, act_steps=2)
+    one = evaluate(
+        ToyModule(), EvalSetup("lift", episodes=2, num_envs=1, seed=2, max_episode_steps=6, act_steps=2)
+    )
     assert one.episode_return == result.episode_return[:2] and one.env_seeds == result.env_seeds[:1]
 
 
@@ -224,10 +259,7 @@ def test_the_same_evaluation_gives_the_same_episodes():
         seen = []
         evaluate(
             ToyModule(noisy=True),
-            "lift",
-            episodes=2,
-            seed=seed,
-            max_episode_steps=5,
+            EvalSetup("lift", episodes=2, seed=seed, max_episode_steps=5),
             episode_callback=seen.append,
         )
         return torch.cat([e.trajectory["action"] for e in seen])
@@ -276,12 +308,7 @@ def test_a_stopped_or_killed_worker_ends_the_evaluation_with_an_error(sig, messa
     with pytest.raises(EvaluationWorkerError, match=message):
         evaluate(
             ToyModule(),
-            "lift",
-            episodes=40,
-            num_envs=2,
-            seed=1,
-            max_episode_steps=200,
-            heartbeat_timeout_s=20,
+            EvalSetup("lift", episodes=40, num_envs=2, seed=1, max_episode_steps=200, heartbeat_timeout_s=20),
         )
     assert time.monotonic() - tic < 120
     thread.join()
@@ -290,14 +317,14 @@ def test_a_stopped_or_killed_worker_ends_the_evaluation_with_an_error(sig, messa
 
 def test_deadline_ends_an_in_process_evaluation():
     with pytest.raises(TimeoutError, match=r"env 0 \(seed 1001000\) counted 0 of 5 episodes"):
-        evaluate(ToyModule(), "lift", episodes=5, seed=1, max_episode_steps=400, deadline_s=0.5)
+        evaluate(ToyModule(), EvalSetup("lift", episodes=5, seed=1, max_episode_steps=400, deadline_s=0.5))
 
 
 def test_workers_reject_unpicklable_policy():
     policy = ToyModule()
     policy.module.hook = lambda x: x
     with pytest.raises(TypeError, match="must be picklable"):
-        evaluate(policy, "lift", episodes=2, num_envs=2, max_episode_steps=4)
+        evaluate(policy, EvalSetup("lift", episodes=2, num_envs=2, max_episode_steps=4))
 
 
 def test_evaluate_reports_success(monkeypatch):
@@ -318,7 +345,9 @@ def test_evaluate_reports_success(monkeypatch):
         )
 
     monkeypatch.setattr(robosuite_gym.RobosuiteGymEnv, "step", step_with_success)
-    result = evaluate(ToyModule(), "lift", episodes=2, num_envs=1, max_episode_steps=8, act_steps=1)
+    result = evaluate(
+        ToyModule(), EvalSetup("lift", episodes=2, num_envs=1, max_episode_steps=8, act_steps=1)
+    )
     assert result.success_rate == 1.0 and result.mean_return == 1.0 and result.episode_length == [3, 3]
     # act_steps=1: one call per step; the collector runs whole batches of min(horizon, 50) = 8 steps
     assert result.policy_calls == 8
@@ -328,7 +357,7 @@ def test_evaluate_rejects_nfe_without_attribute():
     plain = TensorDictModule(ToyChunkPolicy(), in_keys=["observation"], out_keys=["action"])
     del plain.module.nfe
     with pytest.raises(ValueError, match="has no 'nfe' attribute"):
-        evaluate(plain, "lift", episodes=1, nfe=2, max_episode_steps=4)
+        evaluate(plain, EvalSetup("lift", episodes=1, nfe=2, max_episode_steps=4))
 
 
 def test_write_json_is_atomic_replace(tmp_path):
@@ -431,7 +460,7 @@ def test_a_nan_action_stops_the_evaluation_naming_the_step(tmp_path, num_envs):
     policy = TensorDictModule(NaNAfterChunkPolicy(after=6), ["observation", "step_count"], ["action"])
     out = tmp_path / "res.json"
     with pytest.raises((NonFiniteActionError, EvaluationWorkerError)) as err:
-        evaluate(policy, "lift", episodes=2, num_envs=num_envs, max_episode_steps=12, out=out)
+        evaluate(policy, EvalSetup("lift", episodes=2, num_envs=num_envs, max_episode_steps=12), out=out)
     message = str(err.value)
     assert "non-finite" in message and "control step 8" in message and "episode 0" in message
     assert not out.exists()  # no result over NaN actions

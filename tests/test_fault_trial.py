@@ -21,9 +21,8 @@ import torch
 import dm1.deploy.export
 import dm1.eval.cli
 import dm1.recipe
-from dm1.eval.policy_loading import LoadedPolicy
 from dm1.recipe import Recipe, load_dataset, train_policy
-from dm1.train import CheckpointError, load_trained_policy
+from dm1.train import CheckpointError, load_policy
 from dm1.zoo.__main__ import main as zoo_main
 from fuzz_scale import fuzz_scale
 from robomimic_fixture import write_robomimic
@@ -171,7 +170,7 @@ def _run_folder(checkpoint, out):
 
 def _same_weights(path, reference) -> bool:
     try:
-        loaded = load_trained_policy(path).policy.state_dict()
+        loaded = load_policy(path).policy.state_dict()
     except CheckpointError:
         return False
     return all(torch.equal(value, reference[name]) for name, value in loaded.items())
@@ -198,12 +197,12 @@ def _outcome(main, argv, capsys) -> str:
 
 def test_every_command_reports_every_damaged_checkpoint_in_one_line(trained, tmp_path, monkeypatch, capsys):
     root, checkpoint, data, result = trained
-    reference = load_trained_policy(checkpoint).policy.state_dict()
+    reference = load_policy(checkpoint).policy.state_dict()
 
     def reached(*args, **kwargs):
         raise _Reached
 
-    monkeypatch.setattr(LoadedPolicy, "evaluate", reached)
+    monkeypatch.setattr(dm1.eval.cli, "evaluate", reached)
     monkeypatch.setattr(dm1.deploy, "export_policy", reached)
     monkeypatch.setattr("dm1.recipe.runner.Trainer.run", reached)
     mutants = list(_mutants(checkpoint, data, tmp_path / "mutants"))

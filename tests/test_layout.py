@@ -99,3 +99,21 @@ def test_an_unknown_analysis_program_is_a_usage_error():
         [str(SCRIPTS / "dm1-analysis"), "no_such_program"], capture_output=True, text=True, timeout=60
     )
     assert done.returncode == 2 and "unknown program 'no_such_program'" in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("module", "old", "new"),
+    [
+        ("dm1.experts", "Episode", "ExpertEpisode"),
+        ("dm1.experts", "make_env", "make_expert_env"),
+        ("dm1.recipe", "train", "train_policy"),
+        ("dm1.train", "TrainedPolicy", "LoadedPolicy"),
+        ("dm1.train", "load_trained_policy", "load_policy"),
+    ],
+)
+def test_a_renamed_attribute_still_resolves_to_the_new_one_with_a_warning(module, old, new):
+    import importlib
+
+    package = importlib.import_module(module)
+    with pytest.warns(DeprecationWarning, match=f"{module}.{old} moved to {module}.{new}"):
+        assert getattr(package, old) is getattr(package, new)

@@ -12,7 +12,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from dm1.data.normalize import MinMaxNormalizer
-from dm1.eval import Episode, evaluate
+from dm1.eval import Episode, EvalSetup, evaluate
 from dm1.rollout_log import EpisodeRecorder, read_mcap, read_mcap_metadata
 from dm1.rollout_log.episodes import observation_pose_slices
 
@@ -68,13 +68,15 @@ def recorded(tmp_path_factory):
 
     evaluate(
         RandomChunkPolicy(),
-        "lift",
-        episodes=3,
-        num_envs=1,
-        nfe=NFE,
-        normalizer=norm,
-        max_episode_steps=HORIZON,
-        method="random",
+        EvalSetup(
+            "lift",
+            episodes=3,
+            num_envs=1,
+            nfe=NFE,
+            normalizer=norm,
+            max_episode_steps=HORIZON,
+            method="random",
+        ),
         episode_callback=callback,
     )
     return recorder, episodes, norm
@@ -155,12 +157,7 @@ def test_camera_frames(tmp_path):
     episodes = []
     evaluate(
         RandomChunkPolicy(),
-        "lift",
-        episodes=1,
-        obs="image",
-        cameras=["agentview"],
-        image_size=32,
-        max_episode_steps=4,
+        EvalSetup("lift", episodes=1, obs="image", cameras=["agentview"], image_size=32, max_episode_steps=4),
         episode_callback=lambda e: (episodes.append(e), recorder(e)),
     )
     (path,) = recorder.paths

@@ -13,7 +13,7 @@ import torch
 from checkpoint_mutation import rewritten
 from dm1.envs.tasks import get_task
 from dm1.recipe import QUICK_LOW_DIM, RecipeError, check_resume, configure, run
-from dm1.train import CheckpointError, load_trained_policy
+from dm1.train import CheckpointError, load_policy
 from robomimic_fixture import write_robomimic
 from tiny_recipe import TINY
 
@@ -29,7 +29,7 @@ def test_recipe_runs_end_to_end(tmp_path):
         assert 0.0 <= data["success_ci95"][0] <= data["success_rate"] <= data["success_ci95"][1] <= 1.0
     assert len(list((out / "mcap").glob("*.mcap"))) == 1
     assert (out / "train_log.csv").read_text().count("\n") > 1
-    trained = load_trained_policy(out / "checkpoint.pt")
+    trained = load_policy(out / "checkpoint.pt")
     assert trained.spec.sampler == "meanflow" and trained.normalizer is not None
     assert trained.extra["recipe"]["dispersion"] == "infonce_l2"
     rows_before = (out / "train_log.csv").read_text()
@@ -72,7 +72,7 @@ def test_recipe_validation_and_foreign_checkpoint(tmp_path):
             TINY.with_(**{field: value})
     (tmp_path / "x.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match=r"x\.pt"):
-        load_trained_policy(tmp_path / "x.pt")
+        load_policy(tmp_path / "x.pt")
 
 
 def test_command_line_overrides():
@@ -238,8 +238,8 @@ def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tm
     for change, message in cases:
         bad = rewritten(path, tmp_path / "bad.pt", change)
         with pytest.raises(CheckpointError, match=rf"bad\.pt: .*{message}"):
-            load_trained_policy(bad)
-    load_trained_policy(rewritten(path, tmp_path / "raw.pt", lambda s: s.update(ema=None)), use_ema=False)
+            load_policy(bad)
+    load_policy(rewritten(path, tmp_path / "raw.pt", lambda s: s.update(ema=None)), use_ema=False)
 
 
 def test_resume_on_other_demonstrations_is_refused(tiny_checkpoint, tmp_path):
@@ -302,7 +302,7 @@ def test_a_recipe_trains_on_a_users_own_file(tiny_checkpoint, tmp_path, monkeypa
     results = dm1.recipe.main(TINY.with_(nfe=(1,), mcap_episodes=0), ["--data", str(mine), "--out", str(out)])
     assert [r["nfe"] for r in results] == [1]
     assert (
-        load_trained_policy(out / "checkpoint.pt").extra["data"]
+        load_policy(out / "checkpoint.pt").extra["data"]
         == dm1.recipe.load_dataset(TINY, Path(mine)).fingerprint()
     )
     for argv, message in [
@@ -345,10 +345,10 @@ def test_a_file_with_other_observation_sizes_is_refused_by_the_parser(tiny_check
 
 def test_the_checkpoint_carries_the_policy_contract_once(tiny_checkpoint, tmp_path, monkeypatch):
     import dm1.envs.chunking
-    from dm1.eval import load_policy
+    from dm1.eval import EvalSetup, evaluate, load_policy
 
     out, _ = tiny_checkpoint
-    extra = load_trained_policy(out / "checkpoint.pt").extra
+    extra = load_policy(out / "checkpoint.pt").extra
     spec = extra["policy_spec"]
     assert (spec["task"], spec["method"], spec["chunk_len"], spec["act_steps"], spec["nfe"]) == (
         "lift",
@@ -362,11 +362,13 @@ def test_the_checkpoint_carries_the_policy_contract_once(tiny_checkpoint, tmp_pa
     loaded = load_policy(str(out / "checkpoint.pt"))
     # evaluation is built from the spec: the chunk length is not recovered by calling the policy
     monkeypatch.setattr(dm1.envs.chunking, "probe_chunk_len", lambda *a: pytest.fail("probed"))
-    result = loaded.evaluate(episodes=1, max_episode_steps=5, act_steps=2)
+    result = evaluate(
+        loaded.policy, EvalSetup.for_policy(loaded, episodes=1, max_episode_steps=5, act_steps=2)
+    )
     assert (result.task, result.method, result.chunk_len, result.act_steps) == ("lift", "mf_disp", 4, 2)
     reordered = replace(loaded, spec=replace(loaded.spec, obs_keys=loaded.spec.obs_keys[::-1]))
     with pytest.raises(ValueError, match=r"reads observation keys \['object', .*but the 'lift' env gives"):
-        reordered.evaluate(episodes=1)
+        EvalSetup.for_policy(reordered, episodes=1)
 
 
 def test_checkpoints_and_results_of_the_former_names_still_load(tiny_checkpoint, tmp_path):
@@ -418,7 +420,7 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
     (tmp_path / "old").mkdir()
     older = rewritten(out / "checkpoint.pt", tmp_path / "old" / "checkpoint.pt", before_the_fields)
     check_resume(TINY, older.parent)
-    extra = load_trained_policy(out / "checkpoint.pt").extra
+    extra = load_policy(out / "checkpoint.pt").extra
     check_same_run(older, extra)
     with pytest.raises(RecipeError, match="vit_stride: checkpoint 2, asked 3"):
         check_resume(TINY.with_(vit_stride=3), older.parent)

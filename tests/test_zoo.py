@@ -17,7 +17,6 @@ from dm1.train import (
     TrainConfig,
     Trainer,
     load_checkpoint,
-    load_trained_policy,
     save_checkpoint,
 )
 from dm1.train.inference_checkpoint import POLICY_ENTRIES, save_policy_checkpoint
@@ -80,14 +79,14 @@ def test_policy_checkpoint_keeps_the_policy_and_nothing_to_train_with(tmp_path):
     assert {"optimizer", "scheduler", "rng", "model"}.isdisjoint(state)
     assert set(load_checkpoint(target)["extra"]) == set(POLICY_ENTRIES)
     assert target.stat().st_size < source.stat().st_size / 2
-    a, b = load_trained_policy(source), load_policy(str(target))
+    a, b = load_policy(source), load_policy(str(target))
     assert b.spec == a.spec
     obs, noise = torch.randn(5, 1, 19), torch.randn(5, 4, 7)
     torch.testing.assert_close(
         b.policy.sample(obs, noise=noise), a.policy.sample(obs, noise=noise), rtol=0, atol=0
     )
     with pytest.raises(CheckpointError, match="lacks"):
-        load_trained_policy(target, use_ema=False)  # the raw weights are not shipped
+        load_policy(target, use_ema=False)  # the raw weights are not shipped
     trainer = Trainer(MeanFlowLoss(build_velocity_net(SPEC)), lambda: None, TrainConfig(train_steps=3))
     with pytest.raises(CheckpointError, match="lacks"):
         trainer.load(target)  # nor is anything a resume needs
@@ -136,7 +135,7 @@ def test_add_can_publish_the_entry_with_its_recipes_act_steps(tmp_path):
     results = [_result(tmp_path / "e.json", 1, 3, act_steps=2)]
     row = add_policy(tmp_path / "zoo", "p", source, results=results, act_steps=2, **kw)
     assert row["act_steps"] == 2 and row["results"][0]["act_steps"] == 2
-    assert load_trained_policy(tmp_path / "zoo" / "p.pt").spec.act_steps == 2
+    assert load_policy(tmp_path / "zoo" / "p.pt").spec.act_steps == 2
     with pytest.raises(ValueError, match=r"act_steps must be in \[1, chunk_len=4\], got 5"):
         add_policy(tmp_path / "zoo", "q", source, results=results, act_steps=5, **kw)
 

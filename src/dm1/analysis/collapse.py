@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 
 from dm1.analysis import embedding_stats, pca_2d, save_scatter_png
-from dm1.train import load_trained_policy
+from dm1.train import load_policy
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(args.out)
     summary = {}
     for label, checkpoint in zip(labels, args.checkpoints, strict=True):
-        trained = load_trained_policy(checkpoint)
+        trained = load_policy(checkpoint)
         stats, cond, episodes = embedding_stats(trained, Path(args.data), args.split, args.max_samples)
         save_scatter_png(
             pca_2d(cond), episodes, out / f"pca_cond_{label}.png", title=f"{label}: cond_embed PCA"

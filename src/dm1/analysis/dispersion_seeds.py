@@ -31,7 +31,7 @@ from dm1.eval import read_result, wilson_interval
 from dm1.nn import EMBEDDING_LAYERS
 from dm1.recipe import Recipe, demonstrations, eval_paths, run_or_collect
 from dm1.recipe.presets import preset
-from dm1.train import load_trained_policy
+from dm1.train import load_policy
 from dm1.utils.atomic import atomic_path
 
 PRESETS = ("mf", "mf_disp", "mf_cos")
@@ -51,7 +51,7 @@ def _ranks(recipe: Recipe, run_dir: Path, data_dir: Path) -> dict[str, float] | 
     if not (run_dir / "checkpoint.pt").exists():
         return None
     data = demonstrations(recipe, data_dir)  # the run trained on it, so it exists
-    stats, _, _ = embedding_stats(load_trained_policy(run_dir / "checkpoint.pt"), data)
+    stats, _, _ = embedding_stats(load_policy(run_dir / "checkpoint.pt"), data)
     return {layer: stats[layer]["effective_rank"] for layer in EMBEDDING_LAYERS}
 
 

@@ -76,7 +76,7 @@ def layer_embeddings(
 
 
 def embedding_stats(trained, path, split: str | None = "valid", max_samples: int = 1024):
-    """``(stats, cond, episode)`` of a trained policy (:func:`~dm1.train.load_trained_policy`) on the demos
+    """``(stats, cond, episode)`` of a trained policy (:func:`~dm1.train.load_policy`) on the demos
     of ``path`` (``split``; ``None``: all): per layer of :data:`~dm1.nn.EMBEDDING_LAYERS`, ``{"effective_rank",
     "mean_pairwise_distance", "dim"}``, with ``cond_embed`` at the one-step query ``(r, t) = (0, 1)`` and
     the time embeddings at ``(r, t)`` drawn as in MeanFlow training (seed 0); ``cond`` ``[B, D]`` the

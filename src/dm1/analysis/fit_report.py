@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from dm1.analysis import demo_batch, meanflow_residual, sample_error
-from dm1.train import load_trained_policy
+from dm1.train import load_policy
 from dm1.utils.atomic import atomic_path
 
 INTERVALS = ((0.0, 1.0), (0.0, 0.5), (0.5, 1.0), (0.2, 0.8), (1.0, 1.0), (0.5, 0.5))
@@ -33,7 +33,7 @@ TIMES = (1.0, 0.8, 0.5, 0.2, 0.1, 0.05, 0.02)
 
 
 def report(checkpoint: Path, data: Path, split: str | None, max_samples: int, nfe: list[int]) -> dict:
-    trained = load_trained_policy(checkpoint)
+    trained = load_policy(checkpoint)
     batch = demo_batch(trained, data, split, max_samples)
     net = trained.policy.velocity_net
     out = {"sample_error": {k: sample_error(trained.policy, batch, k) for k in nfe}}

@@ -41,7 +41,7 @@ from dm1.analysis.task_progress import (  # the milestone counts dm1's checkpoin
     milestone_recorder,
 )
 from dm1.data.normalize import MinMaxNormalizer
-from dm1.eval import evaluate
+from dm1.eval import EvalSetup, evaluate
 from dm1.utils.atomic import atomic_path
 
 ARM_KEYS = ["eef_pos", "eef_quat", "gripper_qpos"]
@@ -213,16 +213,15 @@ def main(argv: list[str] | None = None) -> None:
         policy = Policy(ema, nfe, args.method)
         reached: list[dict[str, bool]] = []
         callback = milestone_recorder(args.task, norm, reached) if args.task in MILESTONES else None
-        r = evaluate(
-            policy,
+        setup = EvalSetup(
             args.task,
             episodes=args.episodes,
             seed=args.eval_seed,
             normalizer=norm,
             obs_horizon=args.obs_horizon,
             act_steps=args.act_steps,
-            episode_callback=callback,
         )
+        r = evaluate(policy, setup, episode_callback=callback)
         results[f"nfe{nfe}"] = {"success_rate": r.success_rate, "success_ci95": list(r.success_ci95)}
         if reached:
             results[f"nfe{nfe}"]["milestones"] = {key: sum(row[key] for row in reached) for key in reached[0]}

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from dm1.eval import load_policy, read_result
+from dm1.eval import EvalSetup, evaluate, load_policy, read_result
 from dm1.train.logs import training_seconds
 from dm1.train.trainer import SNAPSHOT_DIR
 from dm1.utils.atomic import atomic_path
@@ -47,19 +47,16 @@ def main(argv: list[str] | None = None) -> None:
             if out.exists():
                 result = read_result(out)
             else:
-                result = (
-                    load_policy(str(snapshot))
-                    .evaluate(
-                        episodes=args.episodes,
-                        num_envs=args.num_envs,
-                        nfe=nfe,
-                        seed=args.seed,
-                        max_episode_steps=args.max_episode_steps,
-                        out=str(out),
-                        progress=True,
-                    )
-                    .to_dict()
+                loaded = load_policy(snapshot)
+                setup = EvalSetup.for_policy(
+                    loaded,
+                    episodes=args.episodes,
+                    num_envs=args.num_envs,
+                    nfe=nfe,
+                    seed=args.seed,
+                    max_episode_steps=args.max_episode_steps,
                 )
+                result = evaluate(loaded.policy, setup, out=out, progress=True).to_dict()
             lo, hi = result["success_ci95"]
             wall = f"{seconds[step]:.0f}" if step in seconds else "-"
             lines.append(f"| {step} | {nfe} | {result['success_rate']:.2f} | [{lo:.2f}, {hi:.2f}] | {wall} |")

@@ -34,7 +34,7 @@ from pathlib import Path
 import torch
 
 from dm1.data.normalize import MinMaxNormalizer
-from dm1.eval import load_policy
+from dm1.eval import EvalSetup, evaluate, load_policy
 from dm1.rollout_log.episodes import OBJECT_STATE_LAYOUTS, observation_pose_slices
 from dm1.utils.atomic import atomic_path
 
@@ -119,7 +119,8 @@ def progress(checkpoint: str, episodes: int, nfe: int, seed: int) -> dict:
     loaded = load_policy(checkpoint)
     rows: list[dict[str, bool]] = []
     record = milestone_recorder(loaded.spec.task, loaded.normalizer, rows)
-    result = loaded.evaluate(episodes=episodes, nfe=nfe, seed=seed, num_envs=1, episode_callback=record)
+    setup = EvalSetup.for_policy(loaded, episodes=episodes, nfe=nfe, seed=seed, num_envs=1)
+    result = evaluate(loaded.policy, setup, episode_callback=record)
     counts = {key: sum(row[key] for row in rows) for key in rows[0]}
     success = {"success_rate": result.success_rate, "success_ci95": list(result.success_ci95)}
     run = {"checkpoint": checkpoint, "checkpoint_sha256": file_sha256(checkpoint), "nfe": nfe, "seed": seed}

@@ -15,8 +15,10 @@ from pathlib import Path
 from dm1.cli.errors import one_line_errors
 from dm1.cli.types import at_least, positive_seconds, task_name
 from dm1.envs.tasks import TASKS
-from dm1.eval.policy_loading import load_factory, load_policy
-from dm1.eval.workers import HEARTBEAT_TIMEOUT_S
+from dm1.eval.evaluate import evaluate
+from dm1.eval.policy_loading import load_factory
+from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
+from dm1.train.inference_checkpoint import load_policy
 from dm1.utils.atomic import check_writable
 from dm1.utils.distributed import DistributedContext
 
@@ -99,30 +101,37 @@ def main(argv: Sequence[str] | None = None) -> dict:
 def _evaluate(args: argparse.Namespace) -> dict:
     check_writable(Path(args.out).parent, "--out result")  # before the evaluation, not after it
     loaded = load_policy(args.checkpoint) if args.checkpoint else load_factory(args.policy)
+    source = args.checkpoint or args.policy
+    if args.act_steps is not None and args.act_steps > loaded.spec.chunk_len:
+        parser().error(
+            f"--act-steps {args.act_steps}: the policy plans chunks of {loaded.spec.chunk_len} actions ({source})"
+        )
     try:
         task = loaded.resolve_task(args.task)
     except ValueError as err:
-        parser().error(f"{args.checkpoint or args.policy}: {err} (--task)")
-    if args.act_steps is not None and args.act_steps > loaded.spec.chunk_len:
-        parser().error(
-            f"--act-steps {args.act_steps}: the policy plans chunks of {loaded.spec.chunk_len} actions "
-            f"({args.checkpoint or args.policy})"
-        )
+        parser().error(f"{source}: {err} (--task)")
+    setup = EvalSetup.for_policy(
+        loaded,
+        task,
+        act_steps=args.act_steps,
+        method=args.method,
+        episodes=args.episodes,
+        num_envs=args.num_envs,
+        nfe=args.nfe,
+        seed=args.seed,
+        max_episode_steps=args.max_episode_steps,
+        heartbeat_timeout_s=args.heartbeat_timeout,
+    )
     distributed = DistributedContext.from_env(backend="gloo")
     try:
         recorder = (
-            _episode_recorder_from_args(args, loaded, task) if args.mcap and distributed.is_main else None
+            _episode_recorder_from_args(args, loaded, setup.task)
+            if args.mcap and distributed.is_main
+            else None
         )
-        result = loaded.evaluate(
-            task,
-            act_steps=args.act_steps,
-            method=args.method,
-            episodes=args.episodes,
-            num_envs=args.num_envs,
-            nfe=args.nfe,
-            seed=args.seed,
-            max_episode_steps=args.max_episode_steps,
-            heartbeat_timeout_s=args.heartbeat_timeout,
+        result = evaluate(
+            loaded.policy,
+            setup,
             out=args.out,
             progress=not args.quiet,
             episode_callback=recorder,

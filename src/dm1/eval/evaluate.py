@@ -1,4 +1,4 @@
-"""``evaluate``: success rate, returns and timings of a chunk policy on a dm1 task.
+"""``evaluate(policy, setup)``: success rate, returns and timings of a chunk policy on a dm1 task.
 
 Each env is rolled out by :func:`dm1.eval.rollout.roll_out_env`: a torchrl
 :class:`~torchrl.collectors.Collector` over a single :func:`dm1.envs.make_env` env, with the policy
@@ -23,20 +23,21 @@ wait for the others.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 from tensordict.nn import TensorDictModuleBase
 
-from dm1.data.normalize import MinMaxNormalizer
 from dm1.envs import env_seeds
-from dm1.envs.tasks import get_task
 from dm1.eval.progress import ProgressBar
 from dm1.eval.results import EvalResult, write_json
-from dm1.eval.rollout import EnvConfig, EnvRollout, Episode, roll_out_env
+from dm1.eval.rollout import EnvRollout, Episode, roll_out_env
 from dm1.eval.seeds import eval_base_seed
+from dm1.eval.setup import EvalSetup
 from dm1.eval.sharding import gather_rollouts
 from dm1.eval.stats import wilson_interval
-from dm1.eval.workers import HEARTBEAT_TIMEOUT_S, roll_out_in_workers
+from dm1.eval.workers import roll_out_in_workers
 from dm1.utils.distributed import DistributedContext
 
 __all__ = ["Episode", "EpisodeCallback", "evaluate"]
@@ -67,14 +68,12 @@ def _throughput(rollouts: Sequence[EnvRollout]) -> tuple[float, float]:
 
 def _roll_out(
     policy: TensorDictModuleBase,
-    config: EnvConfig,
+    setup: EvalSetup,
     envs: Sequence[int],
     seeds: Sequence[int],
     quotas: Sequence[int],
     keep: bool,
     bar: ProgressBar | None,
-    heartbeat_timeout_s: float,
-    deadline_s: float | None,
 ) -> list[EnvRollout]:
     """The rollouts of the envs ``envs`` (indices into ``seeds`` / ``quotas``): one env in this process,
     several in worker processes, none when this rank has no env."""
@@ -83,111 +82,62 @@ def _roll_out(
     if len(envs) == 1:
         (i,) = envs
         return [
-            roll_out_env(policy, config, i, seeds[i], quotas[i], keep, on_episodes=bar, deadline_s=deadline_s)
+            roll_out_env(
+                policy, setup, i, seeds[i], quotas[i], keep, on_episodes=bar, deadline_s=setup.deadline_s
+            )
         ]
     return roll_out_in_workers(
-        policy,
-        config,
-        [seeds[i] for i in envs],
-        [quotas[i] for i in envs],
-        keep,
-        bar,
-        heartbeat_timeout_s=heartbeat_timeout_s,
-        deadline_s=deadline_s,
-        env_indices=envs,
+        policy, setup, [seeds[i] for i in envs], [quotas[i] for i in envs], keep, bar, env_indices=envs
     )
 
 
 def evaluate(
     policy: TensorDictModuleBase,
-    task: str,
-    episodes: int = 50,
-    num_envs: int = 1,
-    nfe: int | None = None,
-    seed: int = 0,
-    normalizer: MinMaxNormalizer | None = None,
-    obs: str = "low_dim",
-    cameras: Sequence[str] | None = None,
-    image_size: int = 84,
-    obs_horizon: int = 1,
-    act_steps: int | None = None,
-    chunk_len: int | None = None,
-    max_episode_steps: int | None = None,
-    method: str = "unknown",
-    out: str | None = None,
+    setup: EvalSetup,
+    *,
+    out: str | os.PathLike | None = None,
     episode_callback: EpisodeCallback | None = None,
     progress: bool = False,
-    deadline_s: float | None = None,
-    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
     distributed: DistributedContext | None = None,
 ) -> EvalResult:
-    """Roll ``policy`` out until ``episodes`` episodes are counted and summarise them.
+    """Roll ``policy`` out in ``setup`` until ``setup.episodes`` episodes are counted and summarise them.
 
     Args:
         policy: TensorDict module reading the env's observation keys (``"observation"``
             ``[*B, T_obs, obs_dim]``, images) and writing ``"action"`` ``[*B, H, action_dim]`` in ``[-1, 1]``.
-            It is put in eval mode; with ``nfe`` given, ``policy.nfe`` is set to it.
-        task: a name from :data:`dm1.envs.tasks.TASKS`.
-        episodes: episodes to count (module docstring).
-        num_envs: envs, each with its own worker process and copy of the policy when > 1 (the policy
-            must then be picklable); capped at ``episodes``.
-        nfe: number of function evaluations to set on the policy, or ``None`` to leave it.
-        seed: evaluation seed (>= 0); env seeds follow :mod:`dm1.eval.seeds`.
-        normalizer, obs, cameras, image_size, obs_horizon, max_episode_steps: passed to :func:`dm1.envs.make_env`.
-        act_steps: actions executed per chunk (default: the chunk length).
-        chunk_len: the policy's chunk length ``H`` (default: its ``chunk_len`` attribute, as a
-            :class:`~dm1.nn.FlowPolicy` states it; a module without one is asked once on a fake input).
-        method: label stored in the result.
+            It is put in eval mode; with ``setup.nfe`` given, ``policy.nfe`` is set to it; with
+            ``setup.num_envs > 1`` it must be picklable (each worker gets a copy).
+        setup: the task, observation setup, counts, seed and limits (:class:`~dm1.eval.EvalSetup`;
+            :meth:`~dm1.eval.EvalSetup.for_policy` builds it from a loaded policy's spec).
         out: if given, the result's JSON is written there (atomically).
         episode_callback: called in the calling process with each counted :class:`Episode`, including
             its trajectory, after all rollouts (and after ``out`` is written), in env order and then
             episode order.
         progress: show a progress bar (counted episodes, successes so far, env steps/s) on stderr.
-        deadline_s: the whole evaluation's time limit in seconds (``None``: none); past it the
-            evaluation raises an error naming an unfinished env and its seed, never a rate computed from
-            fewer episodes than asked.
-        heartbeat_timeout_s: with ``num_envs > 1``, a worker silent this long (stopped, hung) ends the
-            evaluation with :class:`~dm1.eval.workers.EvaluationWorkerError` naming its env and seed.
         distributed: this process's rank among several evaluating processes (module docstring); every
             rank must call ``evaluate`` with the same arguments. Rank 0 alone writes ``out``, shows the
             progress bar (of its own envs) and calls ``episode_callback`` (with every rank's episodes);
             every rank returns the same result. An error on any rank is raised on every rank
             (:class:`~dm1.eval.sharding.ShardedEvaluationError`).
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    num_envs = min(num_envs, episodes)
-    seeds = env_seeds(eval_base_seed(seed, num_envs), num_envs)
-    nfe = _set_nfe(policy, nfe)
+    num_envs = min(setup.num_envs, setup.episodes)
+    chunk_len = setup.chunk_len if setup.chunk_len is not None else getattr(policy, "chunk_len", None)
+    setup = replace(setup, num_envs=num_envs, chunk_len=chunk_len, max_episode_steps=setup.episode_limit)
+    seeds = env_seeds(eval_base_seed(setup.seed, num_envs), num_envs)
+    nfe = _set_nfe(policy, setup.nfe)
     policy.eval()
-    config = EnvConfig(
-        task=task,
-        max_episode_steps=get_task(task).max_episode_steps
-        if max_episode_steps is None
-        else max_episode_steps,
-        obs=obs,
-        cameras=cameras,
-        image_size=image_size,
-        normalizer=normalizer,
-        obs_horizon=obs_horizon,
-        act_steps=act_steps,
-        chunk_len=chunk_len if chunk_len is not None else getattr(policy, "chunk_len", None),
-    )
     distributed = distributed if distributed is not None else DistributedContext()
-    quotas = _quotas(episodes, num_envs)
+    quotas = _quotas(setup.episodes, num_envs)
     keep = distributed.all_gather_object(episode_callback is not None)[0]  # rank 0's callback decides
     own = distributed.owned(range(num_envs))
     bar = (
-        ProgressBar(sum(quotas[i] for i in own), desc=f"eval {task} {method} nfe={nfe}")
+        ProgressBar(sum(quotas[i] for i in own), desc=f"eval {setup.task} {setup.method} nfe={nfe}")
         if progress and distributed.is_main
         else None
     )
     try:
         rollouts = gather_rollouts(
-            distributed,
-            own,
-            seeds,
-            lambda: _roll_out(policy, config, own, seeds, quotas, keep, bar, heartbeat_timeout_s, deadline_s),
+            distributed, own, seeds, lambda: _roll_out(policy, setup, own, seeds, quotas, keep, bar)
         )
     finally:
         if bar is not None:
@@ -197,8 +147,8 @@ def evaluate(
     steps_per_s, policy_fraction = _throughput(rollouts)
     successes = [e.success for e in counted]
     result = EvalResult(
-        task=task,
-        method=method,
+        task=setup.task,
+        method=setup.method,
         nfe=nfe,
         episodes=len(counted),
         success_rate=sum(successes) / len(counted),
@@ -210,12 +160,12 @@ def evaluate(
         policy_time_fraction=policy_fraction,
         env_steps_per_s=steps_per_s,
         num_envs=num_envs,
-        seed=seed,
+        seed=setup.seed,
         env_seeds=seeds,
         chunk_len=rollouts[0].chunk_len,
         act_steps=rollouts[0].act_steps,
-        max_episode_steps=config.max_episode_steps,
-        obs=obs,
+        max_episode_steps=setup.max_episode_steps,
+        obs=setup.obs,
         episode_success=successes,
         episode_return=[e.return_ for e in counted],
         episode_length=[e.length for e in counted],

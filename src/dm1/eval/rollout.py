@@ -13,7 +13,7 @@ the last batch is discarded. An episode ends at success (``terminated``) or at t
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -21,13 +21,13 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
-from dm1.data.normalize import MinMaxNormalizer
 from dm1.envs import execute_chunks, make_env
 from dm1.eval.finite import FiniteActions
 from dm1.eval.progress import EpisodeProgress
+from dm1.eval.setup import EvalSetup
 from dm1.eval.timing import TimedPolicy
 
-__all__ = ["EnvConfig", "EnvRollout", "Episode", "roll_out_env"]
+__all__ = ["EnvRollout", "Episode", "roll_out_env"]
 
 MAX_BATCH_STEPS = 50
 """Collector batches hold ``min(max_episode_steps, MAX_BATCH_STEPS)`` control steps."""
@@ -44,21 +44,6 @@ class Episode:
     return_: float
     length: int
     trajectory: TensorDictBase | None = None
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """Everything but the seed that :func:`roll_out_env` needs to build its env and actor."""
-
-    task: str
-    max_episode_steps: int
-    obs: str = "low_dim"
-    cameras: Sequence[str] | None = None
-    image_size: int = 84
-    normalizer: MinMaxNormalizer | None = None
-    obs_horizon: int = 1
-    act_steps: int | None = None
-    chunk_len: int | None = None
 
 
 @dataclass
@@ -133,7 +118,7 @@ class _EpisodeBook:
 
 def roll_out_env(
     policy: TensorDictModuleBase,
-    config: EnvConfig,
+    setup: EvalSetup,
     env_index: int,
     seed: int,
     quota: int,
@@ -142,7 +127,9 @@ def roll_out_env(
     on_episodes: EpisodeProgress | None = None,
     deadline_s: float | None = None,
 ) -> EnvRollout:
-    """Counts the first ``quota`` episodes of env ``env_index`` (seeded with ``seed``) under ``policy``.
+    """Counts the first ``quota`` episodes of env ``env_index`` (seeded with ``seed``) under ``policy``, in
+    the env ``setup`` describes (its task, observations, episode limit, executed actions; its counts and
+    NFE are the caller's business).
 
     ``policy`` must already be in eval mode with its NFE set. ``before_collection``, if given, is
     called once the env and actor are built, just before collection starts (workers use it to start
@@ -155,23 +142,21 @@ def roll_out_env(
     with torch.random.fork_rng(devices=[]):  # the caller's generator is left as it was
         torch.manual_seed(seed)
         env = make_env(
-            config.task,
-            obs=config.obs,
-            cameras=config.cameras,
-            image_size=config.image_size,
+            setup.task,
+            obs=setup.obs,
+            cameras=list(setup.cameras) or None,
+            image_size=setup.image_size,
             seed=seed,
-            normalizer=config.normalizer,
-            obs_horizon=config.obs_horizon,
-            max_episode_steps=config.max_episode_steps,
+            normalizer=setup.normalizer,
+            obs_horizon=setup.obs_horizon,
+            max_episode_steps=setup.episode_limit,
         )
         book = _EpisodeBook(env_index, quota, keep_trajectories)
         timed = TimedPolicy(policy)
         guarded = FiniteActions(timed, lambda: f"env {env_index} (seed {seed}), episode {book.started}")
         try:
-            actor, env, chunk_len, act_steps = execute_chunks(
-                guarded, env, config.act_steps, config.chunk_len
-            )
-            frames_per_batch = min(config.max_episode_steps, MAX_BATCH_STEPS)
+            actor, env, chunk_len, act_steps = execute_chunks(guarded, env, setup.act_steps, setup.chunk_len)
+            frames_per_batch = min(setup.episode_limit, MAX_BATCH_STEPS)
             collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=-1)
             if before_collection is not None:
                 before_collection()

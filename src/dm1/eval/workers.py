@@ -35,10 +35,11 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 
 from dm1.eval.progress import EpisodeProgress
-from dm1.eval.rollout import EnvConfig, EnvRollout, roll_out_env
+from dm1.eval.rollout import EnvRollout, roll_out_env
+from dm1.eval.setup import EvalSetup
 from dm1.utils.atomic import atomic_path
 
-__all__ = ["HEARTBEAT_TIMEOUT_S", "EvaluationWorkerError", "roll_out_in_workers"]
+__all__ = ["EvaluationWorkerError", "roll_out_in_workers"]
 
 START_TIMEOUT_S = 600.0
 """How long a worker waits at the start barrier for the others to build their envs."""
@@ -48,9 +49,6 @@ POLL_S = 1.0
 
 HEARTBEAT_S = 5.0
 """How often a worker tells the parent it is alive."""
-
-HEARTBEAT_TIMEOUT_S = 120.0
-"""Default silence after which the parent gives a worker up (building an image env can take ~30 s)."""
 
 
 class EvaluationWorkerError(RuntimeError):
@@ -82,10 +80,10 @@ def _worker(
     torch.set_num_threads(1)
     threading.Thread(target=_heartbeat, args=(results, index, heartbeat_s), daemon=True).start()
     try:
-        policy, config = pickle.loads(payload)
+        policy, setup = pickle.loads(payload)
         rollout = roll_out_env(
             policy,
-            config,
+            setup,
             env_index,
             seed,
             quota,
@@ -117,9 +115,9 @@ def _single_threaded_children() -> Iterator[None]:
             os.environ["OMP_NUM_THREADS"] = old
 
 
-def _pickled(policy: TensorDictModuleBase, config: EnvConfig) -> bytes:
+def _pickled(policy: TensorDictModuleBase, setup: EvalSetup) -> bytes:
     try:
-        return pickle.dumps((policy, config))
+        return pickle.dumps((policy, setup))
     except Exception as err:
         raise TypeError(
             f"evaluate with num_envs > 1 runs a copy of the policy in each worker process, so the policy "
@@ -176,26 +174,24 @@ def _gather(
 
 def roll_out_in_workers(
     policy: TensorDictModuleBase,
-    config: EnvConfig,
+    setup: EvalSetup,
     seeds: Sequence[int],
     quotas: Sequence[int],
     keep_trajectories: bool,
     on_episodes: EpisodeProgress | None = None,
-    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
-    deadline_s: float | None = None,
     env_indices: Sequence[int] | None = None,
 ) -> list[EnvRollout]:
     """:func:`~dm1.eval.rollout.roll_out_env` for env ``env_indices[i]`` (default ``i``; seed ``seeds[i]``,
     quota ``quotas[i]``) in worker process ``i``; returns the rollouts in that order. ``on_episodes`` is called in this process
-    as workers report counted episodes. A worker silent for ``heartbeat_timeout_s`` seconds, a worker
-    that dies, or an evaluation longer than ``deadline_s`` (``None``: no limit) raises
+    as workers report counted episodes. A worker silent for ``setup.heartbeat_timeout_s`` seconds, a worker
+    that dies, or an evaluation longer than ``setup.deadline_s`` (``None``: no limit) raises
     :class:`EvaluationWorkerError` naming the env and its seed; the workers are then terminated.
 
-    Workers are started with the ``spawn`` method, so the policy (and ``config``) must be picklable and a
+    Workers are started with the ``spawn`` method, so the policy (and ``setup``) must be picklable and a
     script calling this must guard its entry point with ``if __name__ == "__main__":``.
     """
     env_indices = list(range(len(seeds))) if env_indices is None else list(env_indices)
-    payload = _pickled(policy, config)
+    payload = _pickled(policy, setup)
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
     barrier = ctx.Barrier(len(seeds))
@@ -217,7 +213,14 @@ def roll_out_in_workers(
             for process in processes:
                 process.start()
         return _gather(
-            results, processes, env_indices, seeds, result_paths, on_episodes, heartbeat_timeout_s, deadline_s
+            results,
+            processes,
+            env_indices,
+            seeds,
+            result_paths,
+            on_episodes,
+            setup.heartbeat_timeout_s,
+            setup.deadline_s,
         )
     finally:
         for process in processes:

@@ -19,9 +19,10 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 
 from dm1.envs.robosuite_import import OBS_MODES
 from dm1.envs.tasks import get_task
-from dm1.eval.workers import HEARTBEAT_TIMEOUT_S
+from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, PolicySpec
+from dm1.train.inference_checkpoint import LoadedPolicy
 
 __all__ = [
     "QUICK_IMAGE",
@@ -222,6 +223,20 @@ class EvalConfig:
         _at_least(self, ("eval_seed", "mcap_episodes"), 0)
         if not self.heartbeat_timeout_s > 0:
             raise ValueError(f"heartbeat_timeout_s must be > 0 seconds, got {self.heartbeat_timeout_s}")
+
+    def setup(self, loaded: LoadedPolicy) -> EvalSetup:
+        """The :class:`~dm1.eval.EvalSetup` of ``loaded`` (its spec's task and observations) with these
+        counts, seed and limits, at the first of ``nfe`` (a run evaluates each with ``replace(setup,
+        nfe=k)``)."""
+        return EvalSetup.for_policy(
+            loaded,
+            episodes=self.eval_episodes,
+            num_envs=self.num_envs,
+            nfe=self.nfe[0],
+            seed=self.eval_seed,
+            max_episode_steps=self.max_episode_steps,
+            heartbeat_timeout_s=self.heartbeat_timeout_s,
+        )
 
 
 #: part name -> its class, in the order of :class:`Recipe`

@@ -16,7 +16,7 @@ import copy
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
@@ -234,7 +234,7 @@ def run(
     scripted demonstrations cached in ``data_dir``. ``device``: where training runs (default: CUDA when
     available, else the CPU); evaluation always runs the policy on the CPU beside its envs.
     """
-    from dm1.eval import LoadedPolicy
+    from dm1.eval import LoadedPolicy, evaluate
 
     if resume:
         check_resume(recipe, out)
@@ -264,6 +264,7 @@ def run(
         )
     net = trainer.ema.module if trainer.device.type == "cpu" else copy.deepcopy(trainer.ema.module).cpu()
     loaded = LoadedPolicy(build_policy(spec, net), spec, dataset.normalizer)
+    setup = recipe.evaluation.setup(loaded)
     results = []
     try:
         for i, nfe in enumerate(recipe.evaluation.nfe):
@@ -273,14 +274,10 @@ def run(
                 else None
             )
             with torch_threads(1):  # a batch-1 policy call is fastest on one thread; workers use one too
-                result = loaded.evaluate(
-                    episodes=recipe.evaluation.eval_episodes,
-                    num_envs=recipe.evaluation.num_envs,
-                    nfe=nfe,
-                    seed=recipe.evaluation.eval_seed,
-                    max_episode_steps=recipe.evaluation.max_episode_steps,
-                    heartbeat_timeout_s=recipe.evaluation.heartbeat_timeout_s,
-                    out=str(out / f"eval_nfe{nfe}.json"),
+                result = evaluate(
+                    loaded.policy,
+                    replace(setup, nfe=nfe),
+                    out=out / f"eval_nfe{nfe}.json",
                     episode_callback=recorder,
                     progress=True,
                     distributed=distributed,  # the envs are shared among the ranks; rank 0 writes

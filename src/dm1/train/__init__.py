@@ -9,10 +9,11 @@ from dm1.train.checkpoint import (
     save_checkpoint,
 )
 from dm1.train.ema import EMA
-from dm1.train.inference_checkpoint import TrainedPolicy, load_trained_policy, save_policy_checkpoint
+from dm1.train.inference_checkpoint import LoadedPolicy, load_policy, save_policy_checkpoint
 from dm1.train.logs import CSVLog, TensorBoardLog
 from dm1.train.schedule import warmup_cosine
 from dm1.train.trainer import NonFiniteLossError, TrainConfig, Trainer, TrainResult, total_loss, train
+from dm1.utils.deprecation import renamed_attributes
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -20,17 +21,21 @@ __all__ = [
     "CSVLog",
     "CheckpointError",
     "CheckpointWriteError",
+    "LoadedPolicy",
     "NonFiniteLossError",
     "TensorBoardLog",
     "TrainConfig",
     "TrainResult",
-    "TrainedPolicy",
     "Trainer",
     "load_checkpoint",
-    "load_trained_policy",
+    "load_policy",
     "save_checkpoint",
     "save_policy_checkpoint",
     "total_loss",
     "train",
     "warmup_cosine",
 ]
+
+__getattr__ = renamed_attributes(
+    __name__, {"TrainedPolicy": "LoadedPolicy", "load_trained_policy": "load_policy"}
+)

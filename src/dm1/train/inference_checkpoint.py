@@ -1,16 +1,19 @@
-"""Rebuild a trained policy from a training checkpoint (no dataset or training code needed)."""
+"""A trained policy from a checkpoint (no dataset or training code needed): :func:`load_policy` returns
+the :class:`LoadedPolicy`; :func:`save_policy_checkpoint` writes the inference-only file."""
 
 from __future__ import annotations
 
 import os
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from tensordict.nn import TensorDictModuleBase
+
 from dm1.data.normalize import MinMaxNormalizer
-from dm1.nn import FlowPolicy, PolicySpec, build_policy, build_velocity_net
+from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
 
-__all__ = ["POLICY_ENTRIES", "TrainedPolicy", "load_trained_policy", "save_policy_checkpoint", "stored_spec"]
+__all__ = ["POLICY_ENTRIES", "LoadedPolicy", "load_policy", "save_policy_checkpoint", "stored_spec"]
 
 #: the ``extra`` entries an inference-only checkpoint keeps (what the policy and its evaluation need,
 #: and where it came from)
@@ -20,16 +23,41 @@ POLICY_ENTRIES = ("policy_spec", "normalizer", "recipe", "data", "init_from")
 _LEGACY_SPEC_NAMES = {"horizon": "chunk_len", "steps": "nfe"}
 
 
-class TrainedPolicy:
-    """What a checkpoint holds for deployment: the policy, its spec, normaliser and training metadata."""
+@dataclass
+class LoadedPolicy:
+    """A policy plus its contract, from which its evaluation is set up (:meth:`dm1.eval.EvalSetup.for_policy`).
 
-    def __init__(
-        self, policy: FlowPolicy, spec: PolicySpec, normalizer: MinMaxNormalizer | None, extra: dict
-    ):
-        self.policy = policy
-        self.spec = spec
-        self.normalizer = normalizer
-        self.extra = extra
+    Attributes:
+        policy: TensorDict module reading ``"observation"`` ``[*B, T_obs, obs_dim]`` (and
+            ``"<camera>_image"`` ``[*B, T_obs, 3, H, W]`` uint8 for image policies), writing ``"action"``
+            ``[*B, chunk_len, action_dim]`` in ``[-1, 1]``; optionally with a settable ``nfe`` attribute.
+        spec: the contract (:class:`~dm1.nn.PolicySpec`): task, method label, observation setup
+            (``obs_horizon``, ``cameras``, ``image_size``), ``chunk_len``, ``act_steps``. A policy built in
+            code states at least ``PolicySpec(chunk_len, action_dim, obs_dim, task=..., method=...)``.
+        normalizer: dataset statistics for ``"observation"`` and ``"action"`` (``None``: raw units).
+        extra: what a checkpoint stores beside the weights (recipe, dataset, provenance); empty for a
+            policy built in code.
+    """
+
+    policy: TensorDictModuleBase
+    spec: PolicySpec
+    normalizer: MinMaxNormalizer | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def method(self) -> str:
+        """The label in results (``"unknown"`` when the spec does not say)."""
+        return self.spec.method or "unknown"
+
+    def resolve_task(self, task: str | None = None) -> str:
+        """``task``, or the one the policy was trained on; ``ValueError`` if they differ or neither is known."""
+        if task is not None and self.spec.task is not None and task != self.spec.task:
+            raise ValueError(
+                f"task {task!r} conflicts with the policy's, which was trained on {self.spec.task!r}"
+            )
+        if task is None and self.spec.task is None:
+            raise ValueError("the policy does not say which task it was trained on: name the task")
+        return task or self.spec.task
 
 
 def stored_spec(extra: dict) -> dict:
@@ -51,7 +79,7 @@ def stored_spec(extra: dict) -> dict:
     return spec
 
 
-def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> TrainedPolicy:
+def load_policy(path: str | os.PathLike, use_ema: bool = True) -> LoadedPolicy:
     """The (EMA, by default) policy of a checkpoint written by :class:`~dm1.train.Trainer` with
     ``extra_state={"policy_spec": spec.to_dict(), "normalizer": normalizer.state(), ...}``, or of an
     inference-only one written by :func:`save_policy_checkpoint`.
@@ -66,7 +94,7 @@ def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> Traine
         raise CheckpointError(f"{path}: checkpoint has no 'policy_spec' in its extra state")
     if use_ema and state["ema"] is None:
         raise CheckpointError(
-            f"{path}: checkpoint has no EMA weights (load_trained_policy(use_ema=False) for the raw ones)"
+            f"{path}: checkpoint has no EMA weights (load_policy(use_ema=False) for the raw ones)"
         )
     if not extra.get("normalizer"):
         raise CheckpointError(
@@ -89,7 +117,7 @@ def load_trained_policy(path: str | os.PathLike, use_ema: bool = True) -> Traine
         net.load_state_dict(weights)
     except RuntimeError as err:
         raise CheckpointError(f"{path}: weights do not match the stored policy spec: {err}") from err
-    return TrainedPolicy(build_policy(spec, net).eval(), spec, normalizer, extra)
+    return LoadedPolicy(build_policy(spec, net).eval(), spec, normalizer, extra)
 
 
 def _check_dtypes(path, weights: dict, expected: dict) -> None:
@@ -143,14 +171,14 @@ def save_policy_checkpoint(
     """Write the inference-only checkpoint of the training checkpoint ``source`` to ``path`` (atomically):
     its EMA weights, step, the :data:`POLICY_ENTRIES` of its extra state and ``info`` (plain data, e.g.
     where it was published), and no raw weights, optimizer, schedule or RNG states. It loads like a
-    training checkpoint with :func:`load_trained_policy` (``python -m dm1.eval --checkpoint``), with
-    ``torch.load(weights_only=True)``; ``load_trained_policy(use_ema=False)`` and ``--resume`` refuse it.
+    training checkpoint with :func:`load_policy` (``python -m dm1.eval --checkpoint``), with
+    ``torch.load(weights_only=True)``; ``load_policy(use_ema=False)`` and ``--resume`` refuse it.
 
-    ``source`` is checked first as :func:`load_trained_policy` checks it (spec, normaliser, finite
+    ``source`` is checked first as :func:`load_policy` checks it (spec, normaliser, finite
     weights that fit), so a file that would not evaluate is never written. ``act_steps`` replaces the
     spec's (how many actions of a chunk the policy is published to execute; evaluation only, the
     weights do not depend on it)."""
-    trained = load_trained_policy(source)
+    trained = load_policy(source)
     state = load_checkpoint(source, required=("ema", "extra"))
     extra = {key: state["extra"][key] for key in POLICY_ENTRIES if key in state["extra"]}
     if act_steps is not None:

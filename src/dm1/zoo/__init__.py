@@ -100,13 +100,13 @@ def add_policy(
     checkpoint predates that default; :func:`~dm1.train.save_policy_checkpoint`).
     :class:`ZooError` for a name that is not a plain file stem, a result of another task, or a file over
     :data:`MAX_BYTES` (nothing is kept then)."""
-    from dm1.train import load_trained_policy, save_policy_checkpoint
+    from dm1.train import load_policy, save_policy_checkpoint
     from dm1.train.logs import training_seconds
 
     if not name or Path(name).name != name or name.startswith(".") or name.endswith(".pt"):
         raise ZooError(f"zoo name must be a plain file stem like 'square_mf_disp', got {name!r}")
     zoo, checkpoint = Path(zoo), Path(checkpoint)
-    trained = load_trained_policy(checkpoint)
+    trained = load_policy(checkpoint)
     entries = [_result_entry(Path(p), trained.spec.task) for p in results]
     if not entries:
         raise ZooError("a zoo row needs at least one evaluation result (results=[...eval_nfe1.json])")
@@ -177,7 +177,7 @@ def manifest_table(rows: list[dict]) -> str:
 def verify(zoo: str | os.PathLike) -> list[str]:
     """Problems of ``zoo`` (empty: none): a row whose file is missing, differs from its recorded hash,
     exceeds :data:`MAX_BYTES` or does not load as a policy; a ``.pt`` file without a row."""
-    from dm1.train import CheckpointError, load_trained_policy
+    from dm1.train import CheckpointError, load_policy
 
     zoo, problems = Path(zoo), []
     rows = read_manifest(zoo)
@@ -191,7 +191,7 @@ def verify(zoo: str | os.PathLike) -> list[str]:
         if path.stat().st_size > MAX_BYTES:
             problems.append(f"{path}: {path.stat().st_size} bytes, over {MAX_BYTES}")
         try:
-            load_trained_policy(path)
+            load_policy(path)
         except CheckpointError as err:
             problems.append(str(err))
     listed = {row["file"] for row in rows}

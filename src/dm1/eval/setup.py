@@ -1,0 +1,134 @@
+"""``EvalSetup``: everything one evaluation of a policy is run with, in one object.
+
+:func:`dm1.eval.evaluate` takes the policy and an ``EvalSetup``; each env (in-process or in a worker,
+:func:`dm1.eval.rollout.roll_out_env`) is built from the same object. For a policy with a contract (a
+:class:`~dm1.train.LoadedPolicy`, as ``dm1.eval.load_policy`` returns), :meth:`EvalSetup.for_policy`
+reads the task and observation setup from its spec, so only what the run asks for is given::
+
+    setup = EvalSetup.for_policy(loaded, episodes=50, num_envs=2, nfe=1, seed=7)
+    result = evaluate(loaded.policy, setup)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from dm1.data.normalize import MinMaxNormalizer
+from dm1.data.robomimic_file import file_obs_key
+from dm1.envs.robosuite_import import OBS_MODES
+from dm1.envs.tasks import get_task
+from dm1.nn import PolicySpec
+from dm1.train.inference_checkpoint import LoadedPolicy
+
+__all__ = ["HEARTBEAT_TIMEOUT_S", "EvalSetup", "check_obs_keys"]
+
+HEARTBEAT_TIMEOUT_S = 120.0
+"""Default silence after which a worker is given up (building an image env can take ~30 s)."""
+
+
+@dataclass(frozen=True)
+class EvalSetup:
+    """One evaluation.
+
+    Where:
+        task: a name from :data:`dm1.envs.tasks.TASKS`.
+        max_episode_steps: control steps before an episode is cut (``None``: the task's robomimic horizon).
+    What the policy sees and does (its contract; :meth:`for_policy` takes it from the spec):
+        obs, cameras, image_size, obs_horizon, normalizer: the env's observations
+            (:func:`dm1.envs.make_env`); ``normalizer=None``: raw units.
+        chunk_len: the policy's chunk length ``H`` (``None``: its ``chunk_len`` attribute, as a
+            :class:`~dm1.nn.FlowPolicy` states it; a module without one is asked once on a fake input).
+        act_steps: actions executed per chunk before re-planning (``None``: the whole chunk).
+        nfe: number of function evaluations set on the policy (``None``: leave it).
+    What is counted:
+        episodes: episodes counted (:mod:`dm1.eval.evaluate`); num_envs: envs, each with its own worker
+            process and copy of the policy when > 1 (capped at ``episodes``); seed: the evaluation seed
+            (>= 0; env seeds follow :mod:`dm1.eval.seeds`); method: the label stored in the result.
+    Limits:
+        deadline_s: the whole evaluation's time limit in seconds (``None``: none); past it the evaluation
+            raises an error naming an unfinished env and its seed, never a rate from fewer episodes.
+        heartbeat_timeout_s: with ``num_envs > 1``, a worker silent this long (stopped, hung) ends the
+            evaluation with :class:`~dm1.eval.workers.EvaluationWorkerError` naming its env and seed.
+    """
+
+    task: str
+    episodes: int = 50
+    num_envs: int = 1
+    seed: int = 0
+    nfe: int | None = None
+    act_steps: int | None = None
+    max_episode_steps: int | None = None
+    obs: str = "low_dim"
+    cameras: tuple[str, ...] = ()
+    image_size: int = 84
+    obs_horizon: int = 1
+    chunk_len: int | None = None
+    normalizer: MinMaxNormalizer | None = None
+    method: str = "unknown"
+    deadline_s: float | None = None
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S
+
+    def __post_init__(self) -> None:
+        try:
+            get_task(self.task)
+        except KeyError as err:
+            raise ValueError(err.args[0]) from None
+        object.__setattr__(self, "cameras", tuple(self.cameras or ()))
+        if self.obs not in OBS_MODES:
+            raise ValueError(f"obs must be one of {list(OBS_MODES)}, got {self.obs!r}")
+        for name, least in (("episodes", 1), ("num_envs", 1), ("seed", 0), ("obs_horizon", 1)):
+            if getattr(self, name) < least:
+                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
+        for name in ("nfe", "act_steps", "max_episode_steps", "chunk_len"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be >= 1 or None, got {value}")
+        if self.act_steps is not None and self.chunk_len is not None and self.act_steps > self.chunk_len:
+            raise ValueError(f"act_steps must be in [1, chunk_len={self.chunk_len}], got {self.act_steps}")
+        if self.deadline_s is not None and not self.deadline_s > 0:
+            raise ValueError(f"deadline_s must be > 0 seconds or None, got {self.deadline_s}")
+        if not (math.isfinite(self.heartbeat_timeout_s) and self.heartbeat_timeout_s > 0):
+            raise ValueError(f"heartbeat_timeout_s must be > 0 seconds, got {self.heartbeat_timeout_s}")
+
+    @classmethod
+    def for_policy(cls, loaded: LoadedPolicy, task: str | None = None, **changes) -> EvalSetup:
+        """The setup of ``loaded`` as its spec states it: ``task`` (default the spec's; ``ValueError``
+        when they differ or neither is known, :meth:`~dm1.train.LoadedPolicy.resolve_task`), the
+        observation setup, chunk length, executed actions, normaliser and method label; ``changes``
+        (any other field, e.g. ``episodes``, ``nfe``, ``seed``; ``act_steps=None`` keeps the spec's)
+        on top. ``ValueError`` when the policy was trained on other observation keys than the task's
+        env gives (:func:`check_obs_keys`)."""
+        spec, task = loaded.spec, loaded.resolve_task(task)
+        check_obs_keys(spec, task)
+        if changes.get("act_steps") is None:
+            changes["act_steps"] = spec.act_steps
+        if changes.get("method") is None:
+            changes["method"] = loaded.method
+        return cls(
+            task=task,
+            obs=spec.obs,
+            cameras=tuple(spec.cameras),
+            image_size=spec.image_size,
+            obs_horizon=spec.obs_horizon,
+            chunk_len=spec.chunk_len,
+            normalizer=loaded.normalizer,
+            **changes,
+        )
+
+    @property
+    def episode_limit(self) -> int:
+        """``max_episode_steps``, or the task's robomimic horizon when it is ``None``."""
+        return self.max_episode_steps or get_task(self.task).max_episode_steps
+
+
+def check_obs_keys(spec: PolicySpec, task: str) -> None:
+    """``ValueError`` naming both when the policy was trained on other low-dim observation keys (or
+    another order) than the env of ``task`` concatenates into ``"observation"``; a spec without
+    ``obs_keys`` is not checked."""
+    env_keys = tuple(file_obs_key(key) for key in get_task(task).low_dim_keys)
+    if spec.obs_keys and tuple(spec.obs_keys) != env_keys:
+        raise ValueError(
+            f"the policy reads observation keys {list(spec.obs_keys)}, but the {task!r} env gives "
+            f"{list(env_keys)}: it was trained on another observation layout"
+        )

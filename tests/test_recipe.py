@@ -99,12 +99,17 @@ def test_command_line_overrides():
     ("argv", "message"),
     [
         (["--task", "sqare"], "unknown task 'sqare' (did you mean 'square'?)"),
-        (["--nfe", "0"], "--nfe: must be >= 1, got 0"),
+        (["--nfe", "0"], "--nfe: must be one or more step counts >= 1, got (0,)"),
         (["--train-steps", "0"], "--train-steps: must be >= 1, got 0"),
         (["--alpha", "-1"], "--alpha: must be finite and >= 0, got -1"),
         (["--alpha", "nan"], "--alpha: must be finite and >= 0, got nan"),
         (["--demos", "two"], "--demos: expected an integer, got 'two'"),
-        (["--act-steps", "6"], "act_steps must be in [1, chunk_len=4], got 6"),
+        (["--act-steps", "6"], "--act-steps: must be in [1, chunk_len=4], got 6"),
+        (["--chunk-len", "2", "--act-steps", "3"], "error: act_steps must be in [1, chunk_len=2], got 3"),
+        (["--layer-norm", "maybe"], "--layer-norm: expected true or false, got 'maybe'"),
+        (["--options", "[1]"], "--options: expected a JSON object {...}, got '[1]'"),
+        (["--dispersion", "l2"], "--dispersion: invalid choice: 'l2'"),
+        (["--width", "0"], "--width: must be >= 1, got 0"),
     ],
 )
 def test_bad_command_lines_are_usage_errors(argv, message, capsys):

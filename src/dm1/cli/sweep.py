@@ -24,10 +24,12 @@ from pathlib import Path
 import torch
 
 from dm1.cli.errors import one_line_errors
-from dm1.cli.types import at_least, weight
+from dm1.cli.types import weight
 from dm1.envs.tasks import TASKS
 from dm1.eval import read_result
 from dm1.recipe import eval_paths, run_or_collect
+from dm1.recipe.cli import add_recipe_flags, given_recipe_fields
+from dm1.recipe.config import Recipe
 from dm1.recipe.presets import PRESETS, preset
 from dm1.utils.atomic import atomic_path, check_writable
 
@@ -65,16 +67,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--alphas", nargs="+", type=weight, default=None, help="dispersion weights (dispersive recipes)"
     )
-    p.add_argument("--train-steps", type=at_least(1), default=None)
-    p.add_argument("--demos", type=at_least(1), default=None)
-    p.add_argument("--eval-episodes", type=at_least(1), default=None)
-    p.add_argument("--num-envs", type=at_least(1), default=None, help="parallel eval envs per run")
-    p.add_argument(
-        "--seed", type=at_least(0), default=0, help="training seed (the data and evaluation stay the same)"
-    )
-    p.add_argument(
-        "--nfe", type=at_least(1), nargs="+", default=None, help="NFE to evaluate (default: each recipe's)"
-    )
     p.add_argument(
         "--quick", action="store_true", help="apply each recipe's --quick budget, but keep its NFE list"
     )
@@ -82,6 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--collect", action="store_true", help="run nothing; tabulate what is finished")
     p.add_argument("--out", default="runs/sweep")
     p.add_argument("--data-dir", default="data")
+    add_recipe_flags(p, Recipe("sweep"), exclude=("alpha",), default_text="each recipe's")  # alpha: --alphas
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     with one_line_errors("dm1.cli.sweep"):
@@ -90,21 +83,14 @@ def main(argv: list[str] | None = None) -> None:
 
 def _sweep(args: argparse.Namespace) -> None:
     out = check_writable(args.out, "sweep's runs and summary") if not args.collect else Path(args.out)
-    overrides = {
-        "train_steps": args.train_steps,
-        "demos": args.demos,
-        "eval_episodes": args.eval_episodes,
-        "num_envs": args.num_envs,
-        "seed": args.seed,
-        "nfe": tuple(args.nfe) if args.nfe else None,
-    }
+    overrides = given_recipe_fields(args, Recipe("sweep"))
     results = []
     for task in args.tasks:
         for name in args.recipes:
             base = preset(name, task)
             if args.quick:
                 base = base.with_(**{k: v for k, v in base.quick.items() if k != "nfe"})
-            base = base.with_(**{k: v for k, v in overrides.items() if v is not None})
+            base = base.with_(**overrides)
             alphas = args.alphas if args.alphas and base.objective.dispersion else [base.objective.alpha]
             for alpha in alphas:
                 recipe = base.with_(alpha=alpha)

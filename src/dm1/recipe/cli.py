@@ -4,107 +4,32 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 
 import torch
 
+from dm1.cli.dataclass_flags import add_field_flags, flag_of, given_fields
 from dm1.cli.errors import one_line_errors
-from dm1.cli.types import (
-    at_least,
-    default_device,
-    default_threads,
-    device_name,
-    positive_seconds,
-    task_name,
-    weight,
-)
+from dm1.cli.types import at_least, default_device, default_threads, device_name, task_name
 from dm1.data.errors import DatasetError
 from dm1.recipe import runner
-from dm1.recipe.config import Recipe
+from dm1.recipe.config import PARTS, Recipe, field_named
 
-__all__ = ["configure", "main"]
+__all__ = ["add_recipe_flags", "configure", "given_recipe_fields", "main"]
 
 
 def _parser(recipe: Recipe) -> argparse.ArgumentParser:
+    """The run's own flags, then one flag per recipe field (generated from the config dataclasses,
+    :mod:`dm1.cli.dataclass_flags`), grouped by part."""
     p = argparse.ArgumentParser(
-        description=f"dm1 recipe {recipe.name}: {recipe.objective.method} on {recipe.task}"
+        description=f"dm1 recipe {recipe.name}: {recipe.objective.method} on {recipe.task}. "
+        "Every recipe field is a flag; its default is the recipe's (before --task and --quick)."
     )
     p.add_argument("--task", type=task_name, default=None, help=f"task (default {recipe.task})")
-    p.add_argument(
-        "--alpha", type=weight, default=None, help=f"dispersion weight (default {recipe.objective.alpha})"
-    )
-    p.add_argument(
-        "--nfe",
-        type=at_least(1),
-        nargs="+",
-        default=None,
-        help=f"NFE to evaluate (default {recipe.evaluation.nfe})",
-    )
-    p.add_argument(
-        "--train-steps",
-        type=at_least(1),
-        default=None,
-        help=f"gradient steps (default {recipe.training.train_steps})",
-    )
-    p.add_argument(
-        "--demos", type=at_least(1), default=None, help=f"demonstrations (default {recipe.data.demos})"
-    )
-    p.add_argument(
-        "--chunk-len",
-        type=at_least(1),
-        default=None,
-        help=f"action chunk length (default {recipe.data.chunk_len})",
-    )
-    p.add_argument(
-        "--act-steps",
-        type=at_least(1),
-        default=None,
-        help="actions executed per chunk (default: the whole chunk)",
-    )
-    p.add_argument(
-        "--eval-episodes",
-        type=at_least(1),
-        default=None,
-        help=f"episodes per NFE (default {recipe.evaluation.eval_episodes})",
-    )
-    p.add_argument(
-        "--num-envs",
-        type=at_least(1),
-        default=None,
-        help=f"parallel eval envs (default {recipe.evaluation.num_envs})",
-    )
-    p.add_argument(
-        "--seed", type=at_least(0), default=None, help=f"training seed (default {recipe.training.seed})"
-    )
-    p.add_argument(
-        "--eval-seed",
-        type=at_least(0),
-        default=None,
-        help=f"evaluation seed (default {recipe.evaluation.eval_seed})",
-    )
-    p.add_argument(
-        "--heartbeat-timeout",
-        type=positive_seconds,
-        default=None,
-        metavar="SECONDS",
-        help="with --num-envs > 1, end the evaluation when a worker is silent this long "
-        f"(default {recipe.evaluation.heartbeat_timeout_s:g})",
-    )
-    p.add_argument(
-        "--keep-every",
-        type=at_least(1),
-        default=None,
-        help="keep a checkpoint every N steps in <out>/snapshots/",
-    )
     p.add_argument("--quick", action="store_true", help=f"small CPU budget: {recipe.quick}")
     p.add_argument("--out", default=None, help="output folder (default runs/<name>_<task>)")
     p.add_argument("--data-dir", default="data", help="demonstration cache (default data/)")
-    p.add_argument(
-        "--precision",
-        choices=("fp32", "bf16"),
-        default=None,
-        help=f"forward-pass precision (default {recipe.training.precision}; bf16: autocast, for GPUs)",
-    )
     p.add_argument(
         "--device",
         type=device_name,
@@ -140,7 +65,27 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
         metavar="CHECKPOINT",
         help="start a new run from the weights of CHECKPOINT (fresh optimizer, step 0; any configuration)",
     )
+    add_recipe_flags(p, recipe)
     return p
+
+
+def add_recipe_flags(
+    parser: argparse.ArgumentParser,
+    recipe: Recipe,
+    exclude: Sequence[str] = (),
+    default_text: str | None = None,
+) -> None:
+    """One flag per field of ``recipe``'s parts but ``exclude``, in a group per part
+    (:func:`dm1.cli.dataclass_flags.add_field_flags`)."""
+    for part in PARTS:
+        instance = getattr(recipe, part)
+        names = [f.name for f in fields(instance) if flag_of(f) and f.name not in exclude]
+        add_field_flags(parser.add_argument_group(f"recipe: {part}"), instance, names, default_text)
+
+
+def given_recipe_fields(args: argparse.Namespace, recipe: Recipe) -> dict:
+    """The recipe fields the command line ``args`` gave, by name."""
+    return {k: v for part in PARTS for k, v in given_fields(args, getattr(recipe, part)).items()}
 
 
 def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
@@ -150,30 +95,30 @@ def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
         recipe = on_task(recipe, args.task)
     if args.quick:
         recipe = recipe.with_(**recipe.quick)
-    overrides = {
-        "alpha": args.alpha,
-        "nfe": tuple(args.nfe) if args.nfe else None,
-        "train_steps": args.train_steps,
-        "demos": args.demos,
-        "chunk_len": args.chunk_len,
-        "act_steps": args.act_steps,
-        "eval_episodes": args.eval_episodes,
-        "num_envs": args.num_envs,
-        "seed": args.seed,
-        "eval_seed": args.eval_seed,
-        "heartbeat_timeout_s": args.heartbeat_timeout,
-        "keep_every": args.keep_every,
-        "precision": args.precision,
-    }
-    return recipe.with_(**{k: v for k, v in overrides.items() if v is not None})
+    given = given_recipe_fields(args, recipe)
+    try:
+        return recipe.with_(**given)
+    except ValueError as err:
+        raise ValueError(_name_the_flag(recipe, given, err)) from None
+
+
+def _name_the_flag(recipe: Recipe, given: dict, err: ValueError) -> str:
+    """``err``'s message led by the flag at fault: the first given field that fails on its own (a
+    message that starts with the field's name loses it); a combination's error is left as it is."""
+    for name, value in given.items():
+        try:
+            recipe.with_(**{name: value})
+        except ValueError as alone:
+            text = str(alone)
+            text = text[len(name) + 1 :] if text.startswith(f"{name} ") else text
+            return f"{flag_of(field_named(recipe, name))}: {text}"
+    return str(err)
 
 
 def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe, argparse.Namespace]:
     """``recipe`` with the command-line overrides of ``argv`` applied, and the parsed arguments."""
     parser = _parser(recipe)
     args = parser.parse_args(argv)
-    if args.alpha is not None and recipe.objective.dispersion is None:
-        parser.error(f"--alpha: recipe {recipe.name!r} has no dispersion to weigh")
     if args.resume and args.init_from:
         parser.error("--resume continues a run, --init-from starts one from other weights: give one")
     if args.resume and args.overwrite:
@@ -183,12 +128,14 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
     if args.data is not None:
         if not Path(args.data).is_file():
             parser.error(f"--data: no file {args.data}")
-        if args.demos is not None:
+        if "demos" in vars(args):
             parser.error("--data trains on every demo of the file: leave out --demos")
     try:
         recipe = _apply_overrides(recipe, args)
     except ValueError as err:
         parser.error(str(err))
+    if "alpha" in vars(args) and recipe.objective.dispersion is None:
+        parser.error(f"--alpha: recipe {recipe.name!r} has no dispersion to weigh (--dispersion names one)")
     if args.data is not None:
         try:
             runner.check_demonstrations(Path(args.data), recipe.task)

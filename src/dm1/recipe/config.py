@@ -15,13 +15,15 @@ goes through the part: ``recipe.training.train_steps``.
 from __future__ import annotations
 
 import math
-from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from dataclasses import MISSING, Field, asdict, dataclass, field, fields, replace
 
 from dm1.envs.robosuite_import import OBS_MODES
 from dm1.envs.tasks import get_task
 from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, PolicySpec
+from dm1.nn.mlp import ACTIVATIONS
+from dm1.nn.velocity import INTERVALS
 from dm1.train.inference_checkpoint import LoadedPolicy
 
 __all__ = [
@@ -33,6 +35,7 @@ __all__ = [
     "PolicyConfig",
     "Recipe",
     "TrainingConfig",
+    "field_named",
 ]
 
 #: ``--quick`` for low-dim recipes: a 2-core CPU budget of a few minutes
@@ -46,6 +49,11 @@ QUICK_IMAGE = {
     "nfe": (1,),
     "num_envs": 1,
 }
+
+
+def _flag(default, help: str, **metadata):
+    """A field with its command-line ``help`` (and ``choices``, ``flag``: :mod:`dm1.cli.dataclass_flags`)."""
+    return field(default=default, metadata={"help": help, **metadata})
 
 
 #: the network defaults, owned by :class:`~dm1.nn.PolicySpec` (a recipe's policy part starts from them)
@@ -69,16 +77,20 @@ class DataConfig:
     ``obs_noise``: the standard deviation of Gaussian noise
     added to the normalised training observations (:class:`~dm1.data.ObservationNoise`, ``0``: none)."""
 
-    demos: int = 200
-    demo_seed: int = 0
-    split: str | None = None
-    obs: str = "low_dim"
-    cameras: tuple[str, ...] = ()
-    image_size: int = 84
-    chunk_len: int = 4
-    obs_horizon: int = 1
-    obs_noise: float = 0.0
-    demo_action_noise: float = 0.0
+    demos: int = _flag(200, "scripted demonstrations to train on")
+    demo_seed: int = _flag(0, "seed of the scripted demonstrations (the same data for every training seed)")
+    split: str | None = _flag(
+        None, "train on the data file's split mask (none: every demo)", choices=(None, "train", "valid")
+    )
+    obs: str = _flag("low_dim", "observations", choices=OBS_MODES)
+    cameras: tuple[str, ...] = _flag((), "cameras of image observations, e.g. robot0_eye_in_hand")
+    image_size: int = _flag(84, "camera image side in pixels")
+    chunk_len: int = _flag(4, "actions per predicted chunk")
+    obs_horizon: int = _flag(1, "observation frames of history the policy sees")
+    obs_noise: float = _flag(0.0, "std of Gaussian noise on the normalised training observations (0: none)")
+    demo_action_noise: float = _flag(
+        0.0, "std of the DART-style noise the scripted expert executes its actions with (0: none)"
+    )
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.demo_action_noise <= 0.5:
@@ -102,21 +114,38 @@ class PolicyConfig:
     ``vit_depth``, ``vit_heads``, ``vit_stem``, ``vit_stride``) and ``act_steps``, the actions executed
     per chunk (``None``: the whole chunk)."""
 
-    width: int = _SPEC_DEFAULTS["width"]
-    depth: int = _SPEC_DEFAULTS["depth"]
-    activation: str = _SPEC_DEFAULTS["activation"]
-    layer_norm: bool = _SPEC_DEFAULTS["layer_norm"]
-    interval: str = _SPEC_DEFAULTS["interval"]
-    time_dim: int = _SPEC_DEFAULTS["time_dim"]
-    time_hidden: int | None = _SPEC_DEFAULTS["time_hidden"]
-    cond_hidden: int | None = _SPEC_DEFAULTS["cond_hidden"]
-    embed_activation: str = _SPEC_DEFAULTS["embed_activation"]
-    vit_embed: int = _SPEC_DEFAULTS["vit_embed"]
-    vit_depth: int = _SPEC_DEFAULTS["vit_depth"]
-    vit_heads: int = _SPEC_DEFAULTS["vit_heads"]
-    vit_stem: int | None = _SPEC_DEFAULTS["vit_stem"]
-    vit_stride: int = _SPEC_DEFAULTS["vit_stride"]
-    act_steps: int | None = None
+    width: int = _flag(_SPEC_DEFAULTS["width"], "width of the velocity net's residual trunk")
+    depth: int = _flag(_SPEC_DEFAULTS["depth"], "residual blocks of the trunk")
+    activation: str = _flag(
+        _SPEC_DEFAULTS["activation"], "the trunk's activation", choices=tuple(ACTIVATIONS)
+    )
+    layer_norm: bool = _flag(_SPEC_DEFAULTS["layer_norm"], "pre-LayerNorm in the residual blocks")
+    interval: str = _flag(
+        _SPEC_DEFAULTS["interval"], "second time input: t - r (length) or r (start)", choices=INTERVALS
+    )
+    time_dim: int = _flag(_SPEC_DEFAULTS["time_dim"], "sinusoidal time features per time input")
+    time_hidden: int | None = _flag(
+        _SPEC_DEFAULTS["time_hidden"], "hidden width of the time MLPs (none: the features alone)"
+    )
+    cond_hidden: int | None = _flag(
+        _SPEC_DEFAULTS["cond_hidden"],
+        "hidden width of the low-dim observation MLP (none: the flat observation)",
+    )
+    embed_activation: str = _flag(
+        _SPEC_DEFAULTS["embed_activation"],
+        "activation of the time and observation MLPs",
+        choices=tuple(ACTIVATIONS),
+    )
+    vit_embed: int = _flag(_SPEC_DEFAULTS["vit_embed"], "image encoder (ViT) token width")
+    vit_depth: int = _flag(_SPEC_DEFAULTS["vit_depth"], "ViT transformer blocks")
+    vit_heads: int = _flag(_SPEC_DEFAULTS["vit_heads"], "ViT attention heads")
+    vit_stem: int | None = _flag(
+        _SPEC_DEFAULTS["vit_stem"], "channels of the ViT's first convolution (none: vit_embed)"
+    )
+    vit_stride: int = _flag(_SPEC_DEFAULTS["vit_stride"], "stride of the ViT's second convolution")
+    act_steps: int | None = _flag(
+        None, "actions of a chunk executed before re-planning (none: the whole chunk)"
+    )
 
     def __post_init__(self) -> None:
         _at_least(
@@ -146,13 +175,20 @@ class ObjectiveConfig:
     batch, every ``ceil(B / dispersion_rows)``-th (``None``: all; :class:`~dm1.losses.Dispersion`'s
     ``max_rows``; 64 of 256 costs less and gave equal success on Square, ``docs/results.md``)."""
 
-    method: str = "mf"
-    options: dict = field(default_factory=dict)
-    dispersion: str | None = None
-    alpha: float = 0.5
-    dispersion_kwargs: dict = field(default_factory=dict)
-    layers: tuple[str, ...] = EMBEDDING_LAYERS
-    dispersion_rows: int | None = 64
+    method: str = field(default="mf", metadata={"flag": None})  # the recipe's identity, not an option
+    options: dict = field(
+        default_factory=dict,
+        metadata={"help": """the objective's options, a JSON object, e.g. '{"jvp": "fused"}'"""},
+    )
+    dispersion: str | None = _flag(
+        None, "dispersive regularizer (none: no dispersion)", choices=(None, *sorted(REGULARIZERS))
+    )
+    alpha: float = _flag(0.5, "dispersion weight")
+    dispersion_kwargs: dict = field(
+        default_factory=dict, metadata={"help": "the regularizer's arguments, a JSON object"}
+    )
+    layers: tuple[str, ...] = _flag(EMBEDDING_LAYERS, "the named layers whose outputs are dispersed")
+    dispersion_rows: int | None = _flag(64, "rows of each batch the dispersion is computed on (none: all)")
 
     def __post_init__(self) -> None:
         _at_least(self, ("dispersion_rows",), 2)
@@ -178,17 +214,21 @@ class TrainingConfig:
     every this many steps under ``<out>/snapshots/`` (``None``: only the latest); ``precision``:
     ``"fp32"`` or ``"bf16"`` autocast of the forward pass (:class:`~dm1.train.TrainConfig`)."""
 
-    train_steps: int = 30_000
-    batch_size: int = 256
-    lr: float = 1e-3
-    weight_decay: float = 0.01
-    warmup_steps: int = 500
-    min_lr_ratio: float = 0.0
-    grad_clip: float | None = None
-    ema_decay: float = 0.999
-    seed: int = 0
-    keep_every: int | None = None
-    precision: str = "fp32"
+    train_steps: int = _flag(30_000, "gradient steps")
+    batch_size: int = _flag(256, "(observation, chunk) pairs per step")
+    lr: float = _flag(1e-3, "AdamW learning rate")
+    weight_decay: float = _flag(0.01, "AdamW weight decay")
+    warmup_steps: int = _flag(500, "linear learning-rate warm-up steps")
+    min_lr_ratio: float = _flag(0.0, "cosine floor relative to lr (1: constant after warm-up)")
+    grad_clip: float | None = _flag(None, "max global gradient norm (none: off)")
+    ema_decay: float = _flag(0.999, "decay of the weights' EMA (the evaluated policy)")
+    seed: int = _flag(0, "training seed (weights, batches, noise)")
+    keep_every: int | None = _flag(
+        None, "keep a checkpoint every N steps in <out>/snapshots/ (none: the latest only)"
+    )
+    precision: str = _flag(
+        "fp32", "forward-pass precision (bf16: autocast, for GPUs)", choices=("fp32", "bf16")
+    )
 
     def __post_init__(self) -> None:
         if self.precision not in ("fp32", "bf16"):
@@ -208,13 +248,19 @@ class EvalConfig:
     ``num_envs > 1``, a worker silent for ``heartbeat_timeout_s`` seconds (stopped, hung) ends the
     evaluation with an error naming it."""
 
-    nfe: tuple[int, ...] = (1, 2, 5)
-    eval_episodes: int = 50
-    max_episode_steps: int | None = None
-    num_envs: int = 2
-    eval_seed: int = 100
-    mcap_episodes: int = 2
-    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S
+    nfe: tuple[int, ...] = _flag((1, 2, 5), "numbers of function evaluations to evaluate at")
+    eval_episodes: int = _flag(50, "episodes per NFE")
+    max_episode_steps: int | None = _flag(
+        None, "episode limit in control steps (none: the task's robomimic horizon)"
+    )
+    num_envs: int = _flag(2, "parallel evaluation envs (one worker process each)")
+    eval_seed: int = _flag(100, "evaluation seed")
+    mcap_episodes: int = _flag(2, "episodes of the first NFE logged as MCAP")
+    heartbeat_timeout_s: float = _flag(
+        HEARTBEAT_TIMEOUT_S,
+        "with --num-envs > 1, end the evaluation when a worker is silent this many seconds",
+        flag="--heartbeat-timeout",
+    )
 
     def __post_init__(self) -> None:
         if not self.nfe or any(k < 1 for k in self.nfe):
@@ -249,6 +295,13 @@ PARTS = {
 }
 #: field name -> the part holding it
 _PART_OF = {f.name: part for part, cls in PARTS.items() for f in fields(cls)}
+
+
+def field_named(recipe: Recipe, name: str) -> Field:
+    """The :class:`dataclasses.Field` of the part of ``recipe`` that holds ``name``."""
+    return next(f for f in fields(getattr(recipe, _PART_OF[name])) if f.name == name)
+
+
 #: field name -> its default (what a checkpoint written before the field existed ran with)
 FIELD_DEFAULTS = {
     f.name: f.default if f.default is not MISSING else f.default_factory()

@@ -33,12 +33,14 @@ HERE = Path(__file__).resolve()
 
 
 def _worker(threads: int, steps: int, warmup: int = 20) -> None:
+    from dataclasses import replace
+
     import torch
     from tensordict import TensorDict
 
     from dm1.nn import build_velocity_net
     from dm1.recipe.presets import preset
-    from dm1.recipe.runner import objective, policy_spec, train_config
+    from dm1.recipe.runner import objective, policy_spec
     from dm1.utils.distributed import DistributedContext
 
     torch.set_num_threads(threads)
@@ -62,11 +64,11 @@ def _worker(threads: int, steps: int, warmup: int = 20) -> None:
     from dm1.train import Trainer
 
     torch.manual_seed(0)
-    config = train_config(recipe.with_(train_steps=warmup + steps), progress=False)
+    config = recipe.with_(train_steps=warmup + steps).training
     trainer = Trainer(objective(recipe, build_velocity_net(spec)), batch, config, distributed=context)
-    config.train_steps = warmup
+    trainer.config = replace(config, train_steps=warmup)  # the schedule stays the whole run's
     trainer.run()
-    config.train_steps = warmup + steps
+    trainer.config = config
     context.barrier()
     tic = time.perf_counter()
     trainer.run()

@@ -15,7 +15,7 @@ from tensordict import TensorDict
 
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
-from dm1.train import TrainConfig, Trainer
+from dm1.train import LogConfig, TrainConfig, Trainer
 from dm1.utils.distributed import DistributedContext
 
 
@@ -36,9 +36,17 @@ def run(out: Path, context: DistributedContext, stop_at: int | None = None, resu
         }
         return TensorDict(data, [4])
 
-    config = TrainConfig(train_steps=20, lr=3e-3, log_every=1, checkpoint_every=10, tensorboard=False)
+    config = TrainConfig(train_steps=20, lr=3e-3, warmup_steps=0, min_lr_ratio=1.0)
+    log = LogConfig(log_every=1, checkpoint_every=10, tensorboard=False)
     trainer = Trainer(
-        objective, next_batch, config, out_dir=out, batch_generator=gen, resume=resume, distributed=context
+        objective,
+        next_batch,
+        config,
+        log=log,
+        out_dir=out,
+        batch_generator=gen,
+        resume=resume,
+        distributed=context,
     )
 
     def on_log(row: dict) -> None:

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from dm1.nn import build_velocity_net
-from dm1.recipe import Recipe, load_dataset, objective, policy_spec, train_config, train_policy
+from dm1.recipe import Recipe, load_dataset, objective, policy_spec, train_policy
 from dm1.train import CheckpointError, Trainer, load_checkpoint, load_policy, save_checkpoint
 from fuzz_scale import fuzz_scale
 from robomimic_fixture import write_robomimic
@@ -50,7 +50,7 @@ def trained(tmp_path_factory):
 
 def _fresh_trainer(dataset):
     net = build_velocity_net(policy_spec(RECIPE, dataset.meta))
-    return Trainer(objective(RECIPE, net), None, train_config(RECIPE, progress=False))
+    return Trainer(objective(RECIPE, net), None, RECIPE.training)
 
 
 def _outcome(path, dataset):

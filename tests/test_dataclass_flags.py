@@ -1,4 +1,4 @@
-"""dm1.cli.dataclass_flags: every recipe field is a flag with its help, parsed after its annotation,
+"""dm1.utils.dataclass_flags: every recipe field is a flag with its help, parsed after its annotation,
 and only what the command line gives changes the recipe."""
 
 from __future__ import annotations
@@ -8,10 +8,10 @@ from dataclasses import dataclass, field, fields
 
 import pytest
 
-from dm1.cli.dataclass_flags import add_field_flags, flag_of, given_fields
 from dm1.recipe import configure
 from dm1.recipe.config import PARTS
 from dm1.recipe.presets import preset
+from dm1.utils.dataclass_flags import add_field_flags, flag_of, given_fields
 
 
 def test_every_recipe_field_but_the_method_is_a_flag_with_help():

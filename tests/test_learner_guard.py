@@ -11,16 +11,14 @@ step) and 0.178-0.198 for the former learner, so the threshold 0.14 has a margin
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import pytest
 import torch
 
 from dm1.analysis.learner_ablation import FORMER_DEFAULTS
 from dm1.nn import build_policy, build_velocity_net
-from dm1.recipe import Recipe, objective, policy_spec, train_config
+from dm1.recipe import Recipe, objective, policy_spec
 from dm1.toy import ChunkMixture
-from dm1.train import train
+from dm1.train import LogConfig, train
 
 THRESHOLD = 0.14
 TOY = ChunkMixture(n_modes=1, obs_dim=8)
@@ -32,8 +30,10 @@ def one_step_error(recipe: Recipe, seed: int = 0) -> float:
     spec = policy_spec(recipe, {"obs_dim": TOY.obs_dim, "action_dim": TOY.action_dim})
     net = build_velocity_net(spec)
     gen = torch.Generator().manual_seed(seed)
-    config = replace(train_config(recipe, progress=False), log_every=recipe.training.train_steps)
-    result = train(objective(recipe, net), lambda: TOY.sample(recipe.training.batch_size, gen), config)
+    log = LogConfig(log_every=recipe.training.train_steps)
+    result = train(
+        objective(recipe, net), lambda: TOY.sample(recipe.training.batch_size, gen), recipe.training, log=log
+    )
     policy = build_policy(spec, result.ema.module)
     policy.generator = torch.Generator().manual_seed(seed + 1)
     test = TOY.sample(1000, torch.Generator().manual_seed(10_000 + seed))

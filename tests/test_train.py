@@ -17,6 +17,7 @@ from dm1.nn import FlowVelocityNet, MLPObsEncoder
 from dm1.train import (
     EMA,
     CheckpointError,
+    LogConfig,
     NonFiniteLossError,
     TrainConfig,
     Trainer,
@@ -79,7 +80,8 @@ def test_training_lowers_the_loss():
     result = train(
         _objective(),
         lambda: _batch(gen),
-        TrainConfig(train_steps=300, lr=3e-3, warmup_steps=10, log_every=50),
+        TrainConfig(train_steps=300, lr=3e-3, warmup_steps=10, min_lr_ratio=1.0),
+        log=LogConfig(log_every=50),
     )
     losses = [row["loss_reflow"] for row in result.history]
     assert losses[-1] < 0.5 * losses[0]
@@ -129,19 +131,18 @@ class _Killed(Exception):
     pass
 
 
-def _run(out_dir, steps=40, kill_at=None, resume=False, dispersion=False, **config_kwargs):
+def _run(out_dir, steps=40, kill_at=None, resume=False, dispersion=False, tensorboard=None, **config_kwargs):
     torch.manual_seed(0)
     net = FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1)
     disp = Dispersion(net, ["time_embed", "cond_embed"], InfoNCEL2(0.5), 0.5) if dispersion else None
     objective = MeanFlowLoss(net, dispersion=disp)
     gen = torch.Generator().manual_seed(1)
-    config = TrainConfig(
-        train_steps=steps, lr=3e-3, warmup_steps=5, log_every=1, checkpoint_every=10, **config_kwargs
-    )
+    config = TrainConfig(train_steps=steps, lr=3e-3, warmup_steps=5, min_lr_ratio=1.0, **config_kwargs)
     trainer = Trainer(
         objective,
         lambda: _batch(gen),
         config,
+        log=LogConfig(log_every=1, checkpoint_every=10, tensorboard=tensorboard),
         out_dir=out_dir,
         batch_generator=gen,
         extra_state={"note": "hello"},
@@ -273,7 +274,11 @@ def test_nan_keeps_the_last_good_checkpoint(tmp_path):
         FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1), action_bounds=None
     )
     trainer = Trainer(
-        objective, batches, TrainConfig(train_steps=30, warmup_steps=1, checkpoint_every=10), out_dir=tmp_path
+        objective,
+        batches,
+        TrainConfig(train_steps=30, warmup_steps=1),
+        log=LogConfig(checkpoint_every=10),
+        out_dir=tmp_path,
     )
     with pytest.raises(NonFiniteLossError, match=r"step 14: loss term 'loss_reflow'"):
         trainer.run()
@@ -414,7 +419,7 @@ def test_a_log_resumed_by_a_newer_trainer_gains_the_new_column(tmp_path):
 
 def test_optimizer_is_fused_and_takes_the_per_tensor_optimizer_steps():
     objective = _objective()
-    trainer = Trainer(objective, lambda: None, TrainConfig(train_steps=1))
+    trainer = Trainer(objective, lambda: None, TrainConfig(train_steps=1, lr=3e-4, warmup_steps=0, min_lr_ratio=1.0))
     assert trainer.optimizer.param_groups[0]["fused"]
     torch.manual_seed(3)
     reference = torch.optim.AdamW(
@@ -435,8 +440,9 @@ def test_deferred_nan_guard_raises_at_the_next_log_row_before_anything_is_writte
     objective = ReFlowLoss(
         FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1), action_bounds=None
     )
-    config = TrainConfig(train_steps=30, warmup_steps=1, checkpoint_every=10, log_every=5)
-    trainer = Trainer(objective, _batches_with_nan("action", 13), config, out_dir=tmp_path)
+    config = TrainConfig(train_steps=30, warmup_steps=1)
+    log = LogConfig(checkpoint_every=10, log_every=5)
+    trainer = Trainer(objective, _batches_with_nan("action", 13), config, log=log, out_dir=tmp_path)
     assert not trainer.finite_guard.deferred  # the CPU checks every step
     trainer.finite_guard = FiniteGuard(deferred=True)
     with pytest.raises(NonFiniteLossError, match=r"steps 10-14: a loss term became NaN or inf"):

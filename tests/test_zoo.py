@@ -14,6 +14,7 @@ from dm1.losses import MeanFlowLoss
 from dm1.nn import PolicySpec, build_velocity_net
 from dm1.train import (
     CheckpointError,
+    LogConfig,
     TrainConfig,
     Trainer,
     load_checkpoint,
@@ -46,7 +47,8 @@ def _training_checkpoint(path):
     trainer = Trainer(
         MeanFlowLoss(build_velocity_net(SPEC)),
         batch,
-        TrainConfig(train_steps=3, log_every=1),
+        TrainConfig(train_steps=3),
+        log=LogConfig(log_every=1),
         out_dir=path,
         extra_state=extra,
     )

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -99,11 +100,11 @@ def measured_rate(recipe: Recipe, dataset, steps: int) -> float:
 
     spec = runner.policy_spec(recipe, dataset.meta)
     buffer = dataset.replay_buffer(recipe.training.batch_size)
-    config = runner.train_config(recipe.with_(train_steps=steps + 20), progress=False)
+    config = recipe.with_(train_steps=steps + 20).training
     trainer = Trainer(runner.objective(recipe, runner.build_velocity_net(spec)), buffer.sample, config)
-    config.train_steps = 20
+    trainer.config = replace(config, train_steps=20)  # the schedule stays the (steps + 20)-step one
     trainer.run()
-    config.train_steps = steps + 20
+    trainer.config = config
     tic = time.perf_counter()
     trainer.run()
     return steps / (time.perf_counter() - tic)

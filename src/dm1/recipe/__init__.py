@@ -3,7 +3,7 @@ it (:mod:`dm1.recipe.runner`), the ``--resume`` checks (:mod:`dm1.recipe.resume`
 every recipe file (:mod:`dm1.recipe.cli`: ``main(RECIPE)``).
 
 A recipe file is ``main(preset(name, task))`` (:mod:`dm1.recipe.presets`); ``main`` parses the command-line
-overrides (``--task --alpha --nfe --train-steps --chunk-len --quick --data --out ...``) and runs
+overrides (every recipe field is a flag, and ``--task --quick --data --out ...``) and runs
 :func:`run`: demonstrations -> training -> evaluation per NFE -> MCAP -> table.
 """
 
@@ -16,19 +16,19 @@ from dm1.recipe.config import (
     ObjectiveConfig,
     PolicyConfig,
     Recipe,
-    TrainingConfig,
+    TrainConfig,
 )
 from dm1.recipe.resume import RESUMABLE_CHANGES, RecipeError, check_resume
 from dm1.recipe.runner import (
     demonstrations,
     eval_paths,
     load_dataset,
+    log_config,
     objective,
     policy_spec,
     print_table,
     run,
     run_or_collect,
-    train_config,
     train_policy,
 )
 from dm1.utils.deprecation import renamed_attributes
@@ -43,20 +43,20 @@ __all__ = [
     "PolicyConfig",
     "Recipe",
     "RecipeError",
-    "TrainingConfig",
+    "TrainConfig",
     "check_resume",
     "configure",
     "demonstrations",
     "eval_paths",
     "load_dataset",
+    "log_config",
     "main",
     "objective",
     "policy_spec",
     "print_table",
     "run",
     "run_or_collect",
-    "train_config",
     "train_policy",
 ]
 
-__getattr__ = renamed_attributes(__name__, {"train": "train_policy"})
+__getattr__ = renamed_attributes(__name__, {"train": "train_policy", "TrainingConfig": "TrainConfig"})

@@ -9,19 +9,19 @@ from pathlib import Path
 
 import torch
 
-from dm1.cli.dataclass_flags import add_field_flags, flag_of, given_fields
 from dm1.cli.errors import one_line_errors
 from dm1.cli.types import at_least, default_device, default_threads, device_name, task_name
 from dm1.data.errors import DatasetError
 from dm1.recipe import runner
 from dm1.recipe.config import PARTS, Recipe, field_named
+from dm1.utils.dataclass_flags import add_field_flags, flag_of, given_fields
 
 __all__ = ["add_recipe_flags", "configure", "given_recipe_fields", "main"]
 
 
 def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     """The run's own flags, then one flag per recipe field (generated from the config dataclasses,
-    :mod:`dm1.cli.dataclass_flags`), grouped by part."""
+    :mod:`dm1.utils.dataclass_flags`), grouped by part."""
     p = argparse.ArgumentParser(
         description=f"dm1 recipe {recipe.name}: {recipe.objective.method} on {recipe.task}. "
         "Every recipe field is a flag; its default is the recipe's (before --task and --quick)."
@@ -76,7 +76,7 @@ def add_recipe_flags(
     default_text: str | None = None,
 ) -> None:
     """One flag per field of ``recipe``'s parts but ``exclude``, in a group per part
-    (:func:`dm1.cli.dataclass_flags.add_field_flags`)."""
+    (:func:`dm1.utils.dataclass_flags.add_field_flags`)."""
     for part in PARTS:
         instance = getattr(recipe, part)
         names = [f.name for f in fields(instance) if flag_of(f) and f.name not in exclude]

@@ -3,7 +3,8 @@
 - :class:`DataConfig`: the demonstrations and how they are cut into (observation, chunk) pairs;
 - :class:`PolicyConfig`: the velocity network and how many chunk actions are executed;
 - :class:`ObjectiveConfig`: the objective (``method``), its options and its dispersion;
-- :class:`TrainingConfig`: optimisation, EMA, training seed and kept checkpoints;
+- :class:`~dm1.train.TrainConfig`: optimisation, EMA, training seed and kept checkpoints (the object the
+  :class:`~dm1.train.Trainer` takes);
 - :class:`EvalConfig`: the NFE evaluated, episodes, evaluation seed, MCAP logs.
 
 Every field name is unique across the parts, so a change can name a field without its part:
@@ -24,7 +25,10 @@ from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, PolicySpec
 from dm1.nn.mlp import ACTIVATIONS
 from dm1.nn.velocity import INTERVALS
+from dm1.train.config import TrainConfig
 from dm1.train.inference_checkpoint import LoadedPolicy
+from dm1.utils.dataclass_flags import flag_field
+from dm1.utils.deprecation import renamed_attributes
 
 __all__ = [
     "QUICK_IMAGE",
@@ -34,7 +38,7 @@ __all__ = [
     "ObjectiveConfig",
     "PolicyConfig",
     "Recipe",
-    "TrainingConfig",
+    "TrainConfig",
     "field_named",
 ]
 
@@ -49,11 +53,6 @@ QUICK_IMAGE = {
     "nfe": (1,),
     "num_envs": 1,
 }
-
-
-def _flag(default, help: str, **metadata):
-    """A field with its command-line ``help`` (and ``choices``, ``flag``: :mod:`dm1.cli.dataclass_flags`)."""
-    return field(default=default, metadata={"help": help, **metadata})
 
 
 #: the network defaults, owned by :class:`~dm1.nn.PolicySpec` (a recipe's policy part starts from them)
@@ -77,18 +76,22 @@ class DataConfig:
     ``obs_noise``: the standard deviation of Gaussian noise
     added to the normalised training observations (:class:`~dm1.data.ObservationNoise`, ``0``: none)."""
 
-    demos: int = _flag(200, "scripted demonstrations to train on")
-    demo_seed: int = _flag(0, "seed of the scripted demonstrations (the same data for every training seed)")
-    split: str | None = _flag(
+    demos: int = flag_field(200, "scripted demonstrations to train on")
+    demo_seed: int = flag_field(
+        0, "seed of the scripted demonstrations (the same data for every training seed)"
+    )
+    split: str | None = flag_field(
         None, "train on the data file's split mask (none: every demo)", choices=(None, "train", "valid")
     )
-    obs: str = _flag("low_dim", "observations", choices=OBS_MODES)
-    cameras: tuple[str, ...] = _flag((), "cameras of image observations, e.g. robot0_eye_in_hand")
-    image_size: int = _flag(84, "camera image side in pixels")
-    chunk_len: int = _flag(4, "actions per predicted chunk")
-    obs_horizon: int = _flag(1, "observation frames of history the policy sees")
-    obs_noise: float = _flag(0.0, "std of Gaussian noise on the normalised training observations (0: none)")
-    demo_action_noise: float = _flag(
+    obs: str = flag_field("low_dim", "observations", choices=OBS_MODES)
+    cameras: tuple[str, ...] = flag_field((), "cameras of image observations, e.g. robot0_eye_in_hand")
+    image_size: int = flag_field(84, "camera image side in pixels")
+    chunk_len: int = flag_field(4, "actions per predicted chunk")
+    obs_horizon: int = flag_field(1, "observation frames of history the policy sees")
+    obs_noise: float = flag_field(
+        0.0, "std of Gaussian noise on the normalised training observations (0: none)"
+    )
+    demo_action_noise: float = flag_field(
         0.0, "std of the DART-style noise the scripted expert executes its actions with (0: none)"
     )
 
@@ -114,36 +117,36 @@ class PolicyConfig:
     ``vit_depth``, ``vit_heads``, ``vit_stem``, ``vit_stride``) and ``act_steps``, the actions executed
     per chunk (``None``: the whole chunk)."""
 
-    width: int = _flag(_SPEC_DEFAULTS["width"], "width of the velocity net's residual trunk")
-    depth: int = _flag(_SPEC_DEFAULTS["depth"], "residual blocks of the trunk")
-    activation: str = _flag(
+    width: int = flag_field(_SPEC_DEFAULTS["width"], "width of the velocity net's residual trunk")
+    depth: int = flag_field(_SPEC_DEFAULTS["depth"], "residual blocks of the trunk")
+    activation: str = flag_field(
         _SPEC_DEFAULTS["activation"], "the trunk's activation", choices=tuple(ACTIVATIONS)
     )
-    layer_norm: bool = _flag(_SPEC_DEFAULTS["layer_norm"], "pre-LayerNorm in the residual blocks")
-    interval: str = _flag(
+    layer_norm: bool = flag_field(_SPEC_DEFAULTS["layer_norm"], "pre-LayerNorm in the residual blocks")
+    interval: str = flag_field(
         _SPEC_DEFAULTS["interval"], "second time input: t - r (length) or r (start)", choices=INTERVALS
     )
-    time_dim: int = _flag(_SPEC_DEFAULTS["time_dim"], "sinusoidal time features per time input")
-    time_hidden: int | None = _flag(
+    time_dim: int = flag_field(_SPEC_DEFAULTS["time_dim"], "sinusoidal time features per time input")
+    time_hidden: int | None = flag_field(
         _SPEC_DEFAULTS["time_hidden"], "hidden width of the time MLPs (none: the features alone)"
     )
-    cond_hidden: int | None = _flag(
+    cond_hidden: int | None = flag_field(
         _SPEC_DEFAULTS["cond_hidden"],
         "hidden width of the low-dim observation MLP (none: the flat observation)",
     )
-    embed_activation: str = _flag(
+    embed_activation: str = flag_field(
         _SPEC_DEFAULTS["embed_activation"],
         "activation of the time and observation MLPs",
         choices=tuple(ACTIVATIONS),
     )
-    vit_embed: int = _flag(_SPEC_DEFAULTS["vit_embed"], "image encoder (ViT) token width")
-    vit_depth: int = _flag(_SPEC_DEFAULTS["vit_depth"], "ViT transformer blocks")
-    vit_heads: int = _flag(_SPEC_DEFAULTS["vit_heads"], "ViT attention heads")
-    vit_stem: int | None = _flag(
+    vit_embed: int = flag_field(_SPEC_DEFAULTS["vit_embed"], "image encoder (ViT) token width")
+    vit_depth: int = flag_field(_SPEC_DEFAULTS["vit_depth"], "ViT transformer blocks")
+    vit_heads: int = flag_field(_SPEC_DEFAULTS["vit_heads"], "ViT attention heads")
+    vit_stem: int | None = flag_field(
         _SPEC_DEFAULTS["vit_stem"], "channels of the ViT's first convolution (none: vit_embed)"
     )
-    vit_stride: int = _flag(_SPEC_DEFAULTS["vit_stride"], "stride of the ViT's second convolution")
-    act_steps: int | None = _flag(
+    vit_stride: int = flag_field(_SPEC_DEFAULTS["vit_stride"], "stride of the ViT's second convolution")
+    act_steps: int | None = flag_field(
         None, "actions of a chunk executed before re-planning (none: the whole chunk)"
     )
 
@@ -180,15 +183,17 @@ class ObjectiveConfig:
         default_factory=dict,
         metadata={"help": """the objective's options, a JSON object, e.g. '{"jvp": "fused"}'"""},
     )
-    dispersion: str | None = _flag(
+    dispersion: str | None = flag_field(
         None, "dispersive regularizer (none: no dispersion)", choices=(None, *sorted(REGULARIZERS))
     )
-    alpha: float = _flag(0.5, "dispersion weight")
+    alpha: float = flag_field(0.5, "dispersion weight")
     dispersion_kwargs: dict = field(
         default_factory=dict, metadata={"help": "the regularizer's arguments, a JSON object"}
     )
-    layers: tuple[str, ...] = _flag(EMBEDDING_LAYERS, "the named layers whose outputs are dispersed")
-    dispersion_rows: int | None = _flag(64, "rows of each batch the dispersion is computed on (none: all)")
+    layers: tuple[str, ...] = flag_field(EMBEDDING_LAYERS, "the named layers whose outputs are dispersed")
+    dispersion_rows: int | None = flag_field(
+        64, "rows of each batch the dispersion is computed on (none: all)"
+    )
 
     def __post_init__(self) -> None:
         _at_least(self, ("dispersion_rows",), 2)
@@ -206,40 +211,6 @@ class ObjectiveConfig:
 
 
 @dataclass(frozen=True)
-class TrainingConfig:
-    """Optimisation (:class:`~dm1.train.TrainConfig`): ``train_steps`` AdamW steps at ``batch_size``,
-    ``lr``, ``weight_decay``, ``warmup_steps``, ``min_lr_ratio`` (``1.0``: constant after warmup; the
-    default, a linear warm-up then a cosine to 0 at ``train_steps`` from lr 1e-3, is the Square study's),
-    ``grad_clip``, ``ema_decay``; ``seed`` (weights, batches, noise); ``keep_every``: keep a checkpoint
-    every this many steps under ``<out>/snapshots/`` (``None``: only the latest); ``precision``:
-    ``"fp32"`` or ``"bf16"`` autocast of the forward pass (:class:`~dm1.train.TrainConfig`)."""
-
-    train_steps: int = _flag(30_000, "gradient steps")
-    batch_size: int = _flag(256, "(observation, chunk) pairs per step")
-    lr: float = _flag(1e-3, "AdamW learning rate")
-    weight_decay: float = _flag(0.01, "AdamW weight decay")
-    warmup_steps: int = _flag(500, "linear learning-rate warm-up steps")
-    min_lr_ratio: float = _flag(0.0, "cosine floor relative to lr (1: constant after warm-up)")
-    grad_clip: float | None = _flag(None, "max global gradient norm (none: off)")
-    ema_decay: float = _flag(0.999, "decay of the weights' EMA (the evaluated policy)")
-    seed: int = _flag(0, "training seed (weights, batches, noise)")
-    keep_every: int | None = _flag(
-        None, "keep a checkpoint every N steps in <out>/snapshots/ (none: the latest only)"
-    )
-    precision: str = _flag(
-        "fp32", "forward-pass precision (bf16: autocast, for GPUs)", choices=("fp32", "bf16")
-    )
-
-    def __post_init__(self) -> None:
-        if self.precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
-        _at_least(self, ("train_steps", "batch_size", "keep_every"))
-        _at_least(self, ("seed", "warmup_steps"), 0)
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-
-
-@dataclass(frozen=True)
 class EvalConfig:
     """Evaluation of the EMA policy at each of ``nfe`` over ``eval_episodes`` episodes (limit
     ``max_episode_steps`` control steps, ``None``: the task's robomimic horizon) in ``num_envs`` envs at
@@ -248,15 +219,15 @@ class EvalConfig:
     ``num_envs > 1``, a worker silent for ``heartbeat_timeout_s`` seconds (stopped, hung) ends the
     evaluation with an error naming it."""
 
-    nfe: tuple[int, ...] = _flag((1, 2, 5), "numbers of function evaluations to evaluate at")
-    eval_episodes: int = _flag(50, "episodes per NFE")
-    max_episode_steps: int | None = _flag(
+    nfe: tuple[int, ...] = flag_field((1, 2, 5), "numbers of function evaluations to evaluate at")
+    eval_episodes: int = flag_field(50, "episodes per NFE")
+    max_episode_steps: int | None = flag_field(
         None, "episode limit in control steps (none: the task's robomimic horizon)"
     )
-    num_envs: int = _flag(2, "parallel evaluation envs (one worker process each)")
-    eval_seed: int = _flag(100, "evaluation seed")
-    mcap_episodes: int = _flag(2, "episodes of the first NFE logged as MCAP")
-    heartbeat_timeout_s: float = _flag(
+    num_envs: int = flag_field(2, "parallel evaluation envs (one worker process each)")
+    eval_seed: int = flag_field(100, "evaluation seed")
+    mcap_episodes: int = flag_field(2, "episodes of the first NFE logged as MCAP")
+    heartbeat_timeout_s: float = flag_field(
         HEARTBEAT_TIMEOUT_S,
         "with --num-envs > 1, end the evaluation when a worker is silent this many seconds",
         flag="--heartbeat-timeout",
@@ -290,7 +261,7 @@ PARTS = {
     "data": DataConfig,
     "policy": PolicyConfig,
     "objective": ObjectiveConfig,
-    "training": TrainingConfig,
+    "training": TrainConfig,
     "evaluation": EvalConfig,
 }
 #: field name -> the part holding it
@@ -321,7 +292,7 @@ class Recipe:
     data: DataConfig = field(default_factory=DataConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
-    training: TrainingConfig = field(default_factory=TrainingConfig)
+    training: TrainConfig = field(default_factory=TrainConfig)
     evaluation: EvalConfig = field(default_factory=EvalConfig)
     quick: dict = field(default_factory=dict)
 
@@ -340,6 +311,8 @@ class Recipe:
         unknown = sorted(set(self.quick) - set(_PART_OF))
         if unknown:
             raise ValueError(f"quick names unknown fields {unknown}")
+        if self.training.ema_decay is None:
+            raise ValueError("ema_decay must be a number: a recipe evaluates the EMA policy")
         act_steps, chunk_len = self.policy.act_steps, self.data.chunk_len
         if act_steps is not None and act_steps > chunk_len:
             raise ValueError(f"act_steps must be in [1, chunk_len={chunk_len}], got {act_steps}")
@@ -363,3 +336,6 @@ class Recipe:
         for part in PARTS:
             out |= asdict(getattr(self, part))
         return out | {"quick": dict(self.quick)}
+
+
+__getattr__ = renamed_attributes(__name__, {"TrainingConfig": "TrainConfig"})

@@ -31,13 +31,13 @@ from dm1.recipe.config import (
     ObjectiveConfig,
     PolicyConfig,
     Recipe,
-    TrainingConfig,
+    TrainConfig,
 )
 
 __all__ = ["PRESETS", "TASK_DEFAULTS", "on_task", "preset"]
 
 #: the optimiser image Lift was measured with (constant lr 3e-4); the low-dim schedule is not tried on images
-_IMAGE_TRAINING = TrainingConfig(lr=3e-4, warmup_steps=0, min_lr_ratio=1.0)
+_IMAGE_TRAINING = TrainConfig(lr=3e-4, warmup_steps=0, min_lr_ratio=1.0)
 _RF_NFE = (1, 2, 5, 128)
 _SC_NFE = (1, 2, 5, 32)
 

@@ -27,7 +27,7 @@ from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.recipe.config import Recipe
 from dm1.recipe.resume import RecipeError, check_resume, check_same_run
-from dm1.train import TrainConfig, Trainer
+from dm1.train import LogConfig, Trainer
 from dm1.train.trainer import CHECKPOINT_NAME
 from dm1.utils.atomic import check_writable
 from dm1.utils.distributed import DistributedContext
@@ -36,12 +36,12 @@ __all__ = [
     "demonstrations",
     "eval_paths",
     "load_dataset",
+    "log_config",
     "objective",
     "policy_spec",
     "print_table",
     "run",
     "run_or_collect",
-    "train_config",
     "train_policy",
 ]
 
@@ -140,14 +140,10 @@ def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
     )
 
 
-def train_config(recipe: Recipe, progress: bool = True) -> TrainConfig:
-    """The recipe's optimisation settings (its :class:`~dm1.recipe.config.TrainingConfig` but the batch size and seed, which
-    the replay buffer and :func:`train_policy` take), logging 100 rows and checkpointing every 10% of the run."""
-    training = {k: v for k, v in asdict(recipe.training).items() if k not in ("batch_size", "seed")}
+def log_config(recipe: Recipe, progress: bool = True) -> LogConfig:
+    """A recipe run's logging: 100 log rows and a checkpoint every 10% of the run."""
     steps = recipe.training.train_steps
-    return TrainConfig(
-        **training, log_every=max(1, steps // 100), checkpoint_every=max(1, steps // 10), progress=progress
-    )
+    return LogConfig(log_every=max(1, steps // 100), checkpoint_every=max(1, steps // 10), progress=progress)
 
 
 def train_policy(
@@ -200,7 +196,8 @@ def train_policy(
     trainer = Trainer(
         objective(recipe, net),
         (lambda: noise(buffer.sample())) if recipe.data.obs_noise else buffer.sample,
-        train_config(recipe, progress),
+        recipe.training,
+        log=log_config(recipe, progress),
         out_dir=out,
         batch_generator=generator,
         extra_state=extra,

@@ -16,7 +16,7 @@ from dm1.losses import OBJECTIVES, Dispersion, InfoNCEL2
 from dm1.nn import EMBEDDING_LAYERS, FlowPolicy, FlowVelocityNet, MLPObsEncoder
 from dm1.samplers import SAMPLERS
 from dm1.toy import ReferencePolicy, ToyMixture, evaluate_toy
-from dm1.train import TrainConfig, train
+from dm1.train import LogConfig, TrainConfig, train
 
 __all__ = ["METHODS", "train_toy_policy"]
 
@@ -49,13 +49,17 @@ def train_toy_policy(
     gen = torch.Generator().manual_seed(seed)
     config = TrainConfig(
         train_steps=train_steps,
+        batch_size=batch,
         lr=2e-3,
         warmup_steps=100,
+        min_lr_ratio=1.0,
         grad_clip=None,
         ema_decay=0.99,
-        log_every=train_steps,
+        seed=seed,
     )
-    result = train(objective, lambda: toy.sample(batch, gen), config)
+    result = train(
+        objective, lambda: toy.sample(config.batch_size, gen), config, log=LogConfig(log_every=train_steps)
+    )
     for dispersion in objective.dispersions:
         dispersion.remove()
     return FlowPolicy(result.ema.module, sampler)

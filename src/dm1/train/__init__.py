@@ -8,11 +8,12 @@ from dm1.train.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from dm1.train.config import LogConfig, TrainConfig
 from dm1.train.ema import EMA
 from dm1.train.inference_checkpoint import LoadedPolicy, load_policy, save_policy_checkpoint
 from dm1.train.logs import CSVLog, TensorBoardLog
 from dm1.train.schedule import warmup_cosine
-from dm1.train.trainer import NonFiniteLossError, TrainConfig, Trainer, TrainResult, total_loss, train
+from dm1.train.trainer import NonFiniteLossError, Trainer, TrainResult, total_loss, train
 from dm1.utils.deprecation import renamed_attributes
 
 __all__ = [
@@ -22,6 +23,7 @@ __all__ = [
     "CheckpointError",
     "CheckpointWriteError",
     "LoadedPolicy",
+    "LogConfig",
     "NonFiniteLossError",
     "TensorBoardLog",
     "TrainConfig",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -14,6 +14,7 @@ from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
 from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
+from dm1.train.config import LogConfig, TrainConfig
 from dm1.train.ema import EMA
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.schedule import warmup_cosine
@@ -22,7 +23,6 @@ from dm1.utils.distributed import DistributedContext
 __all__ = [
     "FiniteGuard",
     "NonFiniteLossError",
-    "TrainConfig",
     "TrainResult",
     "Trainer",
     "total_loss",
@@ -39,64 +39,6 @@ class NonFiniteLossError(FloatingPointError):
 
 
 @dataclass
-class TrainConfig:
-    """Optimisation settings. The defaults are the ones the Can learner ablation chose
-    (``docs/results.md``); DM1's were ``lr=1e-4, weight_decay=1e-6, warmup_steps=100, min_lr_ratio=0.1,
-    grad_clip=1.0, ema_decay=0.995``.
-
-    Attributes:
-        train_steps: gradient steps.
-        lr: AdamW learning rate. Defaults to ``3e-4``.
-        weight_decay: Defaults to ``0.01``.
-        warmup_steps: linear warmup. Defaults to ``0``.
-        min_lr_ratio: cosine floor relative to ``lr`` (``1.0``: constant after warmup). Defaults to ``1.0``.
-        grad_clip: max global gradient norm (``None``: off). Defaults to ``None``.
-        ema_decay: EMA decay (``None``: no EMA; :class:`~dm1.train.EMA`, with warm-up). Defaults to
-            ``0.999``.
-        ema_every: EMA update interval in steps. Defaults to ``1``.
-        log_every: steps between log rows. Defaults to ``50``.
-        checkpoint_every: steps between checkpoints (with ``out_dir``). Defaults to ``1000``.
-        keep_every: also keep a copy of the checkpoint every this many steps as
-            ``<out_dir>/snapshots/step_<step>.pt`` (for success-vs-steps curves); ``None``: keep none.
-            Defaults to ``None``.
-        progress: show a progress bar. Defaults to ``False``.
-        precision: ``"fp32"`` or ``"bf16"``: the objective's forward pass (and with it the MeanFlow
-            target's JVP) under ``torch.autocast(dtype=torch.bfloat16)`` on the training device; weights,
-            optimizer state, EMA and the squared errors stay float32. Defaults to ``"fp32"``.
-        tensorboard: also write the log rows as TensorBoard scalars to ``<out_dir>/tensorboard``
-            (with ``out_dir``). ``None``: when the ``tensorboard`` package is installed; ``True``: always
-            (``ImportError`` without it); ``False``: never. Defaults to ``None``.
-    """
-
-    train_steps: int
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    warmup_steps: int = 0
-    min_lr_ratio: float = 1.0
-    grad_clip: float | None = None
-    ema_decay: float | None = 0.999
-    ema_every: int = 1
-    log_every: int = 50
-    checkpoint_every: int = 1000
-    keep_every: int | None = None
-    progress: bool = False
-    tensorboard: bool | None = None
-    precision: str = "fp32"
-
-    def __post_init__(self) -> None:
-        bad = {
-            k: v
-            for k, v in asdict(self).items()
-            if (k in ("train_steps", "log_every", "ema_every", "checkpoint_every") and v < 1)
-            or (k == "keep_every" and v is not None and v < 1)
-        }
-        if bad or self.lr <= 0:
-            raise ValueError(f"invalid TrainConfig values: {bad or {'lr': self.lr}}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {self.precision!r}")
-
-
-@dataclass
 class TrainResult:
     """What a run returns: the EMA (``None`` without EMA) and the logged rows."""
 
@@ -105,7 +47,7 @@ class TrainResult:
 
 
 #: ``TrainConfig.precision`` -> the autocast dtype of the objective's forward pass
-PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
+AUTOCAST_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
 def _to_cpu(state: object) -> object:
@@ -185,10 +127,12 @@ class Trainer:
         objective: a dm1 loss (``MeanFlowLoss``, ``ShortCutLoss``, ``ReFlowLoss``, with or without
             ``Dispersion``); its ``velocity_net`` is what the EMA tracks.
         next_batch: returns the next training TensorDict (e.g. ``replay_buffer.sample``).
-        config: :class:`TrainConfig`.
+        config: :class:`~dm1.train.TrainConfig`: the optimisation (its ``batch_size`` and ``seed`` are
+            the caller's: ``next_batch`` and the weights come ready made).
 
     Keyword Args:
-        out_dir: where ``checkpoint.pt`` (every ``checkpoint_every`` steps and at the end),
+        log: :class:`~dm1.train.LogConfig`: log rows, checkpoint interval, progress bar, TensorBoard.
+        out_dir: where ``checkpoint.pt`` (every ``log.checkpoint_every`` steps and at the end),
             ``train_log.csv`` and ``tensorboard/`` (:mod:`dm1.train.logs`) go; ``None`` writes nothing.
         batch_generator: the ``torch.Generator`` that ``next_batch`` draws from; its state is
             checkpointed so that a resumed run sees the same batches (replay buffers:
@@ -217,6 +161,7 @@ class Trainer:
         next_batch: Callable[[], TensorDictBase],
         config: TrainConfig,
         *,
+        log: LogConfig | None = None,
         out_dir: str | os.PathLike | None = None,
         batch_generator: torch.Generator | None = None,
         extra_state: dict | None = None,
@@ -232,6 +177,7 @@ class Trainer:
         self.model = self.distributed.wrap(self.objective)
         self.next_batch = next_batch
         self.config = config
+        self.log_config = log if log is not None else LogConfig()
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.batch_generator = batch_generator
         self.extra_state = extra_state or {}
@@ -376,7 +322,7 @@ class Trainer:
         if self.out_dir is None or not self.distributed.is_main:
             return []
         logs: list[CSVLog | TensorBoardLog] = [CSVLog(self.out_dir, self.step)]
-        tensorboard = self.config.tensorboard
+        tensorboard = self.log_config.tensorboard
         if tensorboard or (tensorboard is None and tensorboard_available()):
             logs.append(TensorBoardLog(self.out_dir, self.step))
         return logs
@@ -391,7 +337,7 @@ class Trainer:
         bar = tqdm(
             total=self.config.train_steps,
             initial=self.step,
-            disable=not (self.config.progress and self.distributed.is_main),
+            disable=not (self.log_config.progress and self.distributed.is_main),
             desc="train",
         )
         try:
@@ -409,11 +355,11 @@ class Trainer:
         bar: tqdm,
         on_log: Callable[[dict], None] | None,
     ) -> None:
-        config = self.config
+        config, every = self.config, self.log_config
         start, tic, before = self.step, time.perf_counter(), self.train_seconds
         while self.step < config.train_steps:
             with torch.autocast(
-                self.device.type, PRECISIONS[config.precision], enabled=config.precision != "fp32"
+                self.device.type, AUTOCAST_DTYPES[config.precision], enabled=config.precision != "fp32"
             ):
                 losses = self.model(self.next_batch().to(self.device))
             self.finite_guard.check(losses, self.step)
@@ -429,8 +375,8 @@ class Trainer:
             bar.update(1)
             self.train_seconds = before + time.perf_counter() - tic
             keep = config.keep_every is not None and self.step % config.keep_every == 0
-            save = keep or self.step % config.checkpoint_every == 0 or self.step == config.train_steps
-            log = self.step % config.log_every == 0 or self.step == config.train_steps
+            save = keep or self.step % every.checkpoint_every == 0 or self.step == config.train_steps
+            log = self.step % every.log_every == 0 or self.step == config.train_steps
             if log or save:
                 self.finite_guard.settle(self.step)
             if log:
@@ -462,10 +408,11 @@ def train(
     next_batch: Callable[[], TensorDictBase],
     config: TrainConfig,
     *,
+    log: LogConfig | None = None,
     on_log: Callable[[dict], None] | None = None,
 ) -> TrainResult:
     """One in-memory run of :class:`Trainer` (no checkpoints)."""
-    return Trainer(objective, next_batch, config).run(on_log)
+    return Trainer(objective, next_batch, config, log=log).run(on_log)
 
 
 def _check_counters(path, state: dict) -> None:

@@ -24,15 +24,21 @@ dataclass's own business (its ``__post_init__``), so a value is checked in one p
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import types
 import typing
 from collections.abc import Callable, Iterable
 from dataclasses import Field, fields
 
-__all__ = ["add_field_flags", "flag_of", "given_fields"]
+__all__ = ["add_field_flags", "flag_field", "flag_of", "given_fields"]
 
 _TRUE, _FALSE = ("true", "yes", "1"), ("false", "no", "0")
+
+
+def flag_field(default: object, help: str, **metadata) -> Field:
+    """A dataclass field with its command-line ``help`` (and ``choices``, ``flag``) in its metadata."""
+    return dataclasses.field(default=default, metadata={"help": help, **metadata})
 
 
 def flag_of(field: Field) -> str | None:

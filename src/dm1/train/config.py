@@ -1,0 +1,87 @@
+"""What a training run computes (:class:`TrainConfig`, the recipe's ``training`` part and what a
+:class:`~dm1.train.Trainer` takes) and what it writes and shows (:class:`LogConfig`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dm1.utils.dataclass_flags import flag_field
+
+__all__ = ["PRECISIONS", "LogConfig", "TrainConfig"]
+
+#: ``TrainConfig.precision`` values (the autocast dtype of the objective's forward pass: ``dm1.train.trainer``)
+PRECISIONS = ("fp32", "bf16")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation: AdamW with a linear warm-up and a cosine to ``min_lr_ratio * lr`` at the last
+    step, optional gradient clipping, an EMA of the weights, the training seed and kept checkpoints.
+
+    The defaults are the low-dim learner of the Square study (``docs/results.md``): lr 1e-3, 500 warm-up
+    steps, cosine to 0. DM1's own were ``lr=1e-4, weight_decay=1e-6, warmup_steps=100,
+    min_lr_ratio=0.1, grad_clip=1.0, ema_decay=0.995``.
+
+    ``batch_size`` and ``seed`` are read by whoever builds the batches and the initial weights (the
+    recipe runner: its replay buffer and :func:`torch.manual_seed`); the :class:`~dm1.train.Trainer` takes
+    the batches ready made. ``precision="bf16"`` runs the objective's forward pass (and with it the
+    MeanFlow target's JVP) under ``torch.autocast(dtype=torch.bfloat16)``; weights, optimizer state,
+    EMA and the squared errors stay float32.
+    """
+
+    train_steps: int = flag_field(30_000, "gradient steps")
+    batch_size: int = flag_field(256, "(observation, chunk) pairs per step")
+    lr: float = flag_field(1e-3, "AdamW learning rate")
+    weight_decay: float = flag_field(0.01, "AdamW weight decay")
+    warmup_steps: int = flag_field(500, "linear learning-rate warm-up steps")
+    min_lr_ratio: float = flag_field(0.0, "cosine floor relative to lr (1: constant after warm-up)")
+    grad_clip: float | None = flag_field(None, "max global gradient norm (none: off)")
+    ema_decay: float | None = flag_field(
+        0.999, "decay of the weights' EMA, the evaluated policy (none: no EMA)"
+    )
+    ema_every: int = flag_field(1, "steps between EMA updates")
+    seed: int = flag_field(0, "training seed (weights, batches, noise)")
+    keep_every: int | None = flag_field(
+        None, "keep a checkpoint every N steps in <out>/snapshots/ (none: the latest only)"
+    )
+    precision: str = flag_field(
+        "fp32", "forward-pass precision (bf16: autocast, for GPUs)", choices=PRECISIONS
+    )
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        for name, least in (
+            ("train_steps", 1),
+            ("batch_size", 1),
+            ("ema_every", 1),
+            ("seed", 0),
+            ("warmup_steps", 0),
+        ):
+            if getattr(self, name) < least:
+                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
+        if self.keep_every is not None and self.keep_every < 1:
+            raise ValueError(f"keep_every must be >= 1 or None, got {self.keep_every}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.ema_decay is not None and not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1) or None, got {self.ema_decay}")
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """What a run writes and shows, which does not change what it computes: a log row (CSV, and
+    TensorBoard scalars under ``<out_dir>/tensorboard``) every ``log_every`` steps, a checkpoint every
+    ``checkpoint_every`` steps (with an ``out_dir``; and at the last step), a progress bar
+    (``progress``). ``tensorboard``: ``None`` when the ``tensorboard`` package is installed, ``True``
+    always (``ImportError`` without it), ``False`` never."""
+
+    log_every: int = 50
+    checkpoint_every: int = 1000
+    progress: bool = False
+    tensorboard: bool | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("log_every", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -13,7 +13,7 @@ def test_each_run_is_its_preset_at_the_defaults_with_the_held_out_evaluation():
     recipe = dispersion_seeds.run_recipe("mf_cos", "square", 2, 50)
     expected = preset("mf_cos", "square").with_(seed=2, nfe=(1,), eval_seed=7, num_envs=1)
     assert recipe == expected
-    assert recipe.training.train_steps == 34_000 and recipe.policy.act_steps == 2
+    assert recipe.training.train_steps == 34_000 and recipe.evaluation.act_steps == 2
     assert recipe.objective.dispersion == "infonce_cos"
 
 

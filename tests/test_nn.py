@@ -222,5 +222,5 @@ def test_a_spec_stored_before_embed_activation_existed_reads_as_mish():
 
     stored = PolicySpec(chunk_len=4, action_dim=7, obs_dim=19).to_dict()
     assert stored.pop("embed_activation") == "silu"  # today's default
-    assert PolicySpec.from_dict(stored).embed_activation == "mish"  # what such checkpoints trained with
-    assert PolicySpec.from_dict(stored | {"embed_activation": "silu"}).embed_activation == "silu"
+    assert PolicySpec.from_dict(stored).net.embed_activation == "mish"  # what such checkpoints trained with
+    assert PolicySpec.from_dict(stored | {"embed_activation": "silu"}).net.embed_activation == "silu"

@@ -87,7 +87,7 @@ def test_command_line_overrides():
     recipe, args = configure(
         base, ["--chunk-len", "8", "--act-steps", "6", "--train-steps", "7", "--out", "x"]
     )
-    assert (recipe.data.chunk_len, recipe.policy.act_steps, recipe.training.train_steps, args.out) == (
+    assert (recipe.data.chunk_len, recipe.evaluation.act_steps, recipe.training.train_steps, args.out) == (
         8,
         6,
         7,
@@ -109,7 +109,7 @@ def test_command_line_overrides():
         (["--layer-norm", "maybe"], "--layer-norm: expected true or false, got 'maybe'"),
         (["--options", "[1]"], "--options: expected a JSON object {...}, got '[1]'"),
         (["--dispersion", "l2"], "--dispersion: invalid choice: 'l2'"),
-        (["--width", "0"], "--width: must be >= 1, got 0"),
+        (["--width", "0"], "--width: must be an integer >= 1, got 0"),
     ],
 )
 def test_bad_command_lines_are_usage_errors(argv, message, capsys):

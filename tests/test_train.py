@@ -419,7 +419,9 @@ def test_a_log_resumed_by_a_newer_trainer_gains_the_new_column(tmp_path):
 
 def test_optimizer_is_fused_and_takes_the_per_tensor_optimizer_steps():
     objective = _objective()
-    trainer = Trainer(objective, lambda: None, TrainConfig(train_steps=1, lr=3e-4, warmup_steps=0, min_lr_ratio=1.0))
+    trainer = Trainer(
+        objective, lambda: None, TrainConfig(train_steps=1, lr=3e-4, warmup_steps=0, min_lr_ratio=1.0)
+    )
     assert trainer.optimizer.param_groups[0]["fused"]
     torch.manual_seed(3)
     reference = torch.optim.AdamW(

@@ -11,7 +11,7 @@ from tensordict import TensorDict
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.eval import ResultFileError, load_policy
 from dm1.losses import MeanFlowLoss
-from dm1.nn import PolicySpec, build_velocity_net
+from dm1.nn import PolicySpec, VelocityNetConfig, build_velocity_net
 from dm1.train import (
     CheckpointError,
     LogConfig,
@@ -24,7 +24,14 @@ from dm1.train.inference_checkpoint import POLICY_ENTRIES, save_policy_checkpoin
 from dm1.zoo import MANIFEST_NAME, MAX_BYTES, ZooError, add_policy, read_manifest, verify
 from dm1.zoo.__main__ import main as zoo_main
 
-SPEC = PolicySpec(chunk_len=4, action_dim=7, obs_dim=19, task="lift", method="mf_disp", width=32, depth=1)
+SPEC = PolicySpec(
+    chunk_len=4,
+    action_dim=7,
+    obs_dim=19,
+    task="lift",
+    method="mf_disp",
+    net=VelocityNetConfig(width=32, depth=1),
+)
 
 
 def _training_checkpoint(path):

@@ -8,6 +8,7 @@ from dm1.nn.builder import PolicySpec, build_policy, build_velocity_net
 from dm1.nn.embeddings import SinusoidalEmbedding, TimeEmbedding
 from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.mlp import ResidualMLP
+from dm1.nn.net_config import VelocityNetConfig
 from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
 from dm1.nn.policy import FlowPolicy
 from dm1.nn.velocity import EMBEDDING_LAYERS, FlowVelocityNet
@@ -25,6 +26,7 @@ __all__ = [
     "ResidualMLP",
     "SinusoidalEmbedding",
     "TimeEmbedding",
+    "VelocityNetConfig",
     "ViTEncoder",
     "build_policy",
     "build_velocity_net",

@@ -1,4 +1,5 @@
-"""``PolicySpec``: the plain-data description of a dm1 policy network, and builders from it.
+"""``PolicySpec``: the plain-data description of a dm1 policy (its contract and its ``net``), and
+builders from it.
 
 A spec is stored in every training checkpoint (``extra_state["policy_spec"]``) so that a saved policy
 can be rebuilt, and evaluated in the setup it was trained for, without the training code or the
@@ -7,10 +8,10 @@ dataset: ``build_policy(PolicySpec.from_dict(d))``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 from dm1.nn.image_encoder import ImageObsEncoder
-from dm1.nn.mlp import ACTIVATIONS
+from dm1.nn.net_config import VelocityNetConfig
 from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
 from dm1.nn.policy import FlowPolicy
 from dm1.nn.velocity import FlowVelocityNet
@@ -42,17 +43,8 @@ class PolicySpec:
             network was trained); nfe: default number of function evaluations.
 
     Architecture:
-        width, depth, activation, layer_norm: residual trunk (:class:`~dm1.nn.ResidualMLP`).
-        interval, time_dim, time_hidden: time conditioning (:class:`~dm1.nn.FlowVelocityNet`).
-        cond_hidden, cond_dim: low-dim condition encoder (``MLPObsEncoder``) sizes; ``cond_hidden=None``
-            feeds the flattened observation to the trunk (``FlatObsEncoder``, no parameters).
-        embed_activation: the activation of the time MLPs and of the low-dim condition MLP (``"silu"``,
-            the default: a cheaper training step than DM1's ``"mish"``, ``docs/results.md``; a
-            checkpoint written before the field existed is read as ``"mish"``).
-        vit_embed, vit_depth, vit_heads, vit_stem, vit_stride, shift_pad: the image encoder
-            (``ImageObsEncoder``, with ``cameras``; ``cond_dim`` is its output size; ``vit_stem`` and
-            ``vit_stride`` are the ViT's first-convolution channels, ``None``: ``vit_embed``, and its
-            second-convolution stride).
+        net: the velocity network (:class:`~dm1.nn.VelocityNetConfig`), what
+            :func:`build_velocity_net` builds; stored flat beside the contract (:meth:`to_dict`).
     """
 
     chunk_len: int
@@ -67,29 +59,11 @@ class PolicySpec:
     method: str | None = None
     sampler: str = "meanflow"
     nfe: int = 1
-    width: int = 256
-    depth: int = 3
-    activation: str = "silu"
-    layer_norm: bool = True
-    interval: str = "length"
-    time_dim: int = 64
-    time_hidden: int | None = 128
-    cond_hidden: int | None = 128
-    cond_dim: int = 64
-    embed_activation: str = "silu"
-    vit_embed: int = 128
-    vit_depth: int = 1
-    vit_heads: int = 4
-    vit_stem: int | None = None
-    vit_stride: int = 2
-    shift_pad: int = 4
+    net: VelocityNetConfig = field(default_factory=VelocityNetConfig)
 
     def __post_init__(self) -> None:
-        for name in ("activation", "embed_activation"):
-            if getattr(self, name) not in ACTIVATIONS:
-                raise ValueError(
-                    f"PolicySpec.{name} must be one of {sorted(ACTIVATIONS)}, got {getattr(self, name)!r}"
-                )
+        if not isinstance(self.net, VelocityNetConfig):
+            raise TypeError(f"PolicySpec.net must be a VelocityNetConfig, got {type(self.net).__name__}")
         if self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose from {sorted(SAMPLERS)}")
         for name in ("chunk_len", "action_dim", "obs_dim", "obs_horizon", "nfe", "image_size"):
@@ -107,51 +81,57 @@ class PolicySpec:
         return "image" if self.cameras else "low_dim"
 
     def to_dict(self) -> dict:
-        """Plain values (tuples as lists), for a checkpoint."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        """Plain values (tuples as lists), for a checkpoint: the contract and the ``net`` fields in one
+        flat dict (their names are distinct), as checkpoints have always stored a spec."""
+        flat = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "net"} | asdict(self.net)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in flat.items()}
 
     @classmethod
     def from_dict(cls, data: dict) -> PolicySpec:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        """The spec of a :meth:`to_dict` dict (``ValueError`` naming unknown keys)."""
+        contract = {f.name for f in fields(cls)} - {"net"}
+        architecture = {f.name for f in fields(VelocityNetConfig)}
+        unknown = sorted(set(data) - contract - architecture)
         if unknown:
-            raise ValueError(f"unknown PolicySpec fields {unknown}; known: {sorted(known)}")
-        return cls(**(_BEFORE_THE_FIELD | data))
+            raise ValueError(f"unknown PolicySpec fields {unknown}; known: {sorted(contract | architecture)}")
+        net = VelocityNetConfig(**(_BEFORE_THE_FIELD | {k: v for k, v in data.items() if k in architecture}))
+        return cls(**{k: v for k, v in data.items() if k in contract}, net=net)
 
 
 def build_velocity_net(spec: PolicySpec) -> FlowVelocityNet:
-    """The ``FlowVelocityNet`` described by ``spec`` (fresh weights)."""
+    """The ``FlowVelocityNet`` described by ``spec`` (its contract's shapes, its ``net``; fresh weights)."""
+    net = spec.net
     if spec.cameras:
         encoder = ImageObsEncoder(
             spec.cameras,
             spec.obs_dim,
             obs_horizon=spec.obs_horizon,
             image_size=spec.image_size,
-            embed_dim=spec.vit_embed,
-            depth=spec.vit_depth,
-            heads=spec.vit_heads,
-            stem_channels=spec.vit_stem,
-            patch_stride=spec.vit_stride,
-            out_dim=spec.cond_dim,
-            shift_pad=spec.shift_pad,
+            embed_dim=net.vit_embed,
+            depth=net.vit_depth,
+            heads=net.vit_heads,
+            stem_channels=net.vit_stem,
+            patch_stride=net.vit_stride,
+            out_dim=net.cond_dim,
+            shift_pad=net.shift_pad,
         )
-    elif spec.cond_hidden is None:
+    elif net.cond_hidden is None:
         encoder = FlatObsEncoder(spec.obs_dim, spec.obs_horizon)
     else:
         encoder = MLPObsEncoder(
-            spec.obs_dim, spec.obs_horizon, spec.cond_hidden, spec.cond_dim, activation=spec.embed_activation
+            spec.obs_dim, spec.obs_horizon, net.cond_hidden, net.cond_dim, activation=net.embed_activation
         )
     return FlowVelocityNet(
         (spec.chunk_len, spec.action_dim),
         encoder,
-        interval=spec.interval,
-        time_dim=spec.time_dim,
-        time_hidden=spec.time_hidden,
-        time_activation=spec.embed_activation,
-        width=spec.width,
-        depth=spec.depth,
-        activation=spec.activation,
-        layer_norm=spec.layer_norm,
+        interval=net.interval,
+        time_dim=net.time_dim,
+        time_hidden=net.time_hidden,
+        time_activation=net.embed_activation,
+        width=net.width,
+        depth=net.depth,
+        activation=net.activation,
+        layer_norm=net.layer_norm,
     )
 
 

@@ -14,9 +14,9 @@ from dm1.recipe.config import (
     DataConfig,
     EvalConfig,
     ObjectiveConfig,
-    PolicyConfig,
     Recipe,
     TrainConfig,
+    VelocityNetConfig,
 )
 from dm1.recipe.resume import RESUMABLE_CHANGES, RecipeError, check_resume
 from dm1.recipe.runner import (
@@ -40,10 +40,10 @@ __all__ = [
     "DataConfig",
     "EvalConfig",
     "ObjectiveConfig",
-    "PolicyConfig",
     "Recipe",
     "RecipeError",
     "TrainConfig",
+    "VelocityNetConfig",
     "check_resume",
     "configure",
     "demonstrations",
@@ -59,4 +59,6 @@ __all__ = [
     "train_policy",
 ]
 
-__getattr__ = renamed_attributes(__name__, {"train": "train_policy", "TrainingConfig": "TrainConfig"})
+__getattr__ = renamed_attributes(
+    __name__, {"train": "train_policy", "TrainingConfig": "TrainConfig", "PolicyConfig": "VelocityNetConfig"}
+)

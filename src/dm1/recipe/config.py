@@ -1,11 +1,12 @@
 """``Recipe``: one configuration of the paper's experiments, composed of the parts each stage reads.
 
 - :class:`DataConfig`: the demonstrations and how they are cut into (observation, chunk) pairs;
-- :class:`PolicyConfig`: the velocity network and how many chunk actions are executed;
+- :class:`~dm1.nn.VelocityNetConfig`: the velocity network (the ``net`` of the policy's spec);
 - :class:`ObjectiveConfig`: the objective (``method``), its options and its dispersion;
 - :class:`~dm1.train.TrainConfig`: optimisation, EMA, training seed and kept checkpoints (the object the
   :class:`~dm1.train.Trainer` takes);
-- :class:`EvalConfig`: the NFE evaluated, episodes, evaluation seed, MCAP logs.
+- :class:`EvalConfig`: the NFE evaluated, the actions executed per chunk, episodes, evaluation seed,
+  MCAP logs.
 
 Every field name is unique across the parts, so a change can name a field without its part:
 ``recipe.with_(alpha=0.1, train_steps=5000)`` (what the command line, ``--quick`` and the sweep do), and
@@ -22,9 +23,7 @@ from dm1.envs.robosuite_import import OBS_MODES
 from dm1.envs.tasks import get_task
 from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
 from dm1.losses import REGULARIZERS, check_objective_options
-from dm1.nn import EMBEDDING_LAYERS, PolicySpec
-from dm1.nn.mlp import ACTIVATIONS
-from dm1.nn.velocity import INTERVALS
+from dm1.nn import EMBEDDING_LAYERS, VelocityNetConfig
 from dm1.train.config import TrainConfig
 from dm1.train.inference_checkpoint import LoadedPolicy
 from dm1.utils.dataclass_flags import flag_field
@@ -36,9 +35,9 @@ __all__ = [
     "DataConfig",
     "EvalConfig",
     "ObjectiveConfig",
-    "PolicyConfig",
     "Recipe",
     "TrainConfig",
+    "VelocityNetConfig",
     "field_named",
 ]
 
@@ -53,10 +52,6 @@ QUICK_IMAGE = {
     "nfe": (1,),
     "num_envs": 1,
 }
-
-
-#: the network defaults, owned by :class:`~dm1.nn.PolicySpec` (a recipe's policy part starts from them)
-_SPEC_DEFAULTS = {f.name: f.default for f in fields(PolicySpec)}
 
 
 def _at_least(part: object, names: tuple[str, ...], least: int = 1) -> None:
@@ -109,67 +104,6 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
-class PolicyConfig:
-    """The velocity network (:class:`~dm1.nn.PolicySpec`: residual trunk ``width`` x ``depth`` with
-    ``activation`` and ``layer_norm``; time conditioning ``interval``, ``time_dim``, ``time_hidden``;
-    observation encoder ``cond_hidden``, ``None``: the flat observation; ``embed_activation`` of the
-    time and observation MLPs; image encoder ``vit_embed``,
-    ``vit_depth``, ``vit_heads``, ``vit_stem``, ``vit_stride``) and ``act_steps``, the actions executed
-    per chunk (``None``: the whole chunk)."""
-
-    width: int = flag_field(_SPEC_DEFAULTS["width"], "width of the velocity net's residual trunk")
-    depth: int = flag_field(_SPEC_DEFAULTS["depth"], "residual blocks of the trunk")
-    activation: str = flag_field(
-        _SPEC_DEFAULTS["activation"], "the trunk's activation", choices=tuple(ACTIVATIONS)
-    )
-    layer_norm: bool = flag_field(_SPEC_DEFAULTS["layer_norm"], "pre-LayerNorm in the residual blocks")
-    interval: str = flag_field(
-        _SPEC_DEFAULTS["interval"], "second time input: t - r (length) or r (start)", choices=INTERVALS
-    )
-    time_dim: int = flag_field(_SPEC_DEFAULTS["time_dim"], "sinusoidal time features per time input")
-    time_hidden: int | None = flag_field(
-        _SPEC_DEFAULTS["time_hidden"], "hidden width of the time MLPs (none: the features alone)"
-    )
-    cond_hidden: int | None = flag_field(
-        _SPEC_DEFAULTS["cond_hidden"],
-        "hidden width of the low-dim observation MLP (none: the flat observation)",
-    )
-    embed_activation: str = flag_field(
-        _SPEC_DEFAULTS["embed_activation"],
-        "activation of the time and observation MLPs",
-        choices=tuple(ACTIVATIONS),
-    )
-    vit_embed: int = flag_field(_SPEC_DEFAULTS["vit_embed"], "image encoder (ViT) token width")
-    vit_depth: int = flag_field(_SPEC_DEFAULTS["vit_depth"], "ViT transformer blocks")
-    vit_heads: int = flag_field(_SPEC_DEFAULTS["vit_heads"], "ViT attention heads")
-    vit_stem: int | None = flag_field(
-        _SPEC_DEFAULTS["vit_stem"], "channels of the ViT's first convolution (none: vit_embed)"
-    )
-    vit_stride: int = flag_field(_SPEC_DEFAULTS["vit_stride"], "stride of the ViT's second convolution")
-    act_steps: int | None = flag_field(
-        None, "actions of a chunk executed before re-planning (none: the whole chunk)"
-    )
-
-    def __post_init__(self) -> None:
-        _at_least(
-            self,
-            (
-                "width",
-                "depth",
-                "time_dim",
-                "time_hidden",
-                "cond_hidden",
-                "vit_embed",
-                "vit_depth",
-                "vit_heads",
-                "vit_stem",
-                "vit_stride",
-                "act_steps",
-            ),
-        )
-
-
-@dataclass(frozen=True)
 class ObjectiveConfig:
     """``method``, a key of :data:`dm1.losses.OBJECTIVES` (its objective names the policy's sampler), with
     ``options`` for that objective (e.g. ``{"jvp": "fused"}``; :func:`dm1.losses.objective_options` lists
@@ -212,7 +146,9 @@ class ObjectiveConfig:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """Evaluation of the EMA policy at each of ``nfe`` over ``eval_episodes`` episodes (limit
+    """Evaluation of the EMA policy at each of ``nfe``, executing ``act_steps`` actions of each chunk
+    before re-planning (``None``: the whole chunk; stored in the policy's spec, which the evaluation of
+    a checkpoint reads), over ``eval_episodes`` episodes (limit
     ``max_episode_steps`` control steps, ``None``: the task's robomimic horizon) in ``num_envs`` envs at
     evaluation seed ``eval_seed`` (the default 100 is none of the training seeds, so evaluation scenes
     are the same for every training seed), MCAP logs of the first ``mcap_episodes`` episodes; with
@@ -220,6 +156,9 @@ class EvalConfig:
     evaluation with an error naming it."""
 
     nfe: tuple[int, ...] = flag_field((1, 2, 5), "numbers of function evaluations to evaluate at")
+    act_steps: int | None = flag_field(
+        None, "actions of a chunk executed before re-planning (none: the whole chunk)"
+    )
     eval_episodes: int = flag_field(50, "episodes per NFE")
     max_episode_steps: int | None = flag_field(
         None, "episode limit in control steps (none: the task's robomimic horizon)"
@@ -236,7 +175,7 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if not self.nfe or any(k < 1 for k in self.nfe):
             raise ValueError(f"nfe must be one or more step counts >= 1, got {self.nfe}")
-        _at_least(self, ("eval_episodes", "max_episode_steps", "num_envs"))
+        _at_least(self, ("eval_episodes", "max_episode_steps", "num_envs", "act_steps"))
         _at_least(self, ("eval_seed", "mcap_episodes"), 0)
         if not self.heartbeat_timeout_s > 0:
             raise ValueError(f"heartbeat_timeout_s must be > 0 seconds, got {self.heartbeat_timeout_s}")
@@ -259,7 +198,7 @@ class EvalConfig:
 #: part name -> its class, in the order of :class:`Recipe`
 PARTS = {
     "data": DataConfig,
-    "policy": PolicyConfig,
+    "policy": VelocityNetConfig,
     "objective": ObjectiveConfig,
     "training": TrainConfig,
     "evaluation": EvalConfig,
@@ -290,7 +229,7 @@ class Recipe:
     name: str
     task: str = "lift"
     data: DataConfig = field(default_factory=DataConfig)
-    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    policy: VelocityNetConfig = field(default_factory=VelocityNetConfig)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     training: TrainConfig = field(default_factory=TrainConfig)
     evaluation: EvalConfig = field(default_factory=EvalConfig)
@@ -313,7 +252,7 @@ class Recipe:
             raise ValueError(f"quick names unknown fields {unknown}")
         if self.training.ema_decay is None:
             raise ValueError("ema_decay must be a number: a recipe evaluates the EMA policy")
-        act_steps, chunk_len = self.policy.act_steps, self.data.chunk_len
+        act_steps, chunk_len = self.evaluation.act_steps, self.data.chunk_len
         if act_steps is not None and act_steps > chunk_len:
             raise ValueError(f"act_steps must be in [1, chunk_len={chunk_len}], got {act_steps}")
 
@@ -338,4 +277,6 @@ class Recipe:
         return out | {"quick": dict(self.quick)}
 
 
-__getattr__ = renamed_attributes(__name__, {"TrainingConfig": "TrainConfig"})
+__getattr__ = renamed_attributes(
+    __name__, {"TrainingConfig": "TrainConfig", "PolicyConfig": "VelocityNetConfig"}
+)

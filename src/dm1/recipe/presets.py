@@ -23,13 +23,13 @@ from __future__ import annotations
 from dataclasses import replace
 from difflib import get_close_matches
 
+from dm1.nn import VelocityNetConfig
 from dm1.recipe.config import (
     QUICK_IMAGE,
     QUICK_LOW_DIM,
     DataConfig,
     EvalConfig,
     ObjectiveConfig,
-    PolicyConfig,
     Recipe,
     TrainConfig,
 )
@@ -109,7 +109,7 @@ PRESETS: dict[str, Recipe] = {
                 options={"jvp": "fused"},
             ),
             data=DataConfig(obs="image", cameras=("robot0_eye_in_hand",), image_size=84),
-            policy=PolicyConfig(vit_stem=32, vit_stride=3),
+            policy=VelocityNetConfig(vit_stem=32, vit_stride=3),
             training=_IMAGE_TRAINING,
         ),
     )

@@ -16,7 +16,7 @@ import copy
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -122,7 +122,7 @@ def load_dataset(recipe: Recipe, path: Path):
 
 def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
     """The recipe's policy contract, network and sampler for a dataset with ``meta`` (``obs_dim``,
-    ``action_dim`` and, when given, ``obs_keys``); the network is the recipe's :class:`~dm1.recipe.config.PolicyConfig`."""
+    ``action_dim`` and, when given, ``obs_keys``); the network is the recipe's ``policy`` (:class:`~dm1.nn.VelocityNetConfig`)."""
     data = recipe.data
     return PolicySpec(
         chunk_len=data.chunk_len,
@@ -136,7 +136,8 @@ def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
         method=recipe.name,
         sampler=OBJECTIVES[recipe.objective.method].default_sampler,
         nfe=recipe.evaluation.nfe[0],
-        **asdict(recipe.policy),
+        act_steps=recipe.evaluation.act_steps,
+        net=recipe.policy,
     )
 
 

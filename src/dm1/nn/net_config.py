@@ -1,0 +1,85 @@
+"""``VelocityNetConfig``: the architecture of a dm1 velocity network, as plain values.
+
+It is the recipe's ``policy`` part (each field a command-line flag) and the ``net`` of every
+:class:`~dm1.nn.PolicySpec`, from which :func:`~dm1.nn.build_velocity_net` builds the network.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dm1.nn.mlp import ACTIVATIONS
+from dm1.nn.velocity import INTERVALS
+from dm1.utils.dataclass_flags import flag_field
+
+__all__ = ["VelocityNetConfig"]
+
+#: the sizes that must be integers >= 1 (``None`` where the field allows it)
+_POSITIVE = (
+    "width",
+    "depth",
+    "time_dim",
+    "time_hidden",
+    "cond_hidden",
+    "cond_dim",
+    "vit_embed",
+    "vit_depth",
+    "vit_heads",
+    "vit_stem",
+    "vit_stride",
+)
+
+
+@dataclass(frozen=True)
+class VelocityNetConfig:
+    """A velocity network ``u(z, r, t | obs)`` (:class:`~dm1.nn.FlowVelocityNet`):
+
+    - trunk: :class:`~dm1.nn.ResidualMLP` of ``depth`` residual blocks of ``width``, ``activation``,
+      pre-``layer_norm``;
+    - time conditioning: ``time_dim`` sinusoidal features of ``t`` and of the ``interval`` input
+      (``"length"``: ``t - r``; ``"start"``: ``r``), each through an MLP of ``time_hidden``
+      (``None``: the features alone) with ``embed_activation``;
+    - low-dim observations: an MLP ``cond_hidden`` -> ``cond_dim`` with ``embed_activation``
+      (``cond_hidden=None``: the flattened observation, no parameters);
+    - images: a ViT (:class:`~dm1.nn.ImageObsEncoder`) of ``vit_embed``-wide tokens, ``vit_depth``
+      blocks of ``vit_heads`` heads, a first convolution of ``vit_stem`` channels (``None``:
+      ``vit_embed``), a second of stride ``vit_stride``, random-shift augmentation of ``shift_pad``
+      pixels; its output is ``cond_dim`` wide.
+
+    ``embed_activation`` defaults to ``"silu"`` (a cheaper step than DM1's ``"mish"`` at equal success,
+    ``docs/results.md``); a checkpoint written before the field existed is read as ``"mish"``.
+    """
+
+    width: int = flag_field(256, "width of the velocity net's residual trunk")
+    depth: int = flag_field(3, "residual blocks of the trunk")
+    activation: str = flag_field("silu", "the trunk's activation", choices=tuple(ACTIVATIONS))
+    layer_norm: bool = flag_field(True, "pre-LayerNorm in the residual blocks")
+    interval: str = flag_field("length", "second time input: t - r (length) or r (start)", choices=INTERVALS)
+    time_dim: int = flag_field(64, "sinusoidal time features per time input")
+    time_hidden: int | None = flag_field(128, "hidden width of the time MLPs (none: the features alone)")
+    cond_hidden: int | None = flag_field(
+        128, "hidden width of the low-dim observation MLP (none: the flat observation)"
+    )
+    cond_dim: int = flag_field(64, "width of the observation embedding (cond_embed)")
+    embed_activation: str = flag_field(
+        "silu", "activation of the time and observation MLPs", choices=tuple(ACTIVATIONS)
+    )
+    vit_embed: int = flag_field(128, "image encoder (ViT) token width")
+    vit_depth: int = flag_field(1, "ViT transformer blocks")
+    vit_heads: int = flag_field(4, "ViT attention heads")
+    vit_stem: int | None = flag_field(None, "channels of the ViT's first convolution (none: vit_embed)")
+    vit_stride: int = flag_field(2, "stride of the ViT's second convolution")
+    shift_pad: int = flag_field(4, "random-shift augmentation of camera images, in pixels (0: none)")
+
+    def __post_init__(self) -> None:
+        for name in ("activation", "embed_activation"):
+            if getattr(self, name) not in ACTIVATIONS:
+                raise ValueError(f"{name} must be one of {sorted(ACTIVATIONS)}, got {getattr(self, name)!r}")
+        if self.interval not in INTERVALS:
+            raise ValueError(f"interval must be one of {list(INTERVALS)}, got {self.interval!r}")
+        for name in _POSITIVE:
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if not isinstance(self.shift_pad, int) or self.shift_pad < 0:
+            raise ValueError(f"shift_pad must be an integer >= 0, got {self.shift_pad!r}")

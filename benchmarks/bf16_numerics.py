@@ -32,8 +32,8 @@ def main() -> None:
     seen: list[tuple] = []
     split_target = loss._split_target
 
-    def recording(td_, x_t, r, t, v):
-        u, target, features = split_target(td_, x_t, r, t, v)
+    def recording(td_, x_t, r, t, v, idx):
+        u, target, features = split_target(td_, x_t, r, t, v, idx)
         seen.append((u.detach().float(), target.detach().float(), v, r < t))
         return u, target, features
 

@@ -29,7 +29,7 @@ from tensordict import TensorDict
 
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.deploy import DeployablePolicy, compile_program, export_policy
-from dm1.nn import PolicySpec, build_policy
+from dm1.nn import PolicySpec, VelocityNetConfig, build_policy
 from dm1.samplers import SAMPLERS
 from timing import interleaved_medians, write_result
 
@@ -47,8 +47,7 @@ SETUPS = {
         "obs_dim": 9,
         "cameras": ["robot0_eye_in_hand"],
         "image_size": 84,
-        "vit_stem": 32,
-        "vit_stride": 3,
+        "net": VelocityNetConfig(vit_stem=32, vit_stride=3),
     },
 }
 

@@ -22,7 +22,7 @@ from dm1.deploy.export import (
     read_io,
     save_program,
 )
-from dm1.nn import PolicySpec, build_policy
+from dm1.nn import PolicySpec, VelocityNetConfig, build_policy
 from dm1.train.checkpoint import save_checkpoint
 
 SETUPS = {
@@ -31,10 +31,7 @@ SETUPS = {
         "obs_dim": 9,
         "cameras": ("robot0_eye_in_hand",),
         "image_size": 16,
-        "vit_embed": 32,
-        "vit_depth": 1,
-        "vit_heads": 2,
-        "shift_pad": 2,
+        "net": VelocityNetConfig(vit_embed=32, vit_depth=1, vit_heads=2, shift_pad=2),
     },
 }
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import runpy
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -30,7 +31,10 @@ def test_a_preset_moves_to_another_task():
     square, can = preset("sc_hinge"), preset("sc_hinge", "can")
     assert (square.task, can.task) == ("square", "can")
     assert can.objective.dispersion_kwargs == {"margin": 2.0}
-    assert can.evaluation == square.evaluation and can.objective == square.objective
+    assert can.objective == square.objective
+    # the task's executed actions (Square's 2 of 4) stay with Square; the rest of the evaluation is the preset's
+    assert (square.evaluation.act_steps, can.evaluation.act_steps) == (2, None)
+    assert replace(can.evaluation, act_steps=2) == square.evaluation
     with pytest.raises(ValueError, match=r"unknown preset 'sc_hing' \(did you mean 'sc_hinge'"):
         preset("sc_hing", "lift")
 

@@ -393,7 +393,10 @@ def test_cli_task_comes_from_the_policy(tmp_path, capsys):
     [
         (["--task", "lfit"], "unknown task 'lfit' (did you mean 'lift'?)"),
         (["--episodes", "0"], "--episodes: must be >= 1, got 0"),
-        (["--nfe", "0"], "--nfe: must be >= 1, got 0"),
+        (["--nfe", "0"], "--nfe: must be >= 1 or None, got 0"),
+        (["--seed", "-1"], "--seed: must be >= 0, got -1"),
+        (["--num-envs", "two"], "--num-envs: expected an integer, got 'two'"),
+        (["--heartbeat-timeout", "0"], "--heartbeat-timeout: must be > 0 seconds, got 0.0"),
     ],
 )
 def test_cli_bad_arguments_are_usage_errors(tmp_path, capsys, argv, message):

@@ -10,16 +10,18 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 
 from dm1.cli.errors import one_line_errors
-from dm1.cli.types import at_least, positive_seconds, task_name
+from dm1.cli.types import at_least, task_name
 from dm1.envs.tasks import TASKS
 from dm1.eval.evaluate import evaluate
 from dm1.eval.policy_loading import load_factory
-from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
+from dm1.eval.setup import EvalSetup
 from dm1.train.inference_checkpoint import load_policy
 from dm1.utils.atomic import check_writable
+from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
 from dm1.utils.distributed import DistributedContext
 
 __all__ = ["main", "parser"]
@@ -36,31 +38,7 @@ def parser() -> argparse.ArgumentParser:
         type=task_name,
         help=f"task, one of {sorted(TASKS)} (default: the one the policy was trained on)",
     )
-    p.add_argument("--episodes", type=at_least(1), default=50)
-    p.add_argument(
-        "--nfe", type=at_least(1), default=None, help="NFE to set on the policy (default: leave it)"
-    )
-    p.add_argument(
-        "--num-envs",
-        type=at_least(1),
-        default=1,
-        help="envs, each in its own worker process; under torchrun, shared among the ranks",
-    )
-    p.add_argument(
-        "--seed", type=at_least(0), default=0, help="evaluation seed (env seeds follow dm1.eval.seeds)"
-    )
-    p.add_argument("--act-steps", type=at_least(1), default=None, help="override the policy's act_steps")
-    p.add_argument(
-        "--max-episode-steps", type=at_least(1), default=None, help="episode limit (default: the task's)"
-    )
-    p.add_argument(
-        "--heartbeat-timeout",
-        type=positive_seconds,
-        default=HEARTBEAT_TIMEOUT_S,
-        metavar="SECONDS",
-        help=f"with --num-envs > 1, end the evaluation when a worker is silent this long (default {HEARTBEAT_TIMEOUT_S:g})",
-    )
-    p.add_argument("--method", default=None, help="label in the results (default: the policy's)")
+    add_field_flags(p, EvalSetup("lift"))  # the fields of the run; the contract comes from the policy
     p.add_argument("--out", required=True, help="results JSON path")
     p.add_argument(
         "--mcap",
@@ -74,17 +52,17 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def _episode_recorder_from_args(args: argparse.Namespace, loaded, task: str):
+def _episode_recorder_from_args(args: argparse.Namespace, loaded, setup: EvalSetup):
     """An :class:`~dm1.rollout_log.EpisodeRecorder` of the first ``--mcap`` episodes."""
     from dm1.rollout_log import EpisodeRecorder
 
     out = Path(args.out)
     return EpisodeRecorder(
         Path(args.mcap_dir) if args.mcap_dir else out.with_name(f"{out.stem}_mcap"),
-        task=task,
+        task=setup.task,
         normalizer=loaded.normalizer,
-        method=args.method or loaded.method,
-        nfe=args.nfe if args.nfe is not None else getattr(loaded.policy, "nfe", None),
+        method=setup.method,
+        nfe=setup.nfe if setup.nfe is not None else getattr(loaded.policy, "nfe", None),
         max_episodes=args.mcap,
         overwrite=True,
     )
@@ -100,34 +78,28 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 def _evaluate(args: argparse.Namespace) -> dict:
     check_writable(Path(args.out).parent, "--out result")  # before the evaluation, not after it
+    given = given_fields(args, EvalSetup("lift"))
+    flags = {f.name: flag_of(f) for f in fields(EvalSetup)}
+    try:  # the values alone, before any checkpoint is read
+        apply_naming_the_flag(lambda **changes: EvalSetup("lift", **changes), given, flags)
+    except ValueError as err:
+        parser().error(str(err))
     loaded = load_policy(args.checkpoint) if args.checkpoint else load_factory(args.policy)
     source = args.checkpoint or args.policy
-    if args.act_steps is not None and args.act_steps > loaded.spec.chunk_len:
-        parser().error(
-            f"--act-steps {args.act_steps}: the policy plans chunks of {loaded.spec.chunk_len} actions ({source})"
-        )
     try:
         task = loaded.resolve_task(args.task)
     except ValueError as err:
         parser().error(f"{source}: {err} (--task)")
-    setup = EvalSetup.for_policy(
-        loaded,
-        task,
-        act_steps=args.act_steps,
-        method=args.method,
-        episodes=args.episodes,
-        num_envs=args.num_envs,
-        nfe=args.nfe,
-        seed=args.seed,
-        max_episode_steps=args.max_episode_steps,
-        heartbeat_timeout_s=args.heartbeat_timeout,
-    )
+    act_steps = given.get("act_steps")
+    if act_steps is not None and act_steps > loaded.spec.chunk_len:
+        parser().error(
+            f"--act-steps {act_steps}: the policy plans chunks of {loaded.spec.chunk_len} actions ({source})"
+        )
+    setup = EvalSetup.for_policy(loaded, task, **given)  # the contract's errors: one line (obs keys)
     distributed = DistributedContext.from_env(backend="gloo")
     try:
         recorder = (
-            _episode_recorder_from_args(args, loaded, setup.task)
-            if args.mcap and distributed.is_main
-            else None
+            _episode_recorder_from_args(args, loaded, setup) if args.mcap and distributed.is_main else None
         )
         result = evaluate(
             loaded.policy,

@@ -12,7 +12,7 @@ reads the task and observation setup from its spec, so only what the run asks fo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.data.robomimic_file import file_obs_key
@@ -20,6 +20,7 @@ from dm1.envs.robosuite_import import OBS_MODES
 from dm1.envs.tasks import get_task
 from dm1.nn import PolicySpec
 from dm1.train.inference_checkpoint import LoadedPolicy
+from dm1.utils.dataclass_flags import flag_field
 
 __all__ = ["HEARTBEAT_TIMEOUT_S", "EvalSetup", "check_obs_keys"]
 
@@ -52,22 +53,32 @@ class EvalSetup:
             evaluation with :class:`~dm1.eval.workers.EvaluationWorkerError` naming its env and seed.
     """
 
-    task: str
-    episodes: int = 50
-    num_envs: int = 1
-    seed: int = 0
-    nfe: int | None = None
-    act_steps: int | None = None
-    max_episode_steps: int | None = None
-    obs: str = "low_dim"
-    cameras: tuple[str, ...] = ()
-    image_size: int = 84
-    obs_horizon: int = 1
-    chunk_len: int | None = None
-    normalizer: MinMaxNormalizer | None = None
-    method: str = "unknown"
-    deadline_s: float | None = None
-    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S
+    task: str = field(metadata={"flag": None})  # dm1-eval: --task, default the policy's
+    episodes: int = flag_field(50, "episodes to count")
+    num_envs: int = flag_field(
+        1, "envs, each in its own worker process; under torchrun, shared among the ranks"
+    )
+    seed: int = flag_field(0, "evaluation seed (env seeds follow dm1.eval.seeds)")
+    nfe: int | None = flag_field(None, "NFE to set on the policy", shown="the policy's")
+    act_steps: int | None = flag_field(
+        None, "actions of a chunk executed before re-planning", shown="the policy's"
+    )
+    max_episode_steps: int | None = flag_field(
+        None, "episode limit in control steps", shown="the task's robomimic horizon"
+    )
+    obs: str = field(default="low_dim", metadata={"flag": None})  # the contract: from the policy's spec
+    cameras: tuple[str, ...] = field(default=(), metadata={"flag": None})
+    image_size: int = field(default=84, metadata={"flag": None})
+    obs_horizon: int = field(default=1, metadata={"flag": None})
+    chunk_len: int | None = field(default=None, metadata={"flag": None})
+    normalizer: MinMaxNormalizer | None = field(default=None, metadata={"flag": None})
+    method: str = flag_field("unknown", "label in the results", shown="the policy's")
+    deadline_s: float | None = flag_field(None, "time limit of the whole evaluation in seconds (none: none)")
+    heartbeat_timeout_s: float = flag_field(
+        HEARTBEAT_TIMEOUT_S,
+        "with --num-envs > 1, end the evaluation when a worker is silent this many seconds",
+        flag="--heartbeat-timeout",
+    )
 
     def __post_init__(self) -> None:
         try:

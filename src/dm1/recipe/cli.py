@@ -14,7 +14,7 @@ from dm1.cli.types import at_least, default_device, default_threads, device_name
 from dm1.data.errors import DatasetError
 from dm1.recipe import runner
 from dm1.recipe.config import PARTS, Recipe, field_named
-from dm1.utils.dataclass_flags import add_field_flags, flag_of, given_fields
+from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
 
 __all__ = ["add_recipe_flags", "configure", "given_recipe_fields", "main"]
 
@@ -96,23 +96,8 @@ def _apply_overrides(recipe: Recipe, args: argparse.Namespace) -> Recipe:
     if args.quick:
         recipe = recipe.with_(**recipe.quick)
     given = given_recipe_fields(args, recipe)
-    try:
-        return recipe.with_(**given)
-    except ValueError as err:
-        raise ValueError(_name_the_flag(recipe, given, err)) from None
-
-
-def _name_the_flag(recipe: Recipe, given: dict, err: ValueError) -> str:
-    """``err``'s message led by the flag at fault: the first given field that fails on its own (a
-    message that starts with the field's name loses it); a combination's error is left as it is."""
-    for name, value in given.items():
-        try:
-            recipe.with_(**{name: value})
-        except ValueError as alone:
-            text = str(alone)
-            text = text[len(name) + 1 :] if text.startswith(f"{name} ") else text
-            return f"{flag_of(field_named(recipe, name))}: {text}"
-    return str(err)
+    flags = {name: flag_of(field_named(recipe, name)) for name in given}
+    return apply_naming_the_flag(recipe.with_, given, flags)
 
 
 def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe, argparse.Namespace]:

@@ -28,10 +28,10 @@ import dataclasses
 import json
 import types
 import typing
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import Field, fields
 
-__all__ = ["add_field_flags", "flag_field", "flag_of", "given_fields"]
+__all__ = ["add_field_flags", "apply_naming_the_flag", "flag_field", "flag_of", "given_fields"]
 
 _TRUE, _FALSE = ("true", "yes", "1"), ("false", "no", "0")
 
@@ -105,8 +105,11 @@ def _parser_of(annotation: object) -> tuple[Callable[[str], object], str | None]
     raise TypeError(f"no command-line form for a field of type {annotation!r}")
 
 
-def _shown(value: object) -> str:
-    """A value as it is written on the command line."""
+def _shown(field: Field, value: object) -> str:
+    """The default as the help shows it: ``metadata["shown"]``, or the value as it is written on the
+    command line."""
+    if "shown" in field.metadata:
+        return field.metadata["shown"]
     if isinstance(value, tuple):
         return " ".join(map(str, value)) or "empty"
     if isinstance(value, dict):
@@ -149,7 +152,7 @@ def add_field_flags(
             default=argparse.SUPPRESS,  # absent unless given: ``none`` is a value
             choices=field.metadata.get("choices"),
             metavar=_metavar(field, parse),
-            help=f"{field.metadata.get('help', '')} (default: {default_text or _shown(getattr(instance, field.name))})",
+            help=f"{field.metadata.get('help', '')} (default: {default_text or _shown(field, getattr(instance, field.name))})",
         )
 
 
@@ -161,3 +164,22 @@ def given_fields(args: argparse.Namespace, instance: object, names: Iterable[str
             value = getattr(args, field.name)
             given[field.name] = tuple(value) if isinstance(value, list) else value
     return given
+
+
+def apply_naming_the_flag(
+    build: Callable[..., object], given: dict, flags: Mapping[str, str | None]
+) -> object:
+    """``build(**given)``; its ``ValueError`` comes back led by the flag at fault (``flags``: field name
+    -> flag): the first given field that fails on its own, its message without the field's name in
+    front. An error that only the combination raises is left as it is."""
+    try:
+        return build(**given)
+    except ValueError as err:
+        for name, value in given.items():
+            try:
+                build(**{name: value})
+            except ValueError as alone:
+                text = str(alone)
+                text = text[len(name) + 1 :] if text.startswith(f"{name} ") else text
+                raise ValueError(f"{flags[name]}: {text}") from None
+        raise err from None

@@ -106,20 +106,25 @@ def test_the_heartbeat_timeout_is_a_flag_of_dm1_eval_and_of_the_recipes(tmp_path
     assert seen["setup"].heartbeat_timeout_s == 7.5
     with pytest.raises(SystemExit) as stop:
         dm1.eval.cli.main([*argv[:-1], "0"])
-    assert stop.value.code == 2 and "--heartbeat-timeout: must be > 0 seconds, got 0.0" in capsys.readouterr().err
+    assert (
+        stop.value.code == 2
+        and "--heartbeat-timeout: must be > 0 seconds, got 0.0" in capsys.readouterr().err
+    )
     recipe, _ = configure(TINY, ["--heartbeat-timeout", "30"])
     assert recipe.evaluation.heartbeat_timeout_s == 30 and "heartbeat_timeout_s" in RESUMABLE_CHANGES
 
 
 def test_sweep_refuses_an_unwritable_out_before_any_run(tmp_path, monkeypatch, capsys):
-    import dm1.cli.sweep
+    import dm1.recipe.sweep
 
-    monkeypatch.setattr(dm1.cli.sweep, "run_or_collect", lambda *a, **k: pytest.fail("a run started"))
+    monkeypatch.setattr(dm1.recipe.sweep, "run_or_collect", lambda *a, **k: pytest.fail("a run started"))
     (tmp_path / "file").write_text("not a folder")
     with pytest.raises(SystemExit) as stop:
-        dm1.cli.sweep.main(["--tasks", "lift", "--recipes", "mf", "--out", str(tmp_path / "file" / "sweep")])
+        dm1.recipe.sweep.main(
+            ["--tasks", "lift", "--recipes", "mf", "--out", str(tmp_path / "file" / "sweep")]
+        )
     err = capsys.readouterr().err
-    assert stop.value.code == USER_ERROR and err.startswith("dm1.cli.sweep: error: ")
+    assert stop.value.code == USER_ERROR and err.startswith("dm1.recipe.sweep: error: ")
     assert "file/sweep: cannot write the sweep's runs and summary there" in err and len(err.splitlines()) == 1
 
 

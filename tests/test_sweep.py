@@ -1,4 +1,4 @@
-"""``python -m dm1.cli.sweep``: recipes come from the presets, finished runs are collected, not rerun."""
+"""``python -m dm1.recipe.sweep``: recipes come from the presets, finished runs are collected, not rerun."""
 
 from __future__ import annotations
 
@@ -125,7 +125,7 @@ def test_finished_runs_are_collected_into_the_table(tmp_path, monkeypatch):
 
 
 def test_a_preset_runs_from_the_package(monkeypatch, tmp_path, capsys):
-    from dm1.cli.run import main as run_main
+    from dm1.recipe.run_preset import main as run_main
 
     seen = []
     monkeypatch.setattr(
@@ -137,6 +137,9 @@ def test_a_preset_runs_from_the_package(monkeypatch, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         run_main(["mf_dips"])
     assert stop.value.code == 2
-    assert "dm1.cli.run: error: unknown preset 'mf_dips' (did you mean 'mf_disp'" in capsys.readouterr().err
+    assert (
+        "dm1.recipe.run_preset: error: unknown preset 'mf_dips' (did you mean 'mf_disp'"
+        in capsys.readouterr().err
+    )
     run_main(["--list"])
     assert "mf_disp (mf on square)" in capsys.readouterr().out

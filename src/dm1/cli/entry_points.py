@@ -18,8 +18,8 @@ def _run(module: str) -> Callable[[], None]:
     return entry_point
 
 
-train = _run("dm1.cli.run")
-sweep = _run("dm1.cli.sweep")
+train = _run("dm1.recipe.run_preset")
+sweep = _run("dm1.recipe.sweep")
 evaluate = _run("dm1.eval.cli")
 export = _run("dm1.deploy.export")
 collect = _run("dm1.experts.__main__")

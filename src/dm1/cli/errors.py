@@ -1,5 +1,5 @@
 """One place that turns the faults dm1 detects into one line on stderr and an exit status, for every
-command (``python -m dm1.eval``, ``dm1.deploy``, ``dm1.cli.run``, ``dm1.cli.sweep``, ``dm1.experts``, ``dm1.zoo``,
+command (``python -m dm1.eval``, ``dm1.deploy``, ``dm1.recipe.run_preset``, ``dm1.recipe.sweep``, ``dm1.experts``, ``dm1.zoo``,
 the recipes).
 
 Exit statuses: :data:`USER_ERROR` (2, as argparse uses for a bad flag) for a bad or foreign file, a

@@ -1,5 +1,5 @@
 """The paper's configurations, once: ``preset(name, task)`` is the :class:`~dm1.recipe.Recipe` that
-``recipes/<name>_<task>.py`` runs and that ``python -m dm1.cli.sweep`` sweeps.
+``recipes/<name>_<task>.py`` runs and that ``python -m dm1.recipe.sweep`` sweeps.
 
 A preset fixes the method, its dispersion and the NFE it is evaluated at; the task is a parameter (each
 preset runs on every task). Why the weights are what they are is in ``docs/results.md``:

@@ -1,6 +1,6 @@
-"""``python -m dm1.cli.run PRESET [recipe options]``: run a preset of :mod:`dm1.recipe.presets` without the recipe
-files, e.g. ``python -m dm1.cli.run mf_disp --task can --quick`` (the same as ``python recipes/mf_disp_can.py
---quick``). ``python -m dm1.cli.run --list`` prints the presets."""
+"""``python -m dm1.recipe.run_preset PRESET [recipe options]``: run a preset of :mod:`dm1.recipe.presets` without the recipe
+files, e.g. ``python -m dm1.recipe.run_preset mf_disp --task can --quick`` (the same as ``python recipes/mf_disp_can.py
+--quick``). ``python -m dm1.recipe.run_preset --list`` prints the presets."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict] | None:
     try:
         recipe = preset(argv[0])
     except ValueError as err:  # an unknown preset is a bad argument, as argparse reports one
-        print(f"dm1.cli.run: error: {err}", file=sys.stderr)
+        print(f"dm1.recipe.run_preset: error: {err}", file=sys.stderr)
         raise SystemExit(USER_ERROR) from None
     return run_recipe(recipe, argv[1:])
 

@@ -1,11 +1,11 @@
-"""``python -m dm1.cli.sweep``: run several presets (in turn) and write one results table, ``<out>/summary.md``
+"""``python -m dm1.recipe.sweep``: run several presets (in turn) and write one results table, ``<out>/summary.md``
 and ``.json``.
 
 Examples (``dm1-sweep`` is the same command)::
 
-    python -m dm1.cli.sweep --tasks lift can square --recipes rf sc mf mf_disp
-    python -m dm1.cli.sweep --tasks square --recipes sc_l2 sc_cos sc_hinge sc_cov --quick
-    python -m dm1.cli.sweep --tasks square --recipes mf_disp --alphas 0.1 0.5 0.9
+    python -m dm1.recipe.sweep --tasks lift can square --recipes rf sc mf mf_disp
+    python -m dm1.recipe.sweep --tasks square --recipes sc_l2 sc_cos sc_hinge sc_cov --quick
+    python -m dm1.recipe.sweep --tasks square --recipes mf_disp --alphas 0.1 0.5 0.9
 
 A recipe name is a preset of :mod:`dm1.recipe.presets` (the configuration ``recipes/<name>_<task>.py`` runs), moved
 to each task asked for. Each run goes to
@@ -58,7 +58,7 @@ def _write_summary(out: Path, results: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(
-        prog="python -m dm1.cli.sweep",
+        prog="python -m dm1.recipe.sweep",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> None:
     add_recipe_flags(p, Recipe("sweep"), exclude=("alpha",), default_text="each recipe's")  # alpha: --alphas
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    with one_line_errors("dm1.cli.sweep"):
+    with one_line_errors("dm1.recipe.sweep"):
         _sweep(args)
 
 

@@ -2,8 +2,8 @@
 once, on the dataclass, and the parser is derived from them.
 
 A field becomes ``--<name-with-dashes>`` (or ``metadata["flag"]``), with ``metadata["help"]`` as its help
-and ``metadata["choices"]`` as its choices; ``metadata["flag"] = None`` keeps a field off the command
-line. The value is parsed after the field's annotation:
+and ``metadata["choices"]`` as its choices (``metadata["shown"]``: the default's text in the help, e.g.
+``"the policy's"``); ``metadata["flag"] = None`` keeps a field off the command line. The value is parsed after the field's annotation:
 
 =====================  ======================================================================
 annotation             on the command line

@@ -50,11 +50,20 @@ _SC_NFE = (1, 2, 5, 32)
 #: (evaluation only: 0.94 against 0.80 at 1 NFE on the same checkpoint). Can: the same DART-style
 #: demonstrations (1.00 against 0.88 at 1 NFE on held-out evaluation seed 7, 30 000 steps each). Transport:
 #: Square's lessons (DART-style demonstrations, 2 executed actions) on 100 demonstrations (the scripted
-#: two-arm expert succeeds in 66% of its noisy attempts, ~25 s each) and 40 000 steps.
+#: two-arm expert succeeds in 66% of its noisy attempts, ~25 s each) and 40 000 steps, with a condition MLP
+#: twice as wide (59 -> 256 -> 128 instead of -> 128 -> 64): the default one cost MF 0.58 against the
+#: plain-torch page's 0.72, and at this width MF + Disp reaches 0.70 against 0.38 (1 NFE, held-out seed 7).
 TASK_DEFAULTS: dict[str, dict] = {
     "square": {"train_steps": 34_000, "demo_action_noise": 0.1, "act_steps": 2},
     "can": {"demo_action_noise": 0.1},
-    "transport": {"demos": 100, "train_steps": 40_000, "demo_action_noise": 0.1, "act_steps": 2},
+    "transport": {
+        "demos": 100,
+        "train_steps": 40_000,
+        "demo_action_noise": 0.1,
+        "act_steps": 2,
+        "cond_hidden": 256,
+        "cond_dim": 128,
+    },
 }
 #: the parts' defaults of the fields some task changes (what another task gets back)
 _PER_TASK = {

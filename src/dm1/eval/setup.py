@@ -20,6 +20,7 @@ from dm1.envs.robosuite_import import OBS_MODES
 from dm1.envs.tasks import get_task
 from dm1.nn import PolicySpec
 from dm1.train.inference_checkpoint import LoadedPolicy
+from dm1.utils.checks import check_at_least
 from dm1.utils.dataclass_flags import flag_field
 
 __all__ = ["HEARTBEAT_TIMEOUT_S", "EvalSetup", "check_obs_keys"]
@@ -88,9 +89,8 @@ class EvalSetup:
         object.__setattr__(self, "cameras", tuple(self.cameras or ()))
         if self.obs not in OBS_MODES:
             raise ValueError(f"obs must be one of {list(OBS_MODES)}, got {self.obs!r}")
-        for name, least in (("episodes", 1), ("num_envs", 1), ("seed", 0), ("obs_horizon", 1)):
-            if getattr(self, name) < least:
-                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
+        check_at_least(self, ("episodes", "num_envs", "obs_horizon"))
+        check_at_least(self, ("seed",), 0)
         for name in ("nfe", "act_steps", "max_episode_steps", "chunk_len"):
             value = getattr(self, name)
             if value is not None and value < 1:

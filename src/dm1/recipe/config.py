@@ -26,6 +26,7 @@ from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, VelocityNetConfig
 from dm1.train.config import TrainConfig
 from dm1.train.inference_checkpoint import LoadedPolicy
+from dm1.utils.checks import check_at_least
 from dm1.utils.dataclass_flags import flag_field
 from dm1.utils.deprecation import renamed_attributes
 
@@ -52,13 +53,6 @@ QUICK_IMAGE = {
     "nfe": (1,),
     "num_envs": 1,
 }
-
-
-def _at_least(part: object, names: tuple[str, ...], least: int = 1) -> None:
-    for name in names:
-        value = getattr(part, name)
-        if value is not None and value < least:
-            raise ValueError(f"{name} must be >= {least}, got {value}")
 
 
 @dataclass(frozen=True)
@@ -99,8 +93,8 @@ class DataConfig:
             raise ValueError(f"obs must be one of {list(OBS_MODES)}, got {self.obs!r}")
         if self.split not in (None, "train", "valid"):
             raise ValueError(f"split must be None, 'train' or 'valid', got {self.split!r}")
-        _at_least(self, ("demos", "chunk_len", "obs_horizon", "image_size"))
-        _at_least(self, ("demo_seed",), 0)
+        check_at_least(self, ("demos", "chunk_len", "obs_horizon", "image_size"))
+        check_at_least(self, ("demo_seed",), 0)
 
 
 @dataclass(frozen=True)
@@ -130,7 +124,7 @@ class ObjectiveConfig:
     )
 
     def __post_init__(self) -> None:
-        _at_least(self, ("dispersion_rows",), 2)
+        check_at_least(self, ("dispersion_rows",), 2)
         check_objective_options(self.method, self.options)  # also: an unknown method
         for name, value in self.options.items():
             if not isinstance(value, (str, int, float, bool, type(None), list, tuple)):
@@ -175,8 +169,8 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if not self.nfe or any(k < 1 for k in self.nfe):
             raise ValueError(f"nfe must be one or more step counts >= 1, got {self.nfe}")
-        _at_least(self, ("eval_episodes", "max_episode_steps", "num_envs", "act_steps"))
-        _at_least(self, ("eval_seed", "mcap_episodes"), 0)
+        check_at_least(self, ("eval_episodes", "max_episode_steps", "num_envs", "act_steps"))
+        check_at_least(self, ("eval_seed", "mcap_episodes"), 0)
         if not self.heartbeat_timeout_s > 0:
             raise ValueError(f"heartbeat_timeout_s must be > 0 seconds, got {self.heartbeat_timeout_s}")
 

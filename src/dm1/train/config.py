@@ -5,12 +5,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
+
+from dm1.utils.checks import check_at_least
 from dm1.utils.dataclass_flags import flag_field
 
 __all__ = ["PRECISIONS", "LogConfig", "TrainConfig"]
 
-#: ``TrainConfig.precision`` values (the autocast dtype of the objective's forward pass: ``dm1.train.trainer``)
-PRECISIONS = ("fp32", "bf16")
+#: ``TrainConfig.precision`` -> the autocast dtype of the objective's forward pass (``dm1.train.trainer``)
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
 @dataclass(frozen=True)
@@ -45,23 +48,14 @@ class TrainConfig:
         None, "keep a checkpoint every N steps in <out>/snapshots/ (none: the latest only)"
     )
     precision: str = flag_field(
-        "fp32", "forward-pass precision (bf16: autocast, for GPUs)", choices=PRECISIONS
+        "fp32", "forward-pass precision (bf16: autocast, for GPUs)", choices=tuple(PRECISIONS)
     )
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
-        for name, least in (
-            ("train_steps", 1),
-            ("batch_size", 1),
-            ("ema_every", 1),
-            ("seed", 0),
-            ("warmup_steps", 0),
-        ):
-            if getattr(self, name) < least:
-                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
-        if self.keep_every is not None and self.keep_every < 1:
-            raise ValueError(f"keep_every must be >= 1 or None, got {self.keep_every}")
+        check_at_least(self, ("train_steps", "batch_size", "ema_every", "keep_every"))
+        check_at_least(self, ("seed", "warmup_steps"), 0)
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if self.ema_decay is not None and not 0.0 <= self.ema_decay < 1.0:

@@ -14,7 +14,7 @@ from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
 from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
-from dm1.train.config import LogConfig, TrainConfig
+from dm1.train.config import PRECISIONS, LogConfig, TrainConfig
 from dm1.train.ema import EMA
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.schedule import warmup_cosine
@@ -44,10 +44,6 @@ class TrainResult:
 
     ema: EMA | None
     history: list[dict] = field(default_factory=list)
-
-
-#: ``TrainConfig.precision`` -> the autocast dtype of the objective's forward pass
-AUTOCAST_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
 def _to_cpu(state: object) -> object:
@@ -359,7 +355,7 @@ class Trainer:
         start, tic, before = self.step, time.perf_counter(), self.train_seconds
         while self.step < config.train_steps:
             with torch.autocast(
-                self.device.type, AUTOCAST_DTYPES[config.precision], enabled=config.precision != "fp32"
+                self.device.type, PRECISIONS[config.precision], enabled=config.precision != "fp32"
             ):
                 losses = self.model(self.next_batch().to(self.device))
             self.finite_guard.check(losses, self.step)

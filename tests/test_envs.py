@@ -100,15 +100,28 @@ def test_obs_history_repeats_first_frame():
     env.close()
 
 
-def test_image_observation_upright_and_matches_render():
+def test_image_observation_upright_and_proprioception_only():
+    """The camera image is close to robosuite's own render of the same state (OpenGL: upside down)
+    flipped upright, and far from it unflipped (the fresh model's cube may differ in size, and the fast
+    quality draws no shadows); the observation is the arm's 9 proprioceptive values."""
     env = make_env("lift", obs="image", cameras=["agentview"], image_size=32, max_episode_steps=4, seed=6)
     check_env_specs(env)
     td = env.reset()
     image = td["agentview_image"]
     assert image.shape == (1, 3, 32, 32) and image.dtype == torch.uint8
-    sim = env.base_env._env.robosuite_env.sim
-    render = sim.render(camera_name="agentview", width=32, height=32)  # OpenGL: upside down
-    np.testing.assert_array_equal(image[0].permute(1, 2, 0).numpy(), render[::-1])
+    assert td["observation"].shape == (1, get_task("lift").observation_dim("image")) == (1, 9)
+    from dm1.envs.robosuite_import import make_robosuite
+
+    state = env.base_env._env.robosuite_env.sim.get_state().flatten()
+    robosuite_cameras = make_robosuite(get_task("lift"), ("agentview",), 32, seed=6)  # robosuite's renderer
+    robosuite_cameras.reset()
+    robosuite_cameras.sim.set_state_from_flattened(state)
+    robosuite_cameras.sim.forward()
+    render = robosuite_cameras.sim.render(camera_name="agentview", width=32, height=32).astype(int)
+    robosuite_cameras.close()
+    ours = image[0].permute(1, 2, 0).numpy().astype(int)
+    upright, upside_down = np.abs(ours - render[::-1]).mean(), np.abs(ours - render).mean()
+    assert 3 * upright < upside_down, (upright, upside_down)
     env.close()
 
 

@@ -22,7 +22,6 @@ from dm1.experts import (
 )
 from dm1.experts.__main__ import main
 from dm1.experts.geometry import finger_angle, quat_to_mat, yaw_of_quat
-from dm1.experts.rollout import _select
 from dm1.experts.seeds import expert_rng
 from dm1.utils.seeds import EVAL_SEED_OFFSET
 
@@ -140,15 +139,6 @@ def test_reset_with_seed_is_reproducible(envs):
     assert not np.array_equal(first, other)
 
 
-def test_images_are_flipped_upright():
-    image = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
-    out = _select(
-        {"agentview_image": image, "object-state": np.zeros(3)}, ("agentview_image", "object-state")
-    )
-    np.testing.assert_array_equal(out["agentview_image"], image[::-1])
-    assert set(out) == {"agentview_image", "object"}
-
-
 def test_cli_writes_robomimic_file(tmp_path):
     out = tmp_path / "lift.hdf5"
     assert main(["--task", "lift", "--episodes", "3", "--out", str(out), "--seed", "1"]) == 0
@@ -192,6 +182,8 @@ def test_cli_image_obs(tmp_path):
         image = demo["obs/agentview_image"]
         assert image.shape == (n, 32, 32, 3) and image.dtype == np.uint8
         assert json.loads(f["data"].attrs["env_args"])["env_kwargs"]["camera_names"] == ["agentview"]
+        assert "next_obs/agentview_image" not in demo  # no state after the last step to render
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lift_img.hdf5"]  # the low-dim pass is gone
 
 
 def test_parallel_collection_matches_serial(tmp_path):

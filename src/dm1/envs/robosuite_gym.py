@@ -4,8 +4,11 @@ robosuite's own ``GymWrapper`` cannot seed resets (its ``reset(seed=...)`` only 
 ``np.random.seed``, which robosuite's generator ignores), returns float64 observations and images upside
 down, and reports neither success nor truncation. :class:`RobosuiteGymEnv` fixes all of that:
 
-- observation ``"observation"``: float32 ``[obs_dim]``, the task's ``low_dim_keys`` concatenated in order;
-- observation ``"<camera>_image"``: uint8 ``[3, H, W]`` (channels first), flipped upright;
+- observation ``"observation"``: float32 ``[obs_dim]``, the keys of the observation mode concatenated in
+  order (:meth:`~dm1.envs.tasks.TaskSpec.observation_keys`: with cameras, the arms' proprioception only);
+- observation ``"<camera>_image"``: uint8 ``[3, H, W]`` (channels first), upright, drawn by
+  :class:`~dm1.envs.camera.CameraRenderer` (the renderer the demonstrations' images come from, not
+  robosuite's own camera observations);
 - ``terminated`` is ``True`` at success (robomimic's evaluation stops there), ``truncated`` at the
   episode limit; ``info["success"]`` is a numpy bool from ``env._check_success()``;
 - ``reset(seed=s)`` reseeds robosuite's generator in place, so the episode sequence after it is a
@@ -19,6 +22,7 @@ from collections.abc import Sequence
 import gymnasium as gym
 import numpy as np
 
+from dm1.envs.camera import CameraRenderer
 from dm1.envs.robosuite_import import CONTROL_FREQ, make_robosuite, reseed
 from dm1.envs.tasks import TaskSpec
 
@@ -54,7 +58,10 @@ class RobosuiteGymEnv(gym.Env):
     ) -> None:
         self.task = task
         self.cameras = tuple(cameras)
-        self._env = make_robosuite(task, self.cameras, image_size, max_episode_steps, seed=seed)
+        self.image_size = image_size
+        self._keys = task.observation_keys("image" if self.cameras else "low_dim")
+        self._env = make_robosuite(task, (), image_size, max_episode_steps, seed=seed)
+        self._renderer: CameraRenderer | None = None
         self._pending_seed: int | None = seed
         obs = self._observation(self._env.reset())
         spaces = {"observation": gym.spaces.Box(-np.inf, np.inf, obs["observation"].shape, np.float32)}
@@ -69,14 +76,17 @@ class RobosuiteGymEnv(gym.Env):
         """The wrapped robosuite environment."""
         return self._env
 
+    def _images(self) -> dict[str, np.ndarray]:
+        model = self._env.sim.model._model
+        if self._renderer is None or self._renderer.model is not model:  # a reset reloads the model
+            self.close_renderer()
+            self._renderer = CameraRenderer(model, self.cameras, self.image_size)
+        images = self._renderer.render(self._env.sim.get_state().flatten())
+        return {image_key(c): np.ascontiguousarray(image.transpose(2, 0, 1)) for c, image in images.items()}
+
     def _observation(self, raw: dict) -> dict[str, np.ndarray]:
-        state = np.concatenate(
-            [np.asarray(raw[key], dtype=np.float32).ravel() for key in self.task.low_dim_keys]
-        )
-        obs = {"observation": state}
-        for camera in self.cameras:
-            obs[image_key(camera)] = np.ascontiguousarray(raw[image_key(camera)][::-1].transpose(2, 0, 1))
-        return obs
+        state = np.concatenate([np.asarray(raw[key], dtype=np.float32).ravel() for key in self._keys])
+        return {"observation": state, **(self._images() if self.cameras else {})}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -95,5 +105,12 @@ class RobosuiteGymEnv(gym.Env):
         info = {"success": np.array([success])}
         return self._observation(raw), float(reward), success, bool(done) and not success, info
 
+    def close_renderer(self) -> None:
+        """Free the camera renderer's GL context (a new one is made at the next observation)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
     def close(self) -> None:
+        self.close_renderer()
         self._env.close()

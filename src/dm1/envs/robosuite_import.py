@@ -32,7 +32,8 @@ __all__ = [
 ]
 
 OBS_MODES = ("low_dim", "image")
-"""``"low_dim"``: the task's ``low_dim_keys``; ``"image"``: those plus ``<camera>_image`` per camera."""
+"""``"low_dim"``: the task's ``low_dim_keys``; ``"image"``: ``<camera>_image`` per camera plus the arms'
+proprioception (:meth:`~dm1.envs.tasks.TaskSpec.observation_keys`)."""
 
 CONTROL_FREQ = 20
 """Control steps per second (robomimic's setting)."""

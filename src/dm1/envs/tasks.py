@@ -3,6 +3,10 @@
 Each :class:`TaskSpec` names robosuite's environment, the robots, robomimic's rollout horizon (control
 steps), the low-dim observation keys in the order they are concatenated into ``observation``, and the
 default camera for image policies.
+
+Observation modes (:meth:`TaskSpec.observation_keys`): ``"low_dim"`` observes ``low_dim_keys`` (the arms'
+proprioception and ``object-state``); ``"image"`` observes the cameras and the proprioception only, as
+robomimic's image datasets do: where the objects are must come from the pixels.
 """
 
 from __future__ import annotations
@@ -10,7 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from difflib import get_close_matches
 
-__all__ = ["TASKS", "TaskSpec", "get_task"]
+__all__ = ["PROPRIO_DIM_PER_ARM", "TASKS", "TaskSpec", "get_task"]
+
+#: ``robot<k>_eef_pos`` (3) + ``robot<k>_eef_quat`` (4) + ``robot<k>_gripper_qpos`` (2) of a Panda arm
+PROPRIO_DIM_PER_ARM = 9
+_OBJECT_KEY = "object-state"
 
 
 @dataclass(frozen=True)
@@ -36,6 +44,17 @@ class TaskSpec:
     obs_dim: int
     cameras: tuple[str, ...]
     env_kwargs: tuple[tuple[str, object], ...] = ()
+
+    def observation_keys(self, obs: str = "low_dim") -> tuple[str, ...]:
+        """The keys concatenated into ``observation`` in mode ``obs``: ``low_dim_keys`` for ``"low_dim"``,
+        those without ``object-state`` (the arms' proprioception) for ``"image"``."""
+        return (
+            self.low_dim_keys if obs == "low_dim" else tuple(k for k in self.low_dim_keys if k != _OBJECT_KEY)
+        )
+
+    def observation_dim(self, obs: str = "low_dim") -> int:
+        """The size of ``observation`` in mode ``obs`` (:meth:`observation_keys`; tested against the env)."""
+        return self.obs_dim if obs == "low_dim" else PROPRIO_DIM_PER_ARM * len(self.robots)
 
 
 _ARM0 = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")

@@ -60,6 +60,7 @@ def _episode_recorder_from_args(args: argparse.Namespace, loaded, setup: EvalSet
     return EpisodeRecorder(
         Path(args.mcap_dir) if args.mcap_dir else out.with_name(f"{out.stem}_mcap"),
         task=setup.task,
+        obs=setup.obs,
         normalizer=loaded.normalizer,
         method=setup.method,
         nfe=setup.nfe if setup.nfe is not None else getattr(loaded.policy, "nfe", None),

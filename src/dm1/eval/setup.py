@@ -135,9 +135,10 @@ class EvalSetup:
 
 def check_obs_keys(spec: PolicySpec, task: str) -> None:
     """``ValueError`` naming both when the policy was trained on other low-dim observation keys (or
-    another order) than the env of ``task`` concatenates into ``"observation"``; a spec without
-    ``obs_keys`` is not checked."""
-    env_keys = tuple(file_obs_key(key) for key in get_task(task).low_dim_keys)
+    another order) than the env of ``task`` concatenates into ``"observation"`` in the policy's
+    observation mode (:meth:`~dm1.envs.tasks.TaskSpec.observation_keys`); a spec without ``obs_keys`` is
+    not checked."""
+    env_keys = tuple(file_obs_key(key) for key in get_task(task).observation_keys(spec.obs))
     if spec.obs_keys and tuple(spec.obs_keys) != env_keys:
         raise ValueError(
             f"the policy reads observation keys {list(spec.obs_keys)}, but the {task!r} env gives "

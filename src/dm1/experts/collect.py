@@ -4,17 +4,23 @@ Episode ``i`` of a run seeded ``seed`` uses scene seed ``demo_seed(seed, i)``. E
 order ``i = 0, 1, ...`` until ``episodes`` successes (or ``max_attempts``); results are consumed in
 episode order, so the file does not depend on the number of workers. Each worker process (``spawn``
 start method) builds its own environment and expert once; only the parent writes the file.
+
+Image demonstrations are the low-dim ones with their cameras rendered from the recorded states afterwards
+(:func:`~dm1.data.render_demos.render_demos`, the renderer the evaluation env observes through): nothing
+is drawn while the expert runs.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import tempfile
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tqdm import tqdm
 
+from dm1.envs.robosuite_import import resolve_cameras
 from dm1.envs.tasks import get_task
 from dm1.experts.config import ExpertConfig
 from dm1.experts.envs import env_args, make_expert_env
@@ -49,9 +55,8 @@ class CollectSpec:
         return env_args(self.task, self.obs, self.cameras, self.image_size)
 
     def obs_keys(self) -> tuple[str, ...]:
-        """robosuite observation keys kept in the demonstrations."""
-        images = tuple(f"{camera}_image" for camera in self.cameras) if self.obs == "image" else ()
-        return (*get_task(self.task).low_dim_keys, *images)
+        """robosuite observation keys the expert's episodes keep (low-dim; images are rendered after)."""
+        return get_task(self.task).low_dim_keys
 
 
 @dataclass(frozen=True)
@@ -73,7 +78,7 @@ class _Roller:
 
     def __init__(self, spec: CollectSpec) -> None:
         self.spec = spec
-        self.env = make_expert_env(spec.task, spec.obs, spec.cameras, spec.image_size)
+        self.env = make_expert_env(spec.task)
         self.expert = make_expert(spec.task, self.env, spec.config)
         self.keys = spec.obs_keys()
 
@@ -141,6 +146,9 @@ def collect(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if spec.obs == "image":
+        rollouts = {"seed": seed, "max_attempts": max_attempts, "valid_fraction": valid_fraction}
+        return _collect_then_render(spec, episodes, Path(out), workers, progress, **rollouts)
     max_attempts = max_attempts or 2 * episodes + 10
     if max_attempts > EPISODES_PER_BASE:
         raise ValueError(f"at most {EPISODES_PER_BASE} attempts per base seed, got {max_attempts}")
@@ -165,3 +173,21 @@ def collect(
         if len(lengths) < episodes:
             raise RuntimeError(f"only {len(lengths)} successes in {attempts} attempts ({episodes} wanted)")
     return CollectResult(len(lengths), attempts, tuple(lengths))
+
+
+def _collect_then_render(
+    spec: CollectSpec, episodes: int, out: Path, workers: int, progress: bool, **rollouts
+) -> CollectResult:
+    """:func:`collect` of an image ``spec``: the low-dim demonstrations in a temporary folder beside
+    ``out``, then their cameras rendered into ``out``."""
+    from dm1.data.render_demos import render_demos
+
+    cameras = resolve_cameras(get_task(spec.task), spec.obs, spec.cameras)
+    spec.env_args()  # validates the image size before the rollouts
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as folder:
+        low_dim = Path(folder) / "low_dim.hdf5"
+        low_dim_spec = replace(spec, obs="low_dim", cameras=())
+        result = collect(low_dim_spec, episodes, low_dim, workers=workers, progress=progress, **rollouts)
+        render_demos(low_dim, out, cameras, spec.image_size, workers=workers, progress=progress)
+    return result

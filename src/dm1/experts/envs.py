@@ -37,15 +37,11 @@ def env_args(
     return {"env_name": task.env_name, "type": 1, "env_kwargs": kwargs}
 
 
-def make_expert_env(
-    task_name: str, obs: str = "low_dim", cameras: tuple[str, ...] = (), image_size: int = 84
-):
+def make_expert_env(task_name: str):
     """The experts' robosuite environment for ``task_name``: :func:`~dm1.envs.robosuite_import.make_robosuite`
-    with :func:`env_args`'s cameras (the constructor of the evaluation envs too)."""
-    task = get_task(task_name)
-    if image_size < 8:
-        raise ValueError(f"image_size must be >= 8 pixels, got {image_size}")
-    return make_robosuite(task, resolve_cameras(task, obs, cameras), image_size)
+    without cameras (the constructor of the evaluation envs too). Demonstrations get their images
+    afterwards, rendered from the recorded states (:mod:`dm1.data.render_demos`)."""
+    return make_robosuite(get_task(task_name))
 
 
 def reset_with_seed(env, seed: int) -> dict[str, np.ndarray]:

@@ -23,7 +23,7 @@ class ExpertEpisode:
         success: whether ``env._check_success()`` held at the end (and at some earlier step ``steps_after_success``
             steps before it).
         obs: dataset key -> array ``(N + 1, ...)``: the observation before each step plus the last one
-            (``obs[:-1]`` are robomimic's ``obs``, ``obs[1:]`` its ``next_obs``). Images are upright uint8.
+            (``obs[:-1]`` are robomimic's ``obs``, ``obs[1:]`` its ``next_obs``).
         actions: ``(N, A)`` float64 in ``[-1, 1]``: the expert's action for the state before each step
             (the label a policy learns).
         executed_actions: ``(N, A)``: what the env executed (``actions`` plus the
@@ -51,13 +51,7 @@ class ExpertEpisode:
 
 
 def _select(raw: dict[str, np.ndarray], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
-    out = {}
-    for key in keys:
-        value = np.asarray(raw[key])
-        if key.endswith("_image"):
-            value = value[::-1].copy()  # robosuite renders upside down (OpenGL)
-        out[file_obs_key(key)] = value
-    return out
+    return {file_obs_key(key): np.asarray(raw[key]) for key in keys}
 
 
 def run_episode(
@@ -76,7 +70,8 @@ def run_episode(
         env: robosuite environment.
         expert: the task's expert (reset here with :func:`~dm1.experts.seeds.expert_rng` of ``seed``).
         seed: scene seed.
-        obs_keys: robosuite observation keys to keep (``<camera>_image`` for images).
+        obs_keys: robosuite observation keys to keep (low-dim; images are rendered afterwards from
+            ``states``, :mod:`dm1.data.render_demos`).
         steps_after_success: extra steps recorded once successful.
         action_noise: std of the noise on the executed arm actions (:class:`~dm1.experts.ExpertConfig`),
             drawn from a generator of its own for ``seed`` (the scene and the expert's knobs are those of

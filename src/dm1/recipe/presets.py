@@ -11,11 +11,13 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
 - ``mf_cos``: the scale-invariant InfoNCE-cosine variant.
 - ``rf`` / ``sc``: the baselines, evaluated up to 128 / 32 NFE; ``sc_*``: ShortCut with each dispersive
   regularizer at the paper's weights.
-- ``mf_disp_image``: one 84x84 eye-in-hand camera (ViT) plus proprioception; InfoNCE-cosine, because
-  L2 without positive pairs is unbounded below and the ViT condition inflated its output to minimise it;
-  the ViT patchifies to 36 patches through a 32-channel stem (``vit_stem=32, vit_stride=3``: half the
-  encoder's latency of the 81-patch one at equal success, ``docs/results.md``); it trains with the
-  constant lr 3e-4 it was measured with.
+- ``mf_disp_image``: 84x84 cameras (a ViT each) plus the arms' proprioception (no object state, as
+  robomimic's image datasets); InfoNCE-cosine, because L2 without positive pairs is unbounded below and
+  the ViT condition inflated its output to minimise it; the ViT patchifies to 36 patches through a
+  32-channel stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal
+  success, ``docs/results.md``); it trains with the constant lr 3e-4 it was measured with. ``mf_image``
+  and ``rf_image``: the same network without dispersion, and rectified flow. The cameras and budget per
+  task are :data:`IMAGE_TASK_DEFAULTS`.
 """
 
 from __future__ import annotations
@@ -34,11 +36,13 @@ from dm1.recipe.config import (
     TrainConfig,
 )
 
-__all__ = ["PRESETS", "TASK_DEFAULTS", "on_task", "preset"]
+__all__ = ["IMAGE_TASK_DEFAULTS", "PRESETS", "TASK_DEFAULTS", "on_task", "preset"]
 
 #: the optimiser image Lift was measured with (constant lr 3e-4); the low-dim schedule is not tried on images
 _IMAGE_TRAINING = TrainConfig(lr=3e-4, warmup_steps=0, min_lr_ratio=1.0)
 _RF_NFE = (1, 2, 5, 128)
+#: an image preset's data on Lift, the setting its fields return to on a task without an entry
+_IMAGE_DATA = DataConfig(obs="image", cameras=("robot0_eye_in_hand",), image_size=84)
 _SC_NFE = (1, 2, 5, 32)
 
 
@@ -65,19 +69,37 @@ TASK_DEFAULTS: dict[str, dict] = {
         "cond_dim": 128,
     },
 }
-#: the parts' defaults of the fields some task changes (what another task gets back)
-_PER_TASK = {
-    k: v for k, v in Recipe("defaults").flat().items() if any(k in c for c in TASK_DEFAULTS.values())
+#: what an image preset changes on a task (no entry: the Lift setting, one eye-in-hand camera on the
+#: expert's clean demonstrations). Can, the paper's headline regime: agentview and eye-in-hand, the two
+#: cameras of robomimic's image datasets (the proprioception does not say where the can is, and the
+#: eye-in-hand view does not see it from the start pose's height), on Can's DART-style demonstrations.
+IMAGE_TASK_DEFAULTS: dict[str, dict] = {
+    "can": {
+        "cameras": ("agentview", "robot0_eye_in_hand"),
+        "demo_action_noise": 0.1,
+    },
 }
 
 
+def _fields_changed_by(table: dict[str, dict], recipe: Recipe) -> dict:
+    """``recipe``'s values of the fields some task of ``table`` changes (what a task without them gets)."""
+    return {k: v for k, v in recipe.flat().items() if any(k in c for c in table.values())}
+
+
+_PER_TASK = _fields_changed_by(TASK_DEFAULTS, Recipe("defaults"))
+#: an image preset's Lift setting of the fields some task of IMAGE_TASK_DEFAULTS changes
+_IMAGE_PER_TASK = _fields_changed_by(
+    IMAGE_TASK_DEFAULTS, Recipe("defaults", data=_IMAGE_DATA, training=_IMAGE_TRAINING)
+)
+
+
 def on_task(recipe: Recipe, task: str) -> Recipe:
-    """``recipe`` on ``task`` (what ``--task`` does): a low-dim recipe takes the task's
-    :data:`TASK_DEFAULTS` (the fields any task's entry names are reset to the parts' defaults first), an
-    image recipe keeps its own."""
+    """``recipe`` on ``task`` (what ``--task`` does): it takes the task's :data:`TASK_DEFAULTS` (an image
+    recipe: :data:`IMAGE_TASK_DEFAULTS`); the fields any task's entry names are reset first (to the parts'
+    defaults; an image recipe: to its Lift setting)."""
     recipe = replace(recipe, task=task)
     if recipe.data.obs != "low_dim":
-        return recipe
+        return recipe.with_(**(_IMAGE_PER_TASK | IMAGE_TASK_DEFAULTS.get(task, {})))
     return recipe.with_(**(_PER_TASK | TASK_DEFAULTS.get(task, {})))
 
 
@@ -90,6 +112,16 @@ def _preset(name: str, method: str, nfe=(1, 2, 5), task: str = "square", quick=Q
         quick=quick,
     )
     return on_task(recipe, task)
+
+
+def _image_preset(name: str, method: str, nfe=(1, 2, 5), **objective) -> Recipe:
+    """An image preset on Lift: the ViT network and optimiser of the module docstring."""
+    return replace(
+        _preset(name, method, nfe=nfe, task="lift", quick=QUICK_IMAGE, **objective),
+        data=_IMAGE_DATA,
+        policy=VelocityNetConfig(vit_stem=32, vit_stride=3),
+        training=_IMAGE_TRAINING,
+    )
 
 
 #: preset name -> recipe (its ``task`` is the default one; :func:`preset` moves it to another)
@@ -107,20 +139,9 @@ PRESETS: dict[str, Recipe] = {
             "sc_hinge", "sc", nfe=_SC_NFE, dispersion="hinge", alpha=0.5, dispersion_kwargs={"margin": 2.0}
         ),
         _preset("sc_cov", "sc", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
-        replace(
-            _preset(
-                "mf_disp_image",
-                "mf",
-                task="lift",
-                quick=QUICK_IMAGE,
-                dispersion="infonce_cos",
-                alpha=0.5,
-                options={"jvp": "fused"},
-            ),
-            data=DataConfig(obs="image", cameras=("robot0_eye_in_hand",), image_size=84),
-            policy=VelocityNetConfig(vit_stem=32, vit_stride=3),
-            training=_IMAGE_TRAINING,
-        ),
+        _image_preset("mf_disp_image", "mf", dispersion="infonce_cos", alpha=0.5, options={"jvp": "fused"}),
+        _image_preset("mf_image", "mf", options={"jvp": "fused"}),
+        _image_preset("rf_image", "rf", nfe=_RF_NFE),
     )
 }
 

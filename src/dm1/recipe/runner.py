@@ -1,7 +1,9 @@
 """The stages a recipe runs: demonstrations -> training -> evaluation per NFE -> MCAP -> table.
 
 1. demonstrations: ``--data PATH`` (a robomimic HDF5 file of the task), or
-   ``<data-dir>/<task>_<obs>_<demos>.hdf5``, generated with :mod:`dm1.experts` if missing;
+   ``<data-dir>/<task>_low_dim_<demos>.hdf5``, generated with :mod:`dm1.experts` if missing; image
+   recipes add ``<data-dir>/<task>_image_<demos>_<cameras>_<size>px.hdf5``, that file with the cameras
+   rendered from its recorded states (:mod:`dm1.data.render_demos`), made once;
 2. training: the recipe's objective on a :class:`~dm1.data.RobomimicDataset` replay buffer with
    :class:`~dm1.train.Trainer` (checkpoints and ``train_log.csv`` under ``--out``; ``--resume``);
 3. evaluation of the EMA policy at each NFE (``eval_nfe<K>.json``), built from the policy's spec, MCAP
@@ -22,6 +24,7 @@ from pathlib import Path
 import torch
 
 from dm1.cli.types import default_device, torch_threads
+from dm1.envs.robosuite_import import resolve_cameras
 from dm1.envs.tasks import get_task
 from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
@@ -47,20 +50,32 @@ __all__ = [
 
 
 def demonstrations(recipe: Recipe, data_dir: Path) -> Path:
-    """The recipe's demonstration file, generated with the scripted expert if it does not exist."""
+    """The recipe's demonstration file, generated with the scripted expert if it does not exist (and for
+    an image recipe, its cameras rendered into a copy of the low-dim file, :mod:`dm1.data.render_demos`)."""
     data = recipe.data
     suffix = f"_seed{data.demo_seed}" if data.demo_seed else ""
     suffix += f"_noise{data.demo_action_noise:g}" if data.demo_action_noise else ""
-    path = data_dir / f"{recipe.task}_{data.obs}_{data.demos}{suffix}.hdf5"
+    low_dim = data_dir / f"{recipe.task}_low_dim_{data.demos}{suffix}.hdf5"
+    path = low_dim
+    if data.obs == "image":
+        cameras = resolve_cameras(get_task(recipe.task), "image", data.cameras)
+        path = (
+            data_dir
+            / f"{recipe.task}_image_{data.demos}{suffix}_{'+'.join(cameras)}_{data.image_size}px.hdf5"
+        )
     if not path.exists():
+        check_writable(data_dir, "demonstrations (--data-dir)")  # before the collection, not after it
+    if not low_dim.exists():
         from dm1.experts import CollectSpec, ExpertConfig, collect
 
-        check_writable(data_dir, "demonstrations (--data-dir)")  # before the collection, not after it
+        spec = CollectSpec(recipe.task, config=ExpertConfig(action_noise=data.demo_action_noise))
+        print(f"generating {data.demos} {recipe.task} demonstrations -> {low_dim}")
+        collect(spec, data.demos, low_dim, seed=data.demo_seed, workers=min(2, data.demos))
+    if not path.exists():
+        from dm1.data.render_demos import render_demos
 
-        config = ExpertConfig(action_noise=data.demo_action_noise)
-        spec = CollectSpec(recipe.task, data.obs, tuple(data.cameras), data.image_size, config)
-        print(f"generating {recipe.data.demos} {recipe.task} demonstrations -> {path}")
-        collect(spec, recipe.data.demos, path, seed=recipe.data.demo_seed, workers=min(2, recipe.data.demos))
+        print(f"rendering {', '.join(cameras)} at {data.image_size} px from the states -> {path}")
+        render_demos(low_dim, path, cameras, data.image_size, workers=min(2, data.demos))
     return path
 
 
@@ -79,10 +94,10 @@ def objective(recipe: Recipe, net):
     return OBJECTIVES[recipe.objective.method](net, dispersion=dispersion, **recipe.objective.options)
 
 
-def check_demonstrations(path: Path, task: str) -> None:
+def check_demonstrations(path: Path, task: str, obs: str = "low_dim") -> None:
     """:class:`~dm1.data.DatasetError` naming ``path`` unless it holds demonstrations of ``task`` (its
-    ``env_args`` name the task's env) whose low-dim observations have the task env's size
-    (:attr:`~dm1.envs.tasks.TaskSpec.obs_dim`). Reads the header and the first demo only."""
+    ``env_args`` name the task's env) whose low-dim observations in mode ``obs`` have the task env's size
+    (:meth:`~dm1.envs.tasks.TaskSpec.observation_dim`). Reads the header and the first demo only."""
     from dm1.data import DatasetError
     from dm1.data.dataset import task_for_env
     from dm1.data.robomimic_file import RobomimicFile, file_obs_key
@@ -95,12 +110,12 @@ def check_demonstrations(path: Path, task: str) -> None:
                 f"{path}: demonstrations of env {file.env_name!r} (task {found!r}), but the recipe's "
                 f"task is {task!r}" + (f" (to train on them: --task {found})" if found else "")
             )
-        demo = file.read_demo(file.demo_names[0], [file_obs_key(k) for k in spec.low_dim_keys])
+        demo = file.read_demo(file.demo_names[0], [file_obs_key(k) for k in spec.observation_keys(obs)])
     sizes = {key: array.shape[1] for key, array in demo.low_dim.items()}
-    if sum(sizes.values()) != spec.obs_dim:
+    if sum(sizes.values()) != spec.observation_dim(obs):
         raise DatasetError(
             f"{path}: low-dim observations of {sum(sizes.values())} features ({sizes}), but the {task} "
-            f"env observes {spec.obs_dim}: a policy trained on them could not be evaluated"
+            f"env observes {spec.observation_dim(obs)}: a policy trained on them could not be evaluated"
         )
 
 
@@ -109,10 +124,12 @@ def load_dataset(recipe: Recipe, path: Path):
     :func:`check_demonstrations`."""
     from dm1.data import RobomimicDataset
 
-    check_demonstrations(path, recipe.task)
-    image_keys = [f"{c}_image" for c in recipe.data.cameras] if recipe.data.obs == "image" else []
+    obs = recipe.data.obs
+    check_demonstrations(path, recipe.task, obs)
+    image_keys = [f"{c}_image" for c in recipe.data.cameras] if obs == "image" else []
     return RobomimicDataset(
         path,
+        obs_keys=get_task(recipe.task).observation_keys(obs),
         image_keys=image_keys,
         chunk_len=recipe.data.chunk_len,
         obs_horizon=recipe.data.obs_horizon,
@@ -295,6 +312,7 @@ def _run_episode_recorder(recipe: Recipe, out: Path, nfe: int, normalizer):
     return EpisodeRecorder(
         out / "mcap",
         task=recipe.task,
+        obs=recipe.data.obs,
         method=recipe.name,
         nfe=nfe,
         normalizer=normalizer,

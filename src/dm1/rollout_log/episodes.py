@@ -84,14 +84,15 @@ class ObservationPoses(NamedTuple):
     """Where the world poses sit in a task's low-dim ``observation`` vector."""
 
     obs_dim: int
-    """Length of the whole vector (the task's ``low_dim_keys`` concatenated)."""
+    """Length of the whole vector (the mode's observation keys concatenated)."""
     frames: dict[str, tuple[slice, slice]]
     """``{frame: (position slice [3], quaternion slice [4])}``: ``robot<k>_eef`` first, then objects."""
 
 
-def observation_pose_slices(task: str) -> ObservationPoses:
-    """The pose slices of ``task``'s ``observation``, from :data:`dm1.envs.tasks.TASKS` and
-    :data:`OBJECT_STATE_LAYOUTS` (e.g. lift: ``robot0_eef`` ``[0:3]``/``[3:7]``, ``cube`` ``[9:12]``/``[12:16]``).
+def observation_pose_slices(task: str, obs: str = "low_dim") -> ObservationPoses:
+    """The pose slices of ``task``'s ``observation`` in observation mode ``obs``, from
+    :meth:`dm1.envs.tasks.TaskSpec.observation_keys` and :data:`OBJECT_STATE_LAYOUTS` (e.g. lift:
+    ``robot0_eef`` ``[0:3]``/``[3:7]``, ``cube`` ``[9:12]``/``[12:16]``; ``"image"``: the arms only).
 
     Raises:
         KeyError: unknown task, or a ``low_dim_keys`` entry whose size is not known here.
@@ -100,7 +101,7 @@ def observation_pose_slices(task: str) -> ObservationPoses:
     positions: dict[str, slice] = {}
     quaternions: dict[str, slice] = {}
     offset = 0
-    for key in spec.low_dim_keys:
+    for key in spec.observation_keys(obs):
         if key == _OBJECT_STATE_KEY:
             if task not in OBJECT_STATE_LAYOUTS:
                 raise KeyError(f"no object-state layout for task {task!r}; add it to OBJECT_STATE_LAYOUTS")
@@ -162,6 +163,7 @@ class EpisodeRecorder:
     Args:
         out_dir: directory of the files (created if missing).
         task: the evaluated task (a :data:`dm1.envs.tasks.TASKS` name); selects the pose slices.
+        obs: the policy's observation mode (``"low_dim"`` or ``"image"``: proprioception only).
         normalizer: the normaliser given to :func:`~dm1.eval.evaluate` (statistics for ``"observation"``
             and ``"action"``), or ``None`` when the env ran without one.
         method: label stored in the metadata.
@@ -183,6 +185,7 @@ class EpisodeRecorder:
         out_dir: str | os.PathLike[str],
         task: str,
         *,
+        obs: str = "low_dim",
         normalizer: MinMaxNormalizer | None = None,
         method: str = "unknown",
         nfe: int | None = None,
@@ -207,7 +210,7 @@ class EpisodeRecorder:
                 raise ValueError(
                     f"normalizer lacks statistics for {sorted(missing)}; it has {normalizer.keys}"
                 )
-        self.layout = observation_pose_slices(task)
+        self.layout = observation_pose_slices(task, obs)
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.task, self.method, self.nfe = task, method, nfe

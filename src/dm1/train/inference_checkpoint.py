@@ -152,7 +152,7 @@ def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -
         from dm1.envs.tasks import get_task
 
         try:
-            task_keys = tuple(file_obs_key(key) for key in get_task(spec.task).low_dim_keys)
+            task_keys = tuple(file_obs_key(key) for key in get_task(spec.task).observation_keys(spec.obs))
         except KeyError as err:
             raise CheckpointError(f"{path}: {err.args[0]}") from None
         if tuple(spec.obs_keys) != task_keys:

@@ -11,7 +11,7 @@ import pytest
 
 import dm1.recipe
 from dm1 import sweep
-from dm1.recipe.presets import PRESETS, preset
+from dm1.recipe.presets import PRESETS, on_task, preset
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
@@ -25,6 +25,17 @@ def test_every_recipe_file_runs_its_preset():
         recipe = runpy.run_path(str(path))["RECIPE"]
         assert path.stem == f"{recipe.name}_{recipe.task}", path
         assert recipe == preset(recipe.name, recipe.task), path
+    image_files = sorted(RECIPES.glob("*_image.py"))
+    assert {p.stem for p in image_files} >= {
+        "mf_disp_lift_image",
+        "mf_disp_can_image",
+        "mf_can_image",
+        "rf_can_image",
+    }
+    for path in image_files:  # <method>_<task>_image.py runs preset <method>_image on <task>
+        recipe = runpy.run_path(str(path))["RECIPE"]
+        assert path.stem == f"{recipe.name.removesuffix('_image')}_{recipe.task}_image", path
+        assert recipe == preset(recipe.name, recipe.task) and recipe.data.obs == "image", path
 
 
 def test_a_preset_moves_to_another_task():
@@ -52,6 +63,21 @@ def test_a_low_dim_preset_takes_its_tasks_defaults_and_leaves_them_on_another_ta
             assert lift[name] == defaults[name], name  # the preset's own value is Square's default task's
     assert preset("mf_disp", "can").flat()["act_steps"] is None  # Square's act_steps stays on Square
     assert preset("mf_disp_image", "square").training == preset("mf_disp_image").training  # its own
+
+
+def test_an_image_preset_takes_its_tasks_image_defaults_and_leaves_them_on_another_task():
+    from dm1.recipe.presets import IMAGE_TASK_DEFAULTS
+
+    lift = preset("mf_disp_image").flat()
+    for name in ("mf_disp_image", "mf_image", "rf_image"):
+        can = preset(name, "can").flat()
+        for field_name, value in IMAGE_TASK_DEFAULTS["can"].items():
+            assert can[field_name] == value != lift[field_name], (name, field_name)
+        back = preset(name, "can")
+        assert on_task(back, "lift").flat() == preset(name, "lift").flat()  # nothing of Can stays
+    assert lift["cameras"] == ("robot0_eye_in_hand",) and lift["lr"] == 3e-4
+    assert preset("mf_image", "can").objective.dispersion is None
+    assert preset("rf_image", "can").evaluation.nfe == (1, 2, 5, 128)
 
 
 def _fake_result(task, method, nfe, success):

@@ -72,11 +72,15 @@ TASK_DEFAULTS: dict[str, dict] = {
 #: what an image preset changes on a task (no entry: the Lift setting, one eye-in-hand camera on the
 #: expert's clean demonstrations). Can, the paper's headline regime: agentview and eye-in-hand, the two
 #: cameras of robomimic's image datasets (the proprioception does not say where the can is, and the
-#: eye-in-hand view does not see it from the start pose's height), on Can's DART-style demonstrations.
+#: eye-in-hand view does not see it from the start pose's height), on Can's DART-style demonstrations;
+#: batch 128 (the most samples per second of 32/64/128: 1010 against 860 and 540 for MF + Disp at 2
+#: threads, ``benchmarks/image_train_cost.py``) for 24 000 steps, about an hour of the 2-core CPU.
 IMAGE_TASK_DEFAULTS: dict[str, dict] = {
     "can": {
         "cameras": ("agentview", "robot0_eye_in_hand"),
         "demo_action_noise": 0.1,
+        "batch_size": 128,
+        "train_steps": 24_000,
     },
 }
 

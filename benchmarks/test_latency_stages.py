@@ -1,8 +1,8 @@
 """Per-stage policy latency, as the paper's Table 4: preprocessing, encoder, sampler by NFE, total.
 
 Configurations MF(1), MF(5), SC(32), RF(128); low-dim (obs 19, the recipes' net: width 256, depth 3) and
-image (one 84x84 camera + 9-d proprioception, ViT embed 128). One observation per call, one torch
-thread, interleaved medians. Rows:
+image (one 84x84 camera + 9-d proprioception, ViT embed 128; ``image_can``: the image Can recipe's two
+cameras). One observation per call, one torch thread, interleaved medians. Rows:
 
 - ``net forward``: one velocity-network evaluation on tensors (condition encoder, both time
   embeddings, trunk: ``velocity_from_features(x, time_features(r, t), cond_embed(obs))``), the unit
@@ -49,7 +49,16 @@ SETUPS = {
         "image_size": 84,
         "net": VelocityNetConfig(vit_stem=32, vit_stride=3),
     },
+    # the image Can recipe's network: agentview + eye-in-hand, a 36-patch ViT each (issue 21)
+    "image_can": {
+        "obs_dim": 9,
+        "cameras": ["agentview", "robot0_eye_in_hand"],
+        "image_size": 84,
+        "net": VelocityNetConfig(vit_stem=32, vit_stride=3),
+    },
 }
+#: issue 11's deployed RF(128)/MF(1) targets; the two-camera setup is measured against none
+RF_OVER_MF_TARGETS = {"low_dim": 120, "image": 25, "image_s32x3": 25}
 
 
 def _raw_observation(setup: dict) -> TensorDict:
@@ -110,7 +119,7 @@ def _stages(setup_name: str, tmp_dir) -> dict[str, float]:
         ).eval()
         fns[f"total {name}"] = lambda p=total_policy: p(normalizer.normalize(raw.clone(), ["observation"]))
     with torch.no_grad():
-        med = interleaved_medians(fns, rounds=7 if setup_name == "image" else 15)
+        med = interleaved_medians(fns, rounds=15 if setup_name == "low_dim" else 7)
     return {k: v * 1e3 for k, v in med.items()}
 
 
@@ -126,6 +135,7 @@ def test_latency_per_stage(setup, threads, tmp_path):
         "deployed RF(128)/MF(1)": ms["deployed RF(128)"] / ms["deployed MF(1)"],
         "SC(32)/MF(1)": ms["total SC(32)"] / ms["total MF(1)"],
         "MF(5)/MF(1)": ms["total MF(5)"] / ms["total MF(1)"],
+        "encoder share of total MF(1)": ms["encoder"] / ms["total MF(1)"],
     }
     write_result(
         f"latency_stages_{setup}", {"threads": threads, "setup": setup, "median_ms": ms, "ratios": ratios}
@@ -133,4 +143,5 @@ def test_latency_per_stage(setup, threads, tmp_path):
     assert ratios["RF(128)/MF(1)"] > ratios["SC(32)/MF(1)"] > ratios["MF(5)/MF(1)"] > 1
     assert ratios["policy MF(1)/net forward"] <= 1.10
     assert ratios["deployed MF(1)/net forward"] <= 1.10
-    assert ratios["deployed RF(128)/MF(1)"] >= (120 if setup == "low_dim" else 25)
+    if setup in RF_OVER_MF_TARGETS:
+        assert ratios["deployed RF(128)/MF(1)"] >= RF_OVER_MF_TARGETS[setup]

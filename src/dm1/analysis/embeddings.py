@@ -77,7 +77,8 @@ def layer_embeddings(
 
 def embedding_stats(trained, path, split: str | None = "valid", max_samples: int = 1024):
     """``(stats, cond, episode)`` of a trained policy (:func:`~dm1.train.load_policy`) on the demos
-    of ``path`` (``split``; ``None``: all): per layer of :data:`~dm1.nn.EMBEDDING_LAYERS`, ``{"effective_rank",
+    of ``path`` (``split``; ``None``: all): per layer of :data:`~dm1.nn.EMBEDDING_LAYERS` (and for an image
+    policy each camera's ViT feature, ``cond_embed.readout.<camera>``), ``{"effective_rank",
     "mean_pairwise_distance", "dim"}``, with ``cond_embed`` at the one-step query ``(r, t) = (0, 1)`` and
     the time embeddings at ``(r, t)`` drawn as in MeanFlow training (seed 0); ``cond`` ``[B, D]`` the
     condition embeddings and ``episode`` ``[B]`` their demo index (for :func:`pca_2d` scatters)."""
@@ -85,7 +86,8 @@ def embedding_stats(trained, path, split: str | None = "valid", max_samples: int
 
     net = trained.policy.velocity_net
     batch = demo_batch(trained, path, split, max_samples)
-    features = layer_embeddings(net, batch, ["cond_embed"])
+    cameras = [f"cond_embed.readout.{camera}" for camera in trained.spec.cameras]
+    features = layer_embeddings(net, batch, ["cond_embed", *cameras])
     r, t = sample_interval(
         LogitNormal(), batch.batch_size[0], 0.5, generator=torch.Generator().manual_seed(0)
     )

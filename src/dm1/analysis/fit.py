@@ -20,12 +20,16 @@ __all__ = ["demo_batch", "meanflow_residual", "sample_error"]
 
 def demo_batch(trained, path, split: str | None = None, max_samples: int = 2048) -> TensorDictBase:
     """Up to ``max_samples`` chunks, evenly spaced over the demonstrations in ``path`` (the ``split``
-    mask, or every demo), shaped for a :class:`~dm1.train.LoadedPolicy` and normalised with its
-    statistics: a batch as :meth:`dm1.data.RobomimicDataset.__getitem__` gives it."""
+    mask, or every demo), shaped for a :class:`~dm1.train.LoadedPolicy` (its observation keys and
+    cameras) and normalised with its statistics: a batch as :meth:`dm1.data.RobomimicDataset.__getitem__`
+    gives it."""
     from dm1.data import RobomimicDataset
 
+    spec = trained.spec
     dataset = RobomimicDataset(
         path,
+        obs_keys=spec.obs_keys or None,
+        image_keys=[f"{camera}_image" for camera in spec.cameras],
         chunk_len=trained.spec.chunk_len,
         obs_horizon=trained.spec.obs_horizon,
         split=split,

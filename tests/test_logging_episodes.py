@@ -12,6 +12,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from dm1.data.normalize import MinMaxNormalizer
+from dm1.envs.tasks import get_task
 from dm1.eval import Episode, EvalSetup, evaluate
 from dm1.rollout_log import EpisodeRecorder, read_mcap, read_mcap_metadata
 from dm1.rollout_log.episodes import observation_pose_slices
@@ -153,7 +154,7 @@ def test_plans_on_replanning_steps(recorded):
 
 
 def test_camera_frames(tmp_path):
-    recorder = EpisodeRecorder(tmp_path, "lift", max_episodes=1, prefix="img")
+    recorder = EpisodeRecorder(tmp_path, "lift", obs="image", max_episodes=1, prefix="img")
     episodes = []
     evaluate(
         RandomChunkPolicy(),
@@ -167,7 +168,8 @@ def test_camera_frames(tmp_path):
     decoded = np.stack([np.asarray(Image.open(io.BytesIO(m.data))) for _, m in topics["/camera/agentview"]])
     expected = episodes[0].trajectory["agentview_image"][:, -1].permute(0, 2, 3, 1).numpy()
     np.testing.assert_array_equal(decoded, expected)
-    # no normaliser: the observation is logged as the env gave it
+    # no normaliser: the observation (image mode: the arm's 9 proprioceptive values) is logged as the env gave it
+    assert episodes[0].trajectory["observation"].shape[-1] == 9
     obs = episodes[0].trajectory["observation"][:, -1].double().numpy()
     translations = [[m.translation.x, m.translation.y, m.translation.z] for _, m in topics["/tf/robot0_eef"]]
     np.testing.assert_allclose(translations, obs[:, :3], rtol=1e-6)
@@ -181,6 +183,14 @@ def test_pose_slices_cover_the_observation(task, obs_dim):
         assert position.stop - position.start == 3 and quaternion.start == position.stop
         assert quaternion.stop - quaternion.start == 4 and quaternion.stop <= obs_dim
     assert layout.frames["robot0_eef"] == (slice(0, 3), slice(3, 7))
+
+
+@pytest.mark.parametrize("task", ["lift", "can", "transport"])
+def test_pose_slices_of_the_image_observation_are_the_arms_only(task):
+    layout = observation_pose_slices(task, "image")
+    arms = len(get_task(task).robots)
+    assert layout.obs_dim == get_task(task).observation_dim("image") == 9 * arms
+    assert sorted(layout.frames) == [f"robot{k}_eef" for k in range(arms)]
 
 
 def test_pose_slices_of_objects():

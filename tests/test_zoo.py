@@ -180,9 +180,9 @@ def test_add_refuses_what_would_mislead(tmp_path, capsys):
 
 
 def test_the_committed_zoo_verifies_and_its_policies_act():
-    """``zoo/`` of this checkout (low-dim policies): every row matches its file, was evaluated on at least
-    50 episodes (a one-step policy at 1 NFE; ReFlow, an Euler policy, at its own NFE), and maps a
-    normalised observation to a finite chunk of its spec's shape."""
+    """``zoo/`` of this checkout (low-dim and image policies): every row matches its file, was evaluated
+    on at least 50 episodes (a one-step policy at 1 NFE; ReFlow, an Euler policy, at its own NFE), and maps
+    a normalised observation (and camera images, for an image policy) to a finite chunk of its spec's shape."""
     from pathlib import Path
 
     zoo = Path(__file__).resolve().parents[1] / "zoo"
@@ -196,6 +196,8 @@ def test_the_committed_zoo_verifies_and_its_policies_act():
         ]
         loaded = load_policy(zoo / row["file"])
         spec = loaded.spec
-        obs = TensorDict({"observation": torch.zeros(1, spec.obs_horizon, spec.obs_dim)}, batch_size=[1])
+        size = (1, spec.obs_horizon, 3, spec.image_size, spec.image_size)
+        images = {f"{camera}_image": torch.full(size, 128, dtype=torch.uint8) for camera in spec.cameras}
+        obs = TensorDict({"observation": torch.zeros(1, spec.obs_horizon, spec.obs_dim), **images}, [1])
         action = loaded.policy(obs)["action"]
         assert action.shape == (1, spec.chunk_len, spec.action_dim) and torch.isfinite(action).all()

@@ -24,14 +24,15 @@ def demo_batch(trained, path, split: str | None = None, max_samples: int = 2048)
     cameras) and normalised with its statistics: a batch as :meth:`dm1.data.RobomimicDataset.__getitem__`
     gives it."""
     from dm1.data import RobomimicDataset
+    from dm1.envs.robosuite_gym import image_key
 
     spec = trained.spec
     dataset = RobomimicDataset(
         path,
         obs_keys=spec.obs_keys or None,
-        image_keys=[f"{camera}_image" for camera in spec.cameras],
-        chunk_len=trained.spec.chunk_len,
-        obs_horizon=trained.spec.obs_horizon,
+        image_keys=[image_key(camera) for camera in spec.cameras],
+        chunk_len=spec.chunk_len,
+        obs_horizon=spec.obs_horizon,
         split=split,
         normalizer=trained.normalizer,
     )

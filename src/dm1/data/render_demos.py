@@ -1,10 +1,10 @@
 """Add camera images to low-dim demonstrations by replaying their recorded states.
 
 ``render_demos(src, out, cameras, size)`` copies the robomimic file ``src`` to ``out`` and writes
-``data/demo_<i>/obs/<camera>_image`` (``uint8 [N, size, size, 3]``, upright, gzip) for every demo: each
-demo's MJCF (``model_file``) is compiled once with bare MuJoCo, :class:`~dm1.envs.camera.CameraRenderer` draws
-each recorded state (``states``, the state before each step), as it draws the evaluation env's live state. Nothing is simulated, so it costs the frames only
-(``docs/results.md``, "Image pipeline cost"). ``next_obs`` images are not written: the state after a
+``data/demo_<i>/obs/<camera>_image`` (``uint8 [N, size, size, 3]``, upright, gzip) for every demo. Each
+demo's MJCF (``model_file``) is compiled once with bare MuJoCo, and :class:`~dm1.envs.camera.CameraRenderer`
+draws each recorded state (``states``, the state before each step) as it draws the evaluation env's live
+state. Nothing is simulated, so it costs the frames only (``docs/results.md``, "Image pipeline cost"). ``next_obs`` images are not written: the state after a
 demo's last step is not recorded, and dm1 reads ``obs`` only.
 
 The file's ``data`` attrs record what was rendered: ``env_args`` gains robosuite's camera arguments
@@ -32,6 +32,7 @@ from tqdm import tqdm
 from dm1.data.errors import DatasetError
 from dm1.envs.camera import CameraRenderer
 from dm1.envs.robosuite_gym import image_key
+from dm1.envs.robosuite_import import camera_kwargs
 from dm1.utils.atomic import atomic_path
 
 __all__ = ["RENDER_ATTR", "render_demo", "render_demos", "rendered_cameras"]
@@ -135,13 +136,7 @@ def render_demos(
                     pool.join()
             data = file["data"]
             env_args = json.loads(data.attrs["env_args"])
-            env_args["env_kwargs"].update(
-                has_offscreen_renderer=True,
-                use_camera_obs=True,
-                camera_names=list(cameras),
-                camera_heights=size,
-                camera_widths=size,
-            )
+            env_args["env_kwargs"].update(camera_kwargs(cameras, size))
             data.attrs["env_args"] = json.dumps(env_args)
             data.attrs[RENDER_ATTR] = json.dumps({"cameras": list(cameras), "size": size, "quality": quality})
     return out

@@ -6,7 +6,7 @@ so a policy sees at evaluation exactly the pixels it was trained on.
 
 Quality (``RENDER_QUALITIES``): ``"fast"`` (the default) draws without shadows, reflections and
 multisampling; ``"full"`` is the model's own settings (robosuite's offscreen renderer: 4x multisampling,
-shadows, reflections). On Mesa's software renderer the fast frame costs about a third of the full one
+shadows, reflections). On Mesa's software renderer the fast frame costs about half the full one
 (``benchmarks/render_cost.py``, ``docs/results.md``, "Image pipeline cost").
 
 A frame is drawn from a state, robosuite's flattened ``[time, qpos, qvel]`` (``env.sim.get_state().flatten()``,

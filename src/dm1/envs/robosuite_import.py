@@ -24,6 +24,7 @@ from dm1.envs.tasks import TaskSpec
 __all__ = [
     "CONTROL_FREQ",
     "OBS_MODES",
+    "camera_kwargs",
     "import_robosuite",
     "make_robosuite",
     "reseed",
@@ -62,7 +63,6 @@ def robosuite_kwargs(task: TaskSpec, cameras: Sequence[str], image_size: int, ho
     """Keyword arguments of ``robosuite.make(task.env_name, ...)``: Panda arms with the ``BASIC`` composite
     controller (OSC pose deltas) at :data:`CONTROL_FREQ`, sparse reward, offscreen rendering of
     ``cameras`` only (none: low-dim observations only). JSON-serialisable (robomimic ``env_kwargs``)."""
-    images = bool(cameras)
     controller = import_robosuite().load_composite_controller_config(controller="BASIC", robot=task.robots[0])
     return {
         "robots": list(task.robots),
@@ -70,15 +70,24 @@ def robosuite_kwargs(task: TaskSpec, cameras: Sequence[str], image_size: int, ho
         "control_freq": CONTROL_FREQ,
         "horizon": horizon,
         "has_renderer": False,
-        "has_offscreen_renderer": images,
-        "use_camera_obs": images,
         "use_object_obs": True,
         "reward_shaping": False,
         "ignore_done": False,
+        **camera_kwargs(cameras, image_size),
+        **dict(task.env_kwargs),
+    }
+
+
+def camera_kwargs(cameras: Sequence[str], image_size: int) -> dict[str, Any]:
+    """The camera part of :func:`robosuite_kwargs`: robosuite's offscreen camera observations of
+    ``cameras`` at ``image_size`` pixels (none: off). Also what a rendered demonstration file records in
+    its ``env_args`` (:mod:`dm1.data.render_demos`)."""
+    return {
+        "has_offscreen_renderer": bool(cameras),
+        "use_camera_obs": bool(cameras),
         "camera_names": list(cameras),
         "camera_heights": image_size,
         "camera_widths": image_size,
-        **dict(task.env_kwargs),
     }
 
 

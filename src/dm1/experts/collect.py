@@ -20,7 +20,6 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dm1.envs.robosuite_import import resolve_cameras
 from dm1.envs.tasks import get_task
 from dm1.experts.config import ExpertConfig
 from dm1.experts.envs import env_args, make_expert_env
@@ -182,8 +181,7 @@ def _collect_then_render(
     ``out``, then their cameras rendered into ``out``."""
     from dm1.data.render_demos import render_demos
 
-    cameras = resolve_cameras(get_task(spec.task), spec.obs, spec.cameras)
-    spec.env_args()  # validates the image size before the rollouts
+    cameras = spec.env_args()["env_kwargs"]["camera_names"]  # validated before the rollouts
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as folder:
         low_dim = Path(folder) / "low_dim.hdf5"

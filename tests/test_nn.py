@@ -8,6 +8,7 @@ from tensordict import TensorDict
 
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss
 from dm1.nn import (
+    ConvEncoder,
     FlowPolicy,
     FlowVelocityNet,
     ImageObsEncoder,
@@ -56,6 +57,17 @@ def test_vit_patch_count(size, patches):
         vit(torch.zeros(2, 3, size + 1, size + 1))
 
 
+@pytest.mark.parametrize(("size", "patches"), [(84, 49), (96, 64), (36, 1)])
+def test_conv_encoder_token_count(size, patches):
+    cnn = ConvEncoder(size, embed_dim=16)
+    assert cnn.num_patches == patches
+    assert cnn(torch.randint(0, 256, (2, 3, size, size), dtype=torch.uint8)).shape == (2, patches, 16)
+    with pytest.raises(ValueError, match="images"):
+        cnn(torch.zeros(2, 3, size + 1, size + 1))
+    with pytest.raises(ValueError, match="image_size"):
+        ConvEncoder(32)
+
+
 def test_random_shift_only_in_training():
     shift = RandomShift(4)
     images = torch.rand(6, 3, 32, 32)
@@ -75,28 +87,51 @@ def test_random_shift_only_in_training():
     assert all(found)
 
 
-def image_net(cameras=("agentview",), size=32):
+def image_net(cameras=("agentview",), size=36, backbone="vit"):
     enc = ImageObsEncoder(
-        cameras, proprio_dim=5, image_size=size, embed_dim=16, heads=2, camera_dim=16, out_dim=16
+        cameras,
+        proprio_dim=5,
+        image_size=size,
+        backbone=backbone,
+        embed_dim=16,
+        heads=2,
+        camera_dim=16,
+        out_dim=16,
     )
     return FlowVelocityNet((4, 3), enc, width=32, depth=1)
 
 
-def image_batch(b=6, cameras=("agentview",), size=32):
+def image_batch(b=6, cameras=("agentview",), size=36):
     data = {"observation": torch.randn(b, 1, 5), "action": torch.rand(b, 4, 3) * 2 - 1}
     for cam in cameras:
         data[f"{cam}_image"] = torch.randint(0, 256, (b, 1, 3, size, size), dtype=torch.uint8)
     return TensorDict(data, [b])
 
 
-def test_meanflow_jvp_through_vit_with_dispersion_on_the_condition():
+@pytest.mark.parametrize("backbone", ["vit", "cnn"])
+def test_meanflow_jvp_through_the_backbone_with_dispersion_on_the_condition(backbone):
     cameras = ("agentview", "robot0_eye_in_hand")
-    net = image_net(cameras)
-    disp = Dispersion(net, ["cond_embed", "cond_embed.vit.agentview"], InfoNCEL2(0.5), 0.5)
+    net = image_net(cameras, backbone=backbone)
+    assert list(net.cond_embed.backbones) == list(cameras)
+    disp = Dispersion(net, ["cond_embed", f"cond_embed.{backbone}.agentview"], InfoNCEL2(0.5), 0.5)
     out = MeanFlowLoss(net, jvp="fused", dispersion=disp)(image_batch(cameras=cameras))
     (out["loss_meanflow"] + out["loss_dispersive"]).backward()
-    vit_grad = net.cond_embed.vit["agentview"].patchify[0].weight.grad
-    assert vit_grad is not None and vit_grad.abs().sum() > 0
+    for camera in cameras:
+        for name, param in net.cond_embed.backbones[camera].named_parameters():
+            assert param.grad is not None and param.grad.abs().sum() > 0, (camera, name)
+    # the regularizer alone reaches the hooked backbone too
+    net.zero_grad()
+    disp_only = Dispersion(net, [f"cond_embed.{backbone}.agentview"], InfoNCEL2(0.5), 1.0)
+    MeanFlowLoss(net, jvp="fused", dispersion=disp_only)(image_batch(cameras=cameras))[
+        "loss_dispersive"
+    ].backward()
+    first = next(net.cond_embed.backbones["agentview"].parameters())
+    assert first.grad is not None and first.grad.abs().sum() > 0
+
+
+def test_image_encoder_names_an_unknown_backbone():
+    with pytest.raises(ValueError, match="backbone must be one of"):
+        ImageObsEncoder(["agentview"], 5, backbone="resnet")
 
 
 def test_image_net_with_random_shift_trains_in_split_mode_as_in_fused_mode():

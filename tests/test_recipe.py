@@ -441,8 +441,9 @@ def test_device_option_is_checked_by_the_parser(capsys):
 
 
 def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpoint, tmp_path):
-    """A checkpoint from before ``vit_stem``/``vit_stride`` existed ran with their defaults: resuming it
-    with the defaults is the same run, with other values it is refused naming the field."""
+    """A checkpoint from before ``vit_stem``/``vit_stride``/``image_backbone`` existed ran with their
+    defaults: resuming it with the defaults is the same run, with other values it is refused naming the
+    field."""
     from dm1.recipe.resume import check_same_run
 
     out, _ = tiny_checkpoint
@@ -451,6 +452,7 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
         for entry in (state["extra"]["recipe"], state["extra"]["policy_spec"]):
             entry.pop("vit_stem")
             entry.pop("vit_stride")
+            entry.pop("image_backbone")
 
     (tmp_path / "old").mkdir()
     older = rewritten(out / "checkpoint.pt", tmp_path / "old" / "checkpoint.pt", before_the_fields)
@@ -459,6 +461,8 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
     check_same_run(older, extra)
     with pytest.raises(RecipeError, match="vit_stride: checkpoint 2, asked 3"):
         check_resume(TINY.with_(vit_stride=3), older.parent)
+    with pytest.raises(RecipeError, match="image_backbone: checkpoint 'vit', asked 'cnn'"):
+        check_resume(TINY.with_(image_backbone="cnn"), older.parent)
 
 
 def test_task_progress_reads_the_transport_milestones_from_the_observation():

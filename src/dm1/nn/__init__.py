@@ -1,10 +1,11 @@
-"""Networks: time embeddings, condition encoders (low-dim MLP, ViT), the velocity net and the policy.
+"""Networks: time embeddings, condition encoders (low-dim MLP, ViT or CNN), the velocity net and the policy.
 
 Every embedding is a named submodule (``time_embed``, ``interval_embed``, ``cond_embed``) so that
 :class:`~dm1.losses.Dispersion` can hook it.
 """
 
 from dm1.nn.builder import PolicySpec, build_policy, build_velocity_net
+from dm1.nn.conv_encoder import ConvEncoder
 from dm1.nn.embeddings import SinusoidalEmbedding, TimeEmbedding
 from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.mlp import ResidualMLP
@@ -16,6 +17,7 @@ from dm1.nn.vit import RandomShift, ViTEncoder
 
 __all__ = [
     "EMBEDDING_LAYERS",
+    "ConvEncoder",
     "FlatObsEncoder",
     "FlowPolicy",
     "FlowVelocityNet",

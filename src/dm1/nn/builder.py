@@ -107,6 +107,7 @@ def build_velocity_net(spec: PolicySpec) -> FlowVelocityNet:
             spec.obs_dim,
             obs_horizon=spec.obs_horizon,
             image_size=spec.image_size,
+            backbone=net.image_backbone,
             embed_dim=net.vit_embed,
             depth=net.vit_depth,
             heads=net.vit_heads,

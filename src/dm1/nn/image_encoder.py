@@ -7,15 +7,20 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from dm1.nn.conv_encoder import ConvEncoder
 from dm1.nn.vit import RandomShift, ViTEncoder
 
-__all__ = ["ImageObsEncoder"]
+__all__ = ["IMAGE_BACKBONES", "ImageObsEncoder"]
+
+#: the per-camera image networks: the submodule name they are registered under is the backbone's name
+IMAGE_BACKBONES = ("vit", "cnn")
 
 
 class ImageObsEncoder(nn.Module):
     """``(observation [B, T, D], <cam>_image [B, T, 3, S, S] ...) -> [B, out_dim]``.
 
-    Each camera has its own :class:`ViTEncoder`; its tokens are projected to ``spatial_dim`` per patch,
+    Each camera has its own backbone, a :class:`ViTEncoder` (``"vit"``) or a :class:`ConvEncoder`
+    (``"cnn"``), registered as ``vit.<camera>`` / ``cnn.<camera>``; its tokens are projected to ``spatial_dim`` per patch,
     flattened and mapped to ``camera_dim`` (a learned spatial readout). Camera features of all history
     steps are concatenated with the flattened proprioception and fused by an MLP. Random-shift
     augmentation (``shift_pad`` pixels) is applied in training mode only; because it makes the network
@@ -26,7 +31,9 @@ class ImageObsEncoder(nn.Module):
         proprio_dim: low-dim features per step (``observation``); 0 for images only.
         obs_horizon: history length ``T``. Defaults to ``1``.
         image_size: square image side. Defaults to ``84``.
-        embed_dim, depth, heads: ViT size. Defaults to ``128``, ``1``, ``4``.
+        backbone: one of :data:`IMAGE_BACKBONES`. Defaults to ``"vit"``.
+        embed_dim: token size (the CNN: its last convolution's channels). Defaults to ``128``.
+        depth, heads: ViT size. Defaults to ``1``, ``4``.
         stem_channels, patch_stride: the ViT's patchify convolutions (:class:`ViTEncoder`). Defaults to
             ``None`` (``embed_dim``), ``2``.
         spatial_dim: per-patch readout size. Defaults to ``8``.
@@ -42,6 +49,7 @@ class ImageObsEncoder(nn.Module):
         *,
         obs_horizon: int = 1,
         image_size: int = 84,
+        backbone: str = "vit",
         embed_dim: int = 128,
         depth: int = 1,
         heads: int = 4,
@@ -55,26 +63,25 @@ class ImageObsEncoder(nn.Module):
         super().__init__()
         if not cameras:
             raise ValueError("ImageObsEncoder needs at least one camera")
+        if backbone not in IMAGE_BACKBONES:
+            raise ValueError(f"backbone must be one of {list(IMAGE_BACKBONES)}, got {backbone!r}")
         self.cameras = list(cameras)
         self.proprio_dim = proprio_dim
         self.obs_horizon = obs_horizon
         self.in_keys = (["observation"] if proprio_dim else []) + [f"{c}_image" for c in self.cameras]
         self.out_dim = out_dim
         self.augment = RandomShift(shift_pad)
-        self.vit = nn.ModuleDict(
-            {
-                c: ViTEncoder(
-                    image_size,
-                    embed_dim,
-                    depth,
-                    heads,
-                    stem_channels=stem_channels,
-                    patch_stride=patch_stride,
-                )
-                for c in self.cameras
-            }
-        )
-        patches = next(iter(self.vit.values())).num_patches
+        self.backbone = backbone
+
+        def network(camera: str) -> nn.Module:
+            if backbone == "cnn":
+                return ConvEncoder(image_size, embed_dim)
+            return ViTEncoder(
+                image_size, embed_dim, depth, heads, stem_channels=stem_channels, patch_stride=patch_stride
+            )
+
+        self.add_module(backbone, nn.ModuleDict({c: network(c) for c in self.cameras}))
+        patches = next(iter(self.backbones.values())).num_patches
         self.readout = nn.ModuleDict(
             {
                 c: nn.Sequential(
@@ -87,6 +94,11 @@ class ImageObsEncoder(nn.Module):
         )
         fused_in = obs_horizon * (proprio_dim + camera_dim * len(self.cameras))
         self.fuse = nn.Sequential(nn.Linear(fused_in, out_dim), nn.Mish(), nn.Linear(out_dim, out_dim))
+
+    @property
+    def backbones(self) -> nn.ModuleDict:
+        """camera -> its image network."""
+        return getattr(self, self.backbone)
 
     def forward(self, *inputs: Tensor) -> Tensor:
         if len(inputs) != len(self.in_keys):
@@ -105,5 +117,5 @@ class ImageObsEncoder(nn.Module):
             b = frames.shape[0]
             flat = frames.flatten(0, 1)
             flat = self.augment(flat.float() / 255.0 if flat.dtype == torch.uint8 else flat)
-            parts.append(self.readout[camera](self.vit[camera](flat)).reshape(b, -1))
+            parts.append(self.readout[camera](self.backbones[camera](flat)).reshape(b, -1))
         return self.fuse(torch.cat(parts, dim=-1))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dm1.nn.image_encoder import IMAGE_BACKBONES
 from dm1.nn.mlp import ACTIVATIONS
 from dm1.nn.velocity import INTERVALS
 from dm1.utils.dataclass_flags import flag_field
@@ -41,10 +42,12 @@ class VelocityNetConfig:
       (``None``: the features alone) with ``embed_activation``;
     - low-dim observations: an MLP ``cond_hidden`` -> ``cond_dim`` with ``embed_activation``
       (``cond_hidden=None``: the flattened observation, no parameters);
-    - images: a ViT (:class:`~dm1.nn.ImageObsEncoder`) of ``vit_embed``-wide tokens, ``vit_depth``
-      blocks of ``vit_heads`` heads, a first convolution of ``vit_stem`` channels (``None``:
-      ``vit_embed``), a second of stride ``vit_stride``, random-shift augmentation of ``shift_pad``
-      pixels; its output is ``cond_dim`` wide.
+    - images (:class:`~dm1.nn.ImageObsEncoder`): per camera an ``image_backbone``, a ViT of
+      ``vit_embed``-wide tokens, ``vit_depth`` blocks of ``vit_heads`` heads, a first convolution of
+      ``vit_stem`` channels (``None``: ``vit_embed``), a second of stride ``vit_stride``; or a CNN
+      (:class:`~dm1.nn.ConvEncoder`) whose last convolution has ``vit_embed`` channels (the ``vit_*``
+      size fields other than ``vit_embed`` do not apply to it); random-shift augmentation of
+      ``shift_pad`` pixels; its output is ``cond_dim`` wide.
 
     ``embed_activation`` defaults to ``"silu"`` (a cheaper step than DM1's ``"mish"`` at equal success,
     ``docs/results.md``); a checkpoint written before the field existed is read as ``"mish"``.
@@ -64,7 +67,8 @@ class VelocityNetConfig:
     embed_activation: str = flag_field(
         "silu", "activation of the time and observation MLPs", choices=tuple(ACTIVATIONS)
     )
-    vit_embed: int = flag_field(128, "image encoder (ViT) token width")
+    image_backbone: str = flag_field("vit", "each camera's image network", choices=IMAGE_BACKBONES)
+    vit_embed: int = flag_field(128, "image backbone token width (the CNN: its last convolution's channels)")
     vit_depth: int = flag_field(1, "ViT transformer blocks")
     vit_heads: int = flag_field(4, "ViT attention heads")
     vit_stem: int | None = flag_field(None, "channels of the ViT's first convolution (none: vit_embed)")
@@ -75,6 +79,10 @@ class VelocityNetConfig:
         for name in ("activation", "embed_activation"):
             if getattr(self, name) not in ACTIVATIONS:
                 raise ValueError(f"{name} must be one of {sorted(ACTIVATIONS)}, got {getattr(self, name)!r}")
+        if self.image_backbone not in IMAGE_BACKBONES:
+            raise ValueError(
+                f"image_backbone must be one of {list(IMAGE_BACKBONES)}, got {self.image_backbone!r}"
+            )
         if self.interval not in INTERVALS:
             raise ValueError(f"interval must be one of {list(INTERVALS)}, got {self.interval!r}")
         for name in _POSITIVE:

@@ -2,7 +2,7 @@
 
 Configurations MF(1), MF(5), SC(32), RF(128); low-dim (obs 19, the recipes' net: width 256, depth 3) and
 image (one 84x84 camera + 9-d proprioception, ViT embed 128; ``image_can``: the image Can recipe's two
-cameras). One observation per call, one torch thread, interleaved medians. Rows:
+cameras and CNNs; ``image_can_vit``: the same with the ViTs it had before). One observation per call, one torch thread, interleaved medians. Rows:
 
 - ``net forward``: one velocity-network evaluation on tensors (condition encoder, both time
   embeddings, trunk: ``velocity_from_features(x, time_features(r, t), cond_embed(obs))``), the unit
@@ -30,6 +30,7 @@ from tensordict import TensorDict
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.deploy import DeployablePolicy, compile_program, export_policy
 from dm1.nn import PolicySpec, VelocityNetConfig, build_policy
+from dm1.recipe.presets import preset
 from dm1.samplers import SAMPLERS
 from timing import interleaved_medians, write_result
 
@@ -49,8 +50,15 @@ SETUPS = {
         "image_size": 84,
         "net": VelocityNetConfig(vit_stem=32, vit_stride=3),
     },
-    # the image Can recipe's network: agentview + eye-in-hand, a 36-patch ViT each (issue 21)
+    # the image Can recipe's network (agentview + eye-in-hand, a CNN each), as its preset builds it
     "image_can": {
+        "obs_dim": 9,
+        "cameras": ["agentview", "robot0_eye_in_hand"],
+        "image_size": 84,
+        "net": preset("mf_disp_image", "can").policy,
+    },
+    # the network the image Can recipe had before its CNN: a 36-patch ViT per camera
+    "image_can_vit": {
         "obs_dim": 9,
         "cameras": ["agentview", "robot0_eye_in_hand"],
         "image_size": 84,

@@ -15,7 +15,8 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
   robomimic's image datasets); InfoNCE-cosine, because L2 without positive pairs is unbounded below and
   the ViT condition inflated its output to minimise it; the ViT patchifies to 36 patches through a
   32-channel stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal
-  success, ``docs/results.md``); it trains with the constant lr 3e-4 it was measured with. ``mf_image``
+  success, ``docs/results.md``); on Can a CNN per camera instead (:data:`IMAGE_TASK_DEFAULTS`); it
+  trains with the constant lr 3e-4 it was measured with. ``mf_image``
   and ``rf_image``: the same network without dispersion, and rectified flow. The cameras and budget per
   task are :data:`IMAGE_TASK_DEFAULTS`.
 """
@@ -73,14 +74,18 @@ TASK_DEFAULTS: dict[str, dict] = {
 #: expert's clean demonstrations). Can, the paper's headline regime: agentview and eye-in-hand, the two
 #: cameras of robomimic's image datasets (the proprioception does not say where the can is, and the
 #: eye-in-hand view does not see it from the start pose's height), on Can's DART-style demonstrations;
-#: batch 128 (the most samples per second of 32/64/128: 1010 against 860 and 540 for MF + Disp at 2
-#: threads, ``benchmarks/image_train_cost.py``) for 24 000 steps, about an hour of the 2-core CPU.
+#: a CNN per camera with 64 channels (``docs/results.md``, "What the 0.64 was": 0.86 at 12 000 steps
+#: against the ViT's 0.42 at the same step, and 1.9x its steps per second); batch 128 (the most samples
+#: per second of 32/64/128 for the ViT, ``benchmarks/image_train_cost.py``) for 12 000 steps, about
+#: 19 minutes of the 2-core CPU.
 IMAGE_TASK_DEFAULTS: dict[str, dict] = {
     "can": {
         "cameras": ("agentview", "robot0_eye_in_hand"),
         "demo_action_noise": 0.1,
+        "image_backbone": "cnn",
+        "vit_embed": 64,
         "batch_size": 128,
-        "train_steps": 24_000,
+        "train_steps": 12_000,
     },
 }
 

@@ -69,7 +69,7 @@ def test_an_image_preset_takes_its_tasks_image_defaults_and_leaves_them_on_anoth
     from dm1.recipe.presets import IMAGE_TASK_DEFAULTS
 
     lift = preset("mf_disp_image").flat()
-    for name in ("mf_disp_image", "mf_image", "rf_image"):
+    for name in ("mf_disp_image", "mf_image", "mf_l2_image", "rf_image"):
         can = preset(name, "can").flat()
         for field_name, value in IMAGE_TASK_DEFAULTS["can"].items():
             assert can[field_name] == value != lift[field_name], (name, field_name)

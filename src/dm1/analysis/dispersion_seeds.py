@@ -1,8 +1,10 @@
 """Does dispersion help MeanFlow at one step? MF vs MF + InfoNCE-L2 vs MF + InfoNCE-cosine, 3 training seeds.
 
 Every run is its preset on the task at the recipes' defaults (Square: 34 000 steps on the DART
-demonstrations), evaluated at 1 NFE over 50 episodes on evaluation seed 7 (no screen used it) in 1 env,
-executing the preset's ``act_steps``; each run goes to ``<out>/<preset>_s<seed>``. The table pools the
+demonstrations), evaluated at 1 NFE over 50 episodes on evaluation seed 7 (no screen used it) in 1 env
+(``--obs image``: the image presets ``mf_image``, ``mf_l2_image``, ``mf_disp_image``, in 2 envs, the
+image recipes' evaluation), executing the preset's ``act_steps``; each run goes to
+``<out>/<preset>_s<seed>``. The table pools the
 successes of the seeds (Wilson 95%) and gives the effective rank of each hooked embedding
 (:func:`dm1.analysis.embedding_stats`, the held-out ``valid`` demos) beside it.
 
@@ -12,6 +14,7 @@ Examples::
     python -m dm1.analysis.dispersion_seeds --shard 1/2
     python -m dm1.analysis.dispersion_seeds --collect        # tabulate the finished runs, run nothing
     python -m dm1.analysis.dispersion_seeds --seeds 1 2 --shard 0/2   # only seeds 1 and 2
+    python -m dm1.analysis.dispersion_seeds --task can --obs image --threads 2 --out runs/dispersion_image
 
 Finished runs are skipped and an interrupted one resumes from its checkpoint, so the command can be
 stopped and restarted; the table goes to ``<out>/dispersion_seeds.md`` and ``.json``.
@@ -34,15 +37,18 @@ from dm1.recipe.presets import preset
 from dm1.train import load_policy
 from dm1.utils.atomic import atomic_path
 
-PRESETS = ("mf", "mf_disp", "mf_cos")
+#: observation mode -> (MF, MF + InfoNCE-L2, MF + InfoNCE-cosine) presets, and the envs they are evaluated in
+PRESETS = {"low_dim": ("mf", "mf_disp", "mf_cos"), "image": ("mf_image", "mf_l2_image", "mf_disp_image")}
+EVAL_ENVS = {"low_dim": 1, "image": 2}
 SEEDS = (0, 1, 2)
 EVAL_SEED = 7
 
 
 def run_recipe(name: str, task: str, seed: int, episodes: int) -> Recipe:
     """Preset ``name`` on ``task`` at training seed ``seed``, evaluated as the module doc says."""
-    return preset(name, task).with_(
-        seed=seed, nfe=(1,), eval_seed=EVAL_SEED, num_envs=1, eval_episodes=episodes
+    recipe = preset(name, task)
+    return recipe.with_(
+        seed=seed, nfe=(1,), eval_seed=EVAL_SEED, num_envs=EVAL_ENVS[recipe.data.obs], eval_episodes=episodes
     )
 
 
@@ -95,6 +101,8 @@ def _table(rows: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="square")
+    p.add_argument("--obs", choices=list(PRESETS), default="low_dim", help="which presets: low-dim or image")
+    p.add_argument("--threads", type=int, default=1, help="torch threads of each run")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument(
         "--shard",
@@ -115,13 +123,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--data-dir", default="data")
     args = p.parse_args(argv)
     shard, shards = args.shard
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     out, data_dir = Path(args.out), Path(args.data_dir)
-    runs: dict[str, dict[int, tuple[dict | None, dict | None]]] = {name: {} for name in PRESETS}
-    chosen = [(seed, name) for seed in args.seeds for name in PRESETS]  # one seed of every method first
+    presets = PRESETS[args.obs]
+    runs: dict[str, dict[int, tuple[dict | None, dict | None]]] = {name: {} for name in presets}
+    chosen = [(seed, name) for seed in args.seeds for name in presets]  # one seed of every method first
     mine = set() if args.collect else set(chosen[shard::shards])
     for seed in SEEDS:
-        for name in PRESETS:
+        for name in presets:
             recipe = run_recipe(name, args.task, seed, args.episodes)
             run_dir = out / f"{name}_s{seed}"
             if (seed, name) in mine:
@@ -132,7 +141,7 @@ def main(argv: list[str] | None = None) -> None:
                 done[0] if done else None,
                 _ranks(recipe, run_dir, data_dir) if done else None,
             )
-    rows = [_row(name, runs[name]) for name in PRESETS]
+    rows = [_row(name, runs[name]) for name in presets]
     table = _table(rows)
     print(table)
     with atomic_path(out / "dispersion_seeds.md") as tmp:

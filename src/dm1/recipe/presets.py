@@ -16,8 +16,10 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
   the ViT condition inflated its output to minimise it; the ViT patchifies to 36 patches through a
   32-channel stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal
   success, ``docs/results.md``); on Can a CNN per camera instead (:data:`IMAGE_TASK_DEFAULTS`); it
-  trains with the constant lr 3e-4 it was measured with. ``mf_image``
-  and ``rf_image``: the same network without dispersion, and rectified flow. The cameras and budget per
+  trains with the constant lr 3e-4 it was measured with. ``mf_image`` and ``rf_image``: the same
+  network without dispersion, and rectified flow; ``mf_l2_image``: InfoNCE-L2 (distances in units of the
+  batch spread, so a growing embedding does not lower it) at ``mf_disp``'s weight 0.02, the third arm of
+  the dispersion question (``dm1.analysis.dispersion_seeds --obs image``). The cameras and budget per
   task are :data:`IMAGE_TASK_DEFAULTS`.
 """
 
@@ -150,6 +152,7 @@ PRESETS: dict[str, Recipe] = {
         _preset("sc_cov", "sc", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
         _image_preset("mf_disp_image", "mf", dispersion="infonce_cos", alpha=0.5, options={"jvp": "fused"}),
         _image_preset("mf_image", "mf", options={"jvp": "fused"}),
+        _image_preset("mf_l2_image", "mf", dispersion="infonce_l2", alpha=0.02, options={"jvp": "fused"}),
         _image_preset("rf_image", "rf", nfe=_RF_NFE),
     )
 }

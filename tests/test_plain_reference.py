@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from robomimic_fixture import write_robomimic
 from tensordict import TensorDict
 
 from dm1.analysis import plain_reference as page
+from robomimic_fixture import write_robomimic
 
 ARM = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2}
 SIZE = 36  # the smallest side the CNN's three convolutions accept

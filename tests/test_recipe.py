@@ -40,21 +40,21 @@ def test_recipe_runs_end_to_end(tmp_path):
 
 
 def test_image_recipe_renders_its_demos_once_and_logs_camera_frames(tmp_path):
-    """The image Can recipe at toy scale: low-dim demos, their two cameras rendered from the states into
-    the image file (made once), a policy that reads the cameras and the 9 proprioceptive values only,
-    and MCAP logs with a camera topic per camera."""
+    """The image Can recipe at toy scale (36 px, the smallest image its CNNs take): low-dim demos, their
+    two cameras rendered from the states into the image file (made once), a policy that reads the
+    cameras and the 9 proprioceptive values only, and MCAP logs with a camera topic per camera."""
     from mcap.reader import make_reader
 
     from dm1.data.render_demos import rendered_cameras
     from dm1.recipe.presets import preset
 
     tiny = preset("mf_disp_image", "can").with_(
-        demos=2, image_size=24, train_steps=3, batch_size=8, vit_embed=16, vit_heads=2, cond_dim=16,
+        demos=2, image_size=36, train_steps=3, batch_size=8, vit_embed=16, vit_heads=2, cond_dim=16,
         width=32, depth=1, nfe=(1,), eval_episodes=1, max_episode_steps=6, num_envs=1, mcap_episodes=1,
     )  # fmt: skip
     data = tmp_path / "data"
     run(tiny, tmp_path / "run", data)
-    image_file = data / "can_image_2_noise0.1_agentview+robot0_eye_in_hand_24px.hdf5"
+    image_file = data / "can_image_2_noise0.1_agentview+robot0_eye_in_hand_36px.hdf5"
     assert {p.name for p in data.iterdir()} == {"can_low_dim_2_noise0.1.hdf5", image_file.name}
     assert rendered_cameras(image_file)["cameras"] == ["agentview", "robot0_eye_in_hand"]
     spec = load_policy(tmp_path / "run" / "checkpoint.pt").spec

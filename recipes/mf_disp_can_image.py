@@ -1,4 +1,4 @@
-"""MF + dispersion on image Can: agentview and eye-in-hand at 84x84 (a ViT each) plus the arm's
+"""MF + dispersion on image Can: agentview and eye-in-hand at 84x84 (a CNN each) plus the arm's
 proprioception, one network evaluation per chunk: the paper's headline setting.
 
 The demonstrations are Can's scripted DART-style ones with the two cameras rendered once from their

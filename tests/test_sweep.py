@@ -31,6 +31,8 @@ def test_every_recipe_file_runs_its_preset():
         "mf_disp_can_image",
         "mf_can_image",
         "rf_can_image",
+        "mf_disp_square_image",
+        "mf_square_image",
     }
     for path in image_files:  # <method>_<task>_image.py runs preset <method>_image on <task>
         recipe = runpy.run_path(str(path))["RECIPE"]
@@ -62,19 +64,27 @@ def test_a_low_dim_preset_takes_its_tasks_defaults_and_leaves_them_on_another_ta
             assert recipe[name] == value != defaults[name], (task, name)
             assert lift[name] == defaults[name], name  # the preset's own value is Square's default task's
     assert preset("mf_disp", "can").flat()["act_steps"] is None  # Square's act_steps stays on Square
-    assert preset("mf_disp_image", "square").training == preset("mf_disp_image").training  # its own
+    image_square, image_lift = preset("mf_disp_image", "square").training, preset("mf_disp_image").training
+    for optimiser_field in ("lr", "warmup_steps", "min_lr_ratio"):  # an image preset keeps its own schedule
+        assert getattr(image_square, optimiser_field) == getattr(image_lift, optimiser_field), optimiser_field
 
 
 def test_an_image_preset_takes_its_tasks_image_defaults_and_leaves_them_on_another_task():
     from dm1.recipe.presets import IMAGE_TASK_DEFAULTS
 
     lift = preset("mf_disp_image").flat()
+    assert set(IMAGE_TASK_DEFAULTS) == {"can", "square"}
     for name in ("mf_disp_image", "mf_image", "mf_l2_image", "rf_image"):
-        can = preset(name, "can").flat()
-        for field_name, value in IMAGE_TASK_DEFAULTS["can"].items():
-            assert can[field_name] == value != lift[field_name], (name, field_name)
-        back = preset(name, "can")
-        assert on_task(back, "lift").flat() == preset(name, "lift").flat()  # nothing of Can stays
+        for task, defaults in IMAGE_TASK_DEFAULTS.items():
+            on = preset(name, task).flat()
+            for field_name, value in defaults.items():
+                assert on[field_name] == value != lift[field_name], (name, task, field_name)
+            back = preset(name, task)
+            assert on_task(back, "lift").flat() == preset(name, "lift").flat()  # nothing of the task stays
+        # what Square alone sets (its curve's kept checkpoints, 2 executed actions) does not reach Can
+        can, square = preset(name, "can").flat(), preset(name, "square").flat()
+        assert (can["keep_every"], can["act_steps"]) == (None, None)
+        assert (square["keep_every"], square["act_steps"]) == (8_000, 2)
     assert lift["cameras"] == ("robot0_eye_in_hand",) and lift["lr"] == 3e-4
     assert preset("mf_image", "can").objective.dispersion is None
     assert preset("rf_image", "can").evaluation.nfe == (1, 2, 5, 128)

@@ -72,6 +72,14 @@ TASK_DEFAULTS: dict[str, dict] = {
         "cond_dim": 128,
     },
 }
+#: what image Can and Square share: the two cameras, DART-style demonstrations, the CNN and its batch
+_TWO_CAMERAS_CNN = {
+    "cameras": ("agentview", "robot0_eye_in_hand"),
+    "demo_action_noise": 0.1,
+    "image_backbone": "cnn",
+    "vit_embed": 64,
+    "batch_size": 128,
+}
 #: what an image preset changes on a task (no entry: the Lift setting, one eye-in-hand camera on the
 #: expert's clean demonstrations). Can, the paper's headline regime: agentview and eye-in-hand, the two
 #: cameras of robomimic's image datasets (the proprioception does not say where the can is, and the
@@ -79,16 +87,14 @@ TASK_DEFAULTS: dict[str, dict] = {
 #: a CNN per camera with 64 channels (``docs/results.md``, "What the 0.64 was": 0.86 at 12 000 steps
 #: against the ViT's 0.42 at the same step, and 1.9x its steps per second); batch 128 (the most samples
 #: per second of 32/64/128 for the ViT, ``benchmarks/image_train_cost.py``) for 12 000 steps, about
-#: 19 minutes of the 2-core CPU.
+#: 19 minutes of the 2-core CPU. Square: Can's cameras, network and batch with low-dim Square's lessons
+#: (DART-style demonstrations, 2 of the 4 actions of a chunk executed), for 48 000 steps (about 75 minutes
+#: at Can's step rate, inside the 2-hour budget) with a checkpoint kept every 8 000 for the
+#: success-vs-training-time curve (``python -m dm1.analysis.success_curve``); the step count is the
+#: curve's budget, not a measured optimum.
 IMAGE_TASK_DEFAULTS: dict[str, dict] = {
-    "can": {
-        "cameras": ("agentview", "robot0_eye_in_hand"),
-        "demo_action_noise": 0.1,
-        "image_backbone": "cnn",
-        "vit_embed": 64,
-        "batch_size": 128,
-        "train_steps": 12_000,
-    },
+    "can": _TWO_CAMERAS_CNN | {"train_steps": 12_000},
+    "square": _TWO_CAMERAS_CNN | {"train_steps": 48_000, "keep_every": 8_000, "act_steps": 2},
 }
 
 

@@ -53,3 +53,31 @@ def test_seeds_and_shards_split_the_chosen_runs_between_processes(tmp_path, monk
         dispersion_seeds.main(["--seeds", "1", "2", "--shard", shard, "--out", str(tmp_path)])
         started.append("|")
     assert started == ["mf_s1", "mf_cos_s1", "mf_disp_s2", "|", "mf_disp_s1", "mf_s2", "mf_cos_s2", "|"]
+
+
+def test_the_table_gives_the_rank_of_each_hooked_layer_and_camera_readout(tmp_path, monkeypatch):
+    readouts = ["cond_embed.readout.agentview", "cond_embed.readout.robot0_eye_in_hand"]
+    layers = ["cond_embed", *readouts, "time_embed", "interval_embed"]  # embedding_stats' order
+    for run in ("mf_image_s0", "mf_image_s1"):
+        (tmp_path / run).mkdir()
+        (tmp_path / run / "checkpoint.pt").write_bytes(b"")
+        result = {"task": "can", "nfe": 1, "episodes": 50, "success_rate": 0.9, "seed": 7}
+        (tmp_path / run / "eval_nfe1.json").write_text(json.dumps(result))
+    ranks = iter((10.0, 20.0))
+
+    def stats(trained, path):
+        rank = next(ranks)
+        return {layer: {"effective_rank": rank + i} for i, layer in enumerate(layers)}, None, None
+
+    monkeypatch.setattr(dispersion_seeds, "demonstrations", lambda recipe, data_dir: tmp_path / "demos")
+    monkeypatch.setattr(dispersion_seeds, "load_policy", lambda path: path)
+    monkeypatch.setattr(dispersion_seeds, "embedding_stats", stats)
+    dispersion_seeds.main(["--collect", "--task", "can", "--obs", "image", "--out", str(tmp_path)])
+    rows = {row["preset"]: row for row in json.loads((tmp_path / "dispersion_seeds.json").read_text())}
+    assert rows["mf_image"]["effective_rank"] == {layer: 15.0 + i for i, layer in enumerate(layers)}
+    head, _, mf_row, *_ = (tmp_path / "dispersion_seeds.md").read_text().splitlines()
+    columns = [c.strip() for c in head.split("|")[6:-1]]  # after method, 3 seeds and pooled
+    assert columns == [
+        f"eff. rank {layer}" for layer in ["time_embed", "interval_embed", "cond_embed", *readouts]
+    ]
+    assert mf_row.endswith("| 18.0 | 19.0 | 15.0 | 16.0 | 17.0 |")  # each under its own column

@@ -5,8 +5,9 @@ demonstrations), evaluated at 1 NFE over 50 episodes on evaluation seed 7 (no sc
 (``--obs image``: the image presets ``mf_image``, ``mf_l2_image``, ``mf_disp_image``, in 2 envs, the
 image recipes' evaluation), executing the preset's ``act_steps``; each run goes to
 ``<out>/<preset>_s<seed>``. The table pools the
-successes of the seeds (Wilson 95%) and gives the effective rank of each hooked embedding
-(:func:`dm1.analysis.embedding_stats`, the held-out ``valid`` demos) beside it.
+successes of the seeds (Wilson 95%) and gives the effective rank of each hooked embedding and, for an
+image policy, of each camera's encoder readout (``cond_embed.readout.<camera>``, measured, not hooked;
+:func:`dm1.analysis.embedding_stats`, the held-out ``valid`` demos) beside it, averaged over the seeds.
 
 Examples::
 
@@ -53,12 +54,13 @@ def run_recipe(name: str, task: str, seed: int, episodes: int) -> Recipe:
 
 
 def _ranks(recipe: Recipe, run_dir: Path, data_dir: Path) -> dict[str, float] | None:
-    """Effective rank per hooked layer of the run's checkpoint on its held-out demos (``None`` without one)."""
+    """Effective rank per layer of :func:`~dm1.analysis.embedding_stats` (the hooked ones, then the camera
+    readouts of an image policy) of the run's checkpoint on its held-out demos (``None`` without one)."""
     if not (run_dir / "checkpoint.pt").exists():
         return None
     data = demonstrations(recipe, data_dir)  # the run trained on it, so it exists
     stats, _, _ = embedding_stats(load_policy(run_dir / "checkpoint.pt"), data)
-    return {layer: stats[layer]["effective_rank"] for layer in EMBEDDING_LAYERS}
+    return {layer: layer_stats["effective_rank"] for layer, layer_stats in stats.items()}
 
 
 def _row(name: str, runs: dict[int, tuple[dict | None, dict | None]]) -> dict:
@@ -73,16 +75,18 @@ def _row(name: str, runs: dict[int, tuple[dict | None, dict | None]]) -> dict:
         "episodes": counts,
         "pooled": (sum(wins.values()), episodes),
         "pooled_ci95": wilson_interval(sum(wins.values()), episodes) if episodes else None,
-        "effective_rank": {layer: sum(r[layer] for r in ranks) / len(ranks) for layer in EMBEDDING_LAYERS}
+        "effective_rank": {layer: sum(r[layer] for r in ranks) / len(ranks) for layer in ranks[0]}
         if ranks
         else None,
     }
 
 
 def _table(rows: list[dict]) -> str:
+    ranked = [layer for row in rows for layer in row["effective_rank"] or {}]
+    layers = list(dict.fromkeys([*EMBEDDING_LAYERS, *ranked]))  # the hooked layers, then the readouts
     head = "| method | " + " | ".join(f"seed {s}" for s in SEEDS) + " | pooled [95% CI] | "
-    head += " | ".join(f"eff. rank {layer}" for layer in EMBEDDING_LAYERS) + " |"
-    lines = [head, "|" + "---|" * (2 + len(SEEDS) + len(EMBEDDING_LAYERS))]
+    head += " | ".join(f"eff. rank {layer}" for layer in layers) + " |"
+    lines = [head, "|" + "---|" * (2 + len(SEEDS) + len(layers))]
     for row in rows:
         cells = [
             f"{row['successes'][s]}/{row['episodes'][s]}" if s in row["successes"] else "-" for s in SEEDS
@@ -93,7 +97,7 @@ def _table(rows: list[dict]) -> str:
             lo, hi = row["pooled_ci95"]
             pooled = f"**{wins / episodes:.2f}** ({wins}/{episodes}) [{lo:.2f}, {hi:.2f}]"
         ranks = row["effective_rank"] or {}
-        rank_cells = [f"{ranks[layer]:.1f}" if layer in ranks else "-" for layer in EMBEDDING_LAYERS]
+        rank_cells = [f"{ranks[layer]:.1f}" if layer in ranks else "-" for layer in layers]
         lines.append(f"| {row['preset']} | " + " | ".join([*cells, pooled, *rank_cells]) + " |")
     return "\n".join(lines)
 

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -272,22 +271,18 @@ def test_the_same_evaluation_gives_the_same_episodes():
     assert not torch.equal(actions(4), first)
 
 
-def _signal_worker_later(sig: int, env_index: int, delay_s: float) -> threading.Thread:
-    """Sends ``sig`` to evaluation worker ``env_index`` ``delay_s`` seconds from now (from a thread)."""
+class _SignalWorkerOnItsFirstEpisodes:
+    """An ``on_episodes`` progress callback that sends ``sig`` to worker ``env_index`` when that worker
+    reports its first counted episodes: it is then past its start-up, collecting."""
 
-    def send():
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            workers = [p for p in mp.active_children() if p.name == f"dm1-eval-env{env_index}"]
-            if workers and time.monotonic() > start + delay_s:
-                os.kill(workers[0].pid, sig)
-                return
-            time.sleep(0.2)
+    def __init__(self, sig: int, env_index: int) -> None:
+        self.sig, self.env_index, self.sent = sig, env_index, False
 
-    start = time.monotonic()
-    thread = threading.Thread(target=send, daemon=True)
-    thread.start()
-    return thread
+    def __call__(self, env_index: int, successes, frames: int) -> None:
+        if env_index == self.env_index and not self.sent:
+            (worker,) = [p for p in mp.active_children() if p.name == f"dm1-eval-env{env_index}"]
+            os.kill(worker.pid, self.sig)
+            self.sent = True
 
 
 @pytest.mark.parametrize(
@@ -303,16 +298,46 @@ def test_a_stopped_or_killed_worker_ends_the_evaluation_with_an_error(sig, messa
     import dm1.eval.workers
 
     monkeypatch.setattr(dm1.eval.workers, "HEARTBEAT_S", 1.0)
-    thread = _signal_worker_later(sig, env_index=1, delay_s=10)
+    signal_env1 = _SignalWorkerOnItsFirstEpisodes(sig, env_index=1)
+    setup = EvalSetup("lift", episodes=40, num_envs=2, seed=1, max_episode_steps=200, heartbeat_timeout_s=20)
     tic = time.monotonic()
     with pytest.raises(EvaluationWorkerError, match=message):
-        evaluate(
-            ToyModule(),
-            EvalSetup("lift", episodes=40, num_envs=2, seed=1, max_episode_steps=200, heartbeat_timeout_s=20),
+        dm1.eval.workers.roll_out_in_workers(
+            ToyModule(), setup, [1001000, 1001001], [20, 20], False, on_episodes=signal_env1
         )
-    assert time.monotonic() - tic < 120
-    thread.join()
+    assert signal_env1.sent and time.monotonic() - tic < 120
     assert not [p for p in mp.active_children() if p.name.startswith("dm1-eval-env")]
+
+
+class _Silent:
+    """A worker process as ``_gather`` sees one: alive (no exit code), sending nothing."""
+
+    exitcode = None
+
+
+def test_a_starting_worker_has_the_start_up_allowance_and_a_started_one_the_heartbeat_timeout(monkeypatch):
+    """Spawning and importing torch can take longer than the heartbeat timeout on a loaded machine: the
+    silence clock starts at a worker's first message, and before it the limit is ``START_TIMEOUT_S``."""
+    import queue
+
+    import dm1.eval.workers as workers
+
+    monkeypatch.setattr(workers, "POLL_S", 0.01)
+    monkeypatch.setattr(workers, "START_TIMEOUT_S", 0.5)
+
+    def gather(messages):
+        results = queue.Queue()
+        for message in messages:
+            results.put(message)
+        tic = time.monotonic()
+        with pytest.raises(EvaluationWorkerError) as error:
+            workers._gather(results, [_Silent(), _Silent()], [0, 1], [10, 11], [], None, 0.1, None)
+        return str(error.value), time.monotonic() - tic
+
+    text, waited = gather([])  # neither has started: the start-up allowance, not the 0.1 s timeout
+    assert "env 0 (seed 10) sent nothing in the 0.5 s since it was started" in text and waited >= 0.5
+    text, waited = gather([("alive", 0, None)])  # env 0 started, then fell silent: 0.1 s
+    assert "env 0 (seed 10) sent nothing for 0 s (stopped or hung)" in text and waited < 0.5
 
 
 def test_deadline_ends_an_in_process_evaluation():

@@ -14,7 +14,10 @@ queue carries only small messages (a pipe write under ``PIPE_BUF`` bytes is atom
 mid-message leaves no partial message behind); each worker sends a heartbeat every
 :data:`HEARTBEAT_S` seconds from a thread of its own, and the parent ends the evaluation with an error
 naming the env and its seed when a worker falls silent for ``heartbeat_timeout_s`` (stopped, or killed
-without an exit code yet), exits without a result, or the whole evaluation passes ``deadline_s``.
+without an exit code yet), exits without a result, or the whole evaluation passes ``deadline_s``. The
+silence clock of a worker starts at its first heartbeat: until then it is starting (spawning, importing
+torch and the simulator, which takes tens of seconds on a loaded machine) and has
+:data:`START_TIMEOUT_S` to say it is alive.
 """
 
 from __future__ import annotations
@@ -42,7 +45,8 @@ from dm1.utils.atomic import atomic_path
 __all__ = ["EvaluationWorkerError", "roll_out_in_workers"]
 
 START_TIMEOUT_S = 600.0
-"""How long a worker waits at the start barrier for the others to build their envs."""
+"""How long a started worker may take to send its first heartbeat, and how long it waits at the start
+barrier for the others to build their envs."""
 
 POLL_S = 1.0
 """How often the parent checks for workers that died without a result."""
@@ -138,7 +142,7 @@ def _gather(
     """One rollout per worker, in worker order; raises :class:`EvaluationWorkerError` on a worker's failure,
     death or silence, or past the deadline. Progress messages go to ``on_episodes`` as they arrive."""
     start = time.monotonic()
-    heard = [start] * len(processes)
+    heard: list[float | None] = [None] * len(processes)  # when each worker was last heard from
     done: dict[int, EnvRollout] = {}
 
     def fail(i: int, what: str) -> EvaluationWorkerError:
@@ -164,7 +168,9 @@ def _gather(
                 continue
             if process.exitcode is not None and results.empty():
                 raise fail(i, f"exited with code {process.exitcode} without a result")
-            if now - heard[i] > heartbeat_timeout_s:
+            if heard[i] is None and now - start > START_TIMEOUT_S:
+                raise fail(i, f"sent nothing in the {START_TIMEOUT_S:g} s since it was started")
+            if heard[i] is not None and now - heard[i] > heartbeat_timeout_s:
                 raise fail(i, f"sent nothing for {now - heard[i]:.0f} s (stopped or hung)")
         if deadline_s is not None and now - start > deadline_s:
             missing = [i for i in range(len(processes)) if i not in done]
@@ -183,7 +189,8 @@ def roll_out_in_workers(
 ) -> list[EnvRollout]:
     """:func:`~dm1.eval.rollout.roll_out_env` for env ``env_indices[i]`` (default ``i``; seed ``seeds[i]``,
     quota ``quotas[i]``) in worker process ``i``; returns the rollouts in that order. ``on_episodes`` is called in this process
-    as workers report counted episodes. A worker silent for ``setup.heartbeat_timeout_s`` seconds, a worker
+    as workers report counted episodes. A worker silent for ``setup.heartbeat_timeout_s`` seconds (from its
+    first heartbeat; :data:`START_TIMEOUT_S` before it), a worker
     that dies, or an evaluation longer than ``setup.deadline_s`` (``None``: no limit) raises
     :class:`EvaluationWorkerError` naming the env and its seed; the workers are then terminated.
 

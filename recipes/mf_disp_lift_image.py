@@ -2,10 +2,10 @@
 
 The MeanFlow target uses the fused JVP (one pass through the ViT with its random shift); split mode's
 hand-written JVP is exact here too and costs about the same (the ViT dominates the step).
-Dispersion is InfoNCE-cosine here, not the paper's InfoNCE-L2: L2 without positive pairs is unbounded
-below, and on the ViT condition the encoder minimises it by inflating its output (norm 211 vs 13 without
-dispersion after 400 steps) while the flow loss stalls; cosine is scale-invariant (docs/results.md, image
-pipeline)."""
+Dispersion is InfoNCE-L2 with distances in units of the batch spread (``mf_disp_image``): the paper's
+unnormalised L2 has no positive pairs and is unbounded below, and on the ViT condition the encoder
+minimised it by inflating its output (norm 211 vs 13 without dispersion after 400 steps); the
+normalised one cannot be lowered that way (docs/results.md, image pipeline)."""
 
 from dm1.recipe import main
 from dm1.recipe.presets import preset

@@ -18,15 +18,15 @@ def test_each_run_is_its_preset_at_the_defaults_with_the_held_out_evaluation():
 
 
 def test_the_image_runs_are_the_image_presets_evaluated_in_two_envs(tmp_path, monkeypatch):
-    recipe = dispersion_seeds.run_recipe("mf_l2_image", "can", 1, 50)
-    assert recipe == preset("mf_l2_image", "can").with_(seed=1, nfe=(1,), eval_seed=7, num_envs=2)
+    recipe = dispersion_seeds.run_recipe("mf_disp_image", "can", 1, 50)
+    assert recipe == preset("mf_disp_image", "can").with_(seed=1, nfe=(1,), eval_seed=7, num_envs=2)
     assert recipe.objective.dispersion == "infonce_l2" and recipe.data.obs == "image"
     started = []
     monkeypatch.setattr(
         dispersion_seeds, "run_or_collect", lambda recipe, run_dir, *a, **k: started.append(run_dir.name)
     )
     dispersion_seeds.main(["--task", "can", "--obs", "image", "--seeds", "0", "--out", str(tmp_path)])
-    assert started == ["mf_image_s0", "mf_l2_image_s0", "mf_disp_image_s0"]
+    assert started == ["mf_image_s0", "mf_disp_image_s0", "mf_cos_image_s0"]
 
 
 def test_collect_pools_the_finished_seeds_of_each_method(tmp_path, capsys):

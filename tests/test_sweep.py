@@ -29,6 +29,7 @@ def test_every_recipe_file_runs_its_preset():
     assert {p.stem for p in image_files} >= {
         "mf_disp_lift_image",
         "mf_disp_can_image",
+        "mf_cos_can_image",
         "mf_can_image",
         "rf_can_image",
         "mf_disp_square_image",
@@ -74,7 +75,7 @@ def test_an_image_preset_takes_its_tasks_image_defaults_and_leaves_them_on_anoth
 
     lift = preset("mf_disp_image").flat()
     assert set(IMAGE_TASK_DEFAULTS) == {"can", "square"}
-    for name in ("mf_disp_image", "mf_image", "mf_l2_image", "rf_image"):
+    for name in ("mf_disp_image", "mf_cos_image", "mf_image", "rf_image"):
         for task, defaults in IMAGE_TASK_DEFAULTS.items():
             on = preset(name, task).flat()
             for field_name, value in defaults.items():
@@ -87,6 +88,10 @@ def test_an_image_preset_takes_its_tasks_image_defaults_and_leaves_them_on_anoth
         assert (square["keep_every"], square["act_steps"]) == (8_000, 2)
     assert lift["cameras"] == ("robot0_eye_in_hand",) and lift["lr"] == 3e-4
     assert preset("mf_image", "can").objective.dispersion is None
+    for image, low_dim in (("mf_disp_image", "mf_disp"), ("mf_cos_image", "mf_cos")):  # one dispersion each
+        assert preset(image, "can").objective.dispersion == preset(low_dim, "can").objective.dispersion
+        assert preset(image, "can").objective.alpha == preset(low_dim, "can").objective.alpha
+    assert preset("mf_disp_image").objective.dispersion == "infonce_l2"
     assert preset("rf_image", "can").evaluation.nfe == (1, 2, 5, 128)
 
 

@@ -2,7 +2,7 @@
 
 Every run is its preset on the task at the recipes' defaults (Square: 34 000 steps on the DART
 demonstrations), evaluated at 1 NFE over 50 episodes on evaluation seed 7 (no screen used it) in 1 env
-(``--obs image``: the image presets ``mf_image``, ``mf_l2_image``, ``mf_disp_image``, in 2 envs, the
+(``--obs image``: the image presets ``mf_image``, ``mf_disp_image``, ``mf_cos_image``, in 2 envs, the
 image recipes' evaluation), executing the preset's ``act_steps``; each run goes to
 ``<out>/<preset>_s<seed>``. The table pools the
 successes of the seeds (Wilson 95%) and gives the effective rank of each hooked embedding and, for an
@@ -39,7 +39,7 @@ from dm1.train import load_policy
 from dm1.utils.atomic import atomic_path
 
 #: observation mode -> (MF, MF + InfoNCE-L2, MF + InfoNCE-cosine) presets, and the envs they are evaluated in
-PRESETS = {"low_dim": ("mf", "mf_disp", "mf_cos"), "image": ("mf_image", "mf_l2_image", "mf_disp_image")}
+PRESETS = {"low_dim": ("mf", "mf_disp", "mf_cos"), "image": ("mf_image", "mf_disp_image", "mf_cos_image")}
 EVAL_ENVS = {"low_dim": 1, "image": 2}
 SEEDS = (0, 1, 2)
 EVAL_SEED = 7

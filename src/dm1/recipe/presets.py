@@ -12,15 +12,16 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
 - ``rf`` / ``sc``: the baselines, evaluated up to 128 / 32 NFE; ``sc_*``: ShortCut with each dispersive
   regularizer at the paper's weights.
 - ``mf_disp_image``: 84x84 cameras (a ViT each) plus the arms' proprioception (no object state, as
-  robomimic's image datasets); InfoNCE-cosine, because L2 without positive pairs is unbounded below and
-  the ViT condition inflated its output to minimise it; the ViT patchifies to 36 patches through a
-  32-channel stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal
-  success, ``docs/results.md``); on Can a CNN per camera instead (:data:`IMAGE_TASK_DEFAULTS`); it
-  trains with the constant lr 3e-4 it was measured with. ``mf_image`` and ``rf_image``: the same
-  network without dispersion, and rectified flow; ``mf_l2_image``: InfoNCE-L2 (distances in units of the
-  batch spread, so a growing embedding does not lower it) at ``mf_disp``'s weight 0.02, the third arm of
-  the dispersion question (``dm1.analysis.dispersion_seeds --obs image``). The cameras and budget per
-  task are :data:`IMAGE_TASK_DEFAULTS`.
+  robomimic's image datasets), with ``mf_disp``'s dispersion: InfoNCE-L2 on DM1's layers at 0.02,
+  distances in units of the batch spread, so the encoder cannot lower it by inflating its output (image
+  Can, CNN, 3 training seeds at 1 NFE: 0.99 pooled, against 0.97 without dispersion and 0.76 for
+  InfoNCE-cosine at 0.5, ``docs/results.md``); the ViT patchifies to 36 patches through a 32-channel
+  stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal success);
+  on Can and Square a CNN per camera instead (:data:`IMAGE_TASK_DEFAULTS`); it trains with the constant
+  lr 3e-4 image Lift was measured with. ``mf_cos_image``: InfoNCE-cosine at the paper's 0.5 (the former
+  ``mf_disp_image``), the third arm of the dispersion question (``dm1.analysis.dispersion_seeds --obs
+  image``). ``mf_image`` and ``rf_image``: the same network without dispersion, and rectified flow. The
+  cameras and budget per task are :data:`IMAGE_TASK_DEFAULTS`.
 """
 
 from __future__ import annotations
@@ -156,9 +157,9 @@ PRESETS: dict[str, Recipe] = {
             "sc_hinge", "sc", nfe=_SC_NFE, dispersion="hinge", alpha=0.5, dispersion_kwargs={"margin": 2.0}
         ),
         _preset("sc_cov", "sc", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
-        _image_preset("mf_disp_image", "mf", dispersion="infonce_cos", alpha=0.5, options={"jvp": "fused"}),
+        _image_preset("mf_disp_image", "mf", dispersion="infonce_l2", alpha=0.02, options={"jvp": "fused"}),
+        _image_preset("mf_cos_image", "mf", dispersion="infonce_cos", alpha=0.5, options={"jvp": "fused"}),
         _image_preset("mf_image", "mf", options={"jvp": "fused"}),
-        _image_preset("mf_l2_image", "mf", dispersion="infonce_l2", alpha=0.02, options={"jvp": "fused"}),
         _image_preset("rf_image", "rf", nfe=_RF_NFE),
     )
 }

@@ -14,7 +14,7 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
 - ``mf_disp_image``: 84x84 cameras (a ViT each) plus the arms' proprioception (no object state, as
   robomimic's image datasets), with ``mf_disp``'s dispersion: InfoNCE-L2 on DM1's layers at 0.02,
   distances in units of the batch spread, so the encoder cannot lower it by inflating its output (image
-  Can, CNN, 3 training seeds at 1 NFE: 0.99 pooled, against 0.97 without dispersion and 0.76 for
+  Can, CNN, 3 training seeds at 1 NFE: 0.99 pooled, against 0.97 without dispersion and 0.72 for
   InfoNCE-cosine at 0.5, ``docs/results.md``); the ViT patchifies to 36 patches through a 32-channel
   stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal success);
   on Can and Square a CNN per camera instead (:data:`IMAGE_TASK_DEFAULTS`); it trains with the constant

@@ -142,13 +142,17 @@ def _image_preset(name: str, method: str, nfe=(1, 2, 5), **objective) -> Recipe:
     )
 
 
+#: the dispersion of ``mf_disp`` / ``mf_disp_image`` and of ``mf_cos`` / ``mf_cos_image``
+_L2_DISPERSION = {"dispersion": "infonce_l2", "alpha": 0.02}
+_COS_DISPERSION = {"dispersion": "infonce_cos", "alpha": 0.5}
+
 #: preset name -> recipe (its ``task`` is the default one; :func:`preset` moves it to another)
 PRESETS: dict[str, Recipe] = {
     recipe.name: recipe
     for recipe in (
         _preset("mf", "mf"),
-        _preset("mf_disp", "mf", dispersion="infonce_l2", alpha=0.02),
-        _preset("mf_cos", "mf", dispersion="infonce_cos", alpha=0.5),
+        _preset("mf_disp", "mf", **_L2_DISPERSION),
+        _preset("mf_cos", "mf", **_COS_DISPERSION),
         _preset("rf", "rf", nfe=_RF_NFE),
         _preset("sc", "sc", nfe=_SC_NFE),
         _preset("sc_l2", "sc", nfe=_SC_NFE, dispersion="infonce_l2", alpha=0.5),
@@ -157,8 +161,8 @@ PRESETS: dict[str, Recipe] = {
             "sc_hinge", "sc", nfe=_SC_NFE, dispersion="hinge", alpha=0.5, dispersion_kwargs={"margin": 2.0}
         ),
         _preset("sc_cov", "sc", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
-        _image_preset("mf_disp_image", "mf", dispersion="infonce_l2", alpha=0.02, options={"jvp": "fused"}),
-        _image_preset("mf_cos_image", "mf", dispersion="infonce_cos", alpha=0.5, options={"jvp": "fused"}),
+        _image_preset("mf_disp_image", "mf", **_L2_DISPERSION, options={"jvp": "fused"}),
+        _image_preset("mf_cos_image", "mf", **_COS_DISPERSION, options={"jvp": "fused"}),
         _image_preset("mf_image", "mf", options={"jvp": "fused"}),
         _image_preset("rf_image", "rf", nfe=_RF_NFE),
     )

@@ -13,7 +13,7 @@ import torch
 from checkpoint_mutation import rewritten
 from dm1.envs.tasks import get_task
 from dm1.recipe import QUICK_LOW_DIM, RecipeError, check_resume, configure, run
-from dm1.train import CheckpointError, load_policy
+from dm1.train import CheckpointError, load_checkpoint, load_policy
 from robomimic_fixture import write_robomimic
 from tiny_recipe import TINY
 
@@ -74,9 +74,12 @@ def test_kept_checkpoints_give_a_success_curve(tmp_path):
 
     out = tmp_path / "run"
     run(TINY.with_(keep_every=10, nfe=(1,), mcap_episodes=0), out, tmp_path / "data")
+    (out / "train_log.csv").unlink()  # the wall time comes from each snapshot itself
     success_curve.main(["--run", str(out), "--episodes", "1", "--max-episode-steps", "5"])
     table = (out / "curve" / "curve.md").read_text().splitlines()
     assert [row.split("|")[1].strip() for row in table[2:]] == ["10", "20"]
+    kept = [load_checkpoint(out / "snapshots" / f"step_{k:07d}.pt")["train_seconds"] for k in (10, 20)]
+    assert [row.split("|")[5].strip() for row in table[2:]] == [f"{s:.0f}" for s in kept]
     assert (out / "curve" / "step_0000020_nfe1.json").exists()
 
 

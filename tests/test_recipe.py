@@ -78,7 +78,7 @@ def test_kept_checkpoints_give_a_success_curve(tmp_path):
     success_curve.main(["--run", str(out), "--episodes", "1", "--max-episode-steps", "5"])
     table = (out / "curve" / "curve.md").read_text().splitlines()
     assert [row.split("|")[1].strip() for row in table[2:]] == ["10", "20"]
-    kept = [load_checkpoint(out / "snapshots" / f"step_{k:07d}.pt")["train_seconds"] for k in (10, 20)]
+    kept = [load_checkpoint(path)["train_seconds"] for path in sorted((out / "snapshots").glob("step_*.pt"))]
     assert [row.split("|")[5].strip() for row in table[2:]] == [f"{s:.0f}" for s in kept]
     assert (out / "curve" / "step_0000020_nfe1.json").exists()
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -245,3 +246,67 @@ def test_dm1_collect_writes_a_lerobot_folder(tmp_path, capsys):
     assert info["total_episodes"] == 2 and info["total_frames"] > 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lift_lerobot"]  # the scratch HDF5 is gone
     assert RobomimicDataset(out).meta["task"] == "lift"
+
+
+#: a LeRobotDataset written by LeRobot 0.4.4's own writer (``benchmarks/peers/lerobot/make_fixture.py``, in
+#: the peer environment), and the arrays it was given
+WRITTEN = Path(__file__).parent / "fixtures" / "lerobot_written"
+WRITTEN_EXPECTED = Path(__file__).parent / "fixtures" / "lerobot_written_expected.npz"
+
+
+def test_a_dataset_written_by_lerobots_own_writer_reads_as_it_was_written():
+    """Episodes, low-dim features and actions exactly; the AV1 camera frame for frame (every frame
+    close to its source, and closer to it than to its neighbours)."""
+    from dm1.data.lerobot_folder import LeRobotFolder
+
+    expected = np.load(WRITTEN_EXPECTED)
+    with LeRobotFolder(WRITTEN) as folder:
+        assert folder.env_args is None  # foreign: no dm1 metadata
+        demos = [folder.read_demo(n, ["observation.state"], ["front_image"]) for n in folder.demo_names]
+    assert [len(d.actions) for d in demos] == expected["lengths"].tolist()
+    np.testing.assert_array_equal(
+        np.concatenate([d.low_dim["observation.state"] for d in demos]), expected["state"]
+    )
+    np.testing.assert_array_equal(np.concatenate([d.actions for d in demos]), expected["action"])
+    frames = np.concatenate([d.images["front_image"] for d in demos]).astype(np.int16)
+    source = expected["front"].astype(np.int16)
+    error = np.abs(frames - source).mean(axis=(1, 2, 3))
+    assert error.max() < 6, error
+    shifted = np.abs(frames[1:] - source[:-1]).mean(axis=(1, 2, 3))
+    moved = np.abs(source[1:] - source[:-1]).mean(axis=(1, 2, 3)) > 10  # frames whose square moved
+    assert (error[1:][moved] < shifted[moved]).all()
+
+
+def test_dm1_trains_an_image_policy_on_a_dataset_written_by_lerobot():
+    """The foreign folder goes through dm1's replay buffer (observation history 2, chunks of 4, the camera
+    as ``front_image``) into a MeanFlow objective on an image policy; its loss falls."""
+    from dm1.losses import MeanFlowLoss
+    from dm1.nn import PolicySpec, VelocityNetConfig, build_velocity_net
+    from dm1.train import LogConfig, TrainConfig, train
+
+    dataset = RobomimicDataset(
+        WRITTEN, obs_keys=["observation.state"], image_keys=["front_image"], chunk_len=4, obs_horizon=2
+    )
+    assert len(dataset) == 60
+    spec = PolicySpec(
+        chunk_len=4,
+        action_dim=4,
+        obs_dim=6,
+        obs_horizon=2,
+        obs_keys=("observation.state",),
+        cameras=("front",),
+        image_size=32,
+        net=VelocityNetConfig(vit_embed=16, vit_heads=2, cond_dim=16, width=32, depth=1),
+    )
+    torch.manual_seed(0)
+    buffer = dataset.replay_buffer(32, seed=0)
+    batch = buffer.sample()
+    assert batch["front_image"].shape == (32, 2, 3, 32, 32) and batch["observation"].shape == (32, 2, 6)
+    result = train(
+        MeanFlowLoss(build_velocity_net(spec)),
+        buffer.sample,
+        TrainConfig(train_steps=200, lr=3e-3, warmup_steps=10, min_lr_ratio=1.0),
+        log=LogConfig(log_every=20),
+    )
+    losses = [row["loss_meanflow"] for row in result.history]
+    assert np.isfinite(losses).all() and np.mean(losses[-3:]) < 0.5 * losses[0], losses

@@ -14,6 +14,7 @@ from tiny_recipe import TINY
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 
+import loss_curves
 import plain_ddpm
 from action_fit import action_fit
 
@@ -97,3 +98,21 @@ def test_the_plain_ddpm_page_trains_and_serves_over_dm1s_protocol(tmp_path):
     assert act.shape == (3, 8, 7)
     assert (act.numpy() >= actions.min(0) - 1e-5).all() and (act.numpy() <= actions.max(0) + 1e-5).all()
     loaded.policy.close()
+
+
+def test_loss_curves_reads_the_three_logs_and_averages_per_window(tmp_path):
+    (tmp_path / "dm1.csv").write_text("step,lr,loss_ddpm\n36,1e-5,1.0\n72,1e-5,0.5\n108,1e-5,0.2\n")
+    (tmp_path / "plain.csv").write_text("step,loss,seconds\n100,0.8,1.0\n")
+    (tmp_path / "lerobot.log").write_text(
+        "Training: 4%\rINFO ot_train.py:435 step:50 smpl:13K ep:52 loss:1.145 grdn:1.372 lr:5.1e-06\n"
+        "INFO ot_train.py:435 step:150 smpl:38K ep:1 loss:0.300 grdn:1.0 lr:1e-05\n"
+    )
+    curves = {
+        "dm1": loss_curves.dm1_log(tmp_path / "dm1.csv"),
+        "plain": loss_curves.plain_log(tmp_path / "plain.csv"),
+        "lerobot": loss_curves.lerobot_log(tmp_path / "lerobot.log"),
+    }
+    assert curves["lerobot"] == {50: 1.145, 150: 0.3}
+    rows = loss_curves.windows(curves, 100)
+    assert rows[0] == {"step": 100, "dm1": 0.75, "plain": 0.8, "lerobot": 1.145}
+    assert rows[1] == {"step": 200, "dm1": 0.2, "plain": None, "lerobot": 0.3}

@@ -147,6 +147,20 @@ class FlowPolicy(TensorDictModuleBase):
         """
         if not self.samples_at_tensor_level:
             return self._sample_through_tensordict(observation, noise)
+        return self.differentiable_sample(*observation, noise=noise, time_features=time_features)
+
+    def differentiable_sample(
+        self, *observation: Tensor, noise: Tensor | None = None, time_features=None
+    ) -> Tensor:
+        """:meth:`sample` with autograd on: the chunk ``[B, H, A]`` as a function of the network's weights
+        (the observation encoder's and the velocity head's; the step time features are constants), for
+        fine-tuning (:mod:`dm1.finetune`). Only for a network with the tensor-level path
+        (:attr:`samples_at_tensor_level`); ``TypeError`` otherwise."""
+        if not self.samples_at_tensor_level:
+            raise TypeError(
+                f"differentiable_sample needs a FlowVelocityNet with its own forward, not "
+                f"{type(self.velocity_net).__name__}"
+            )
         net = self.velocity_net
         batch = observation[0].shape[0]
         condition = net.cond_embed(*observation)

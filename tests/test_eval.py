@@ -402,6 +402,17 @@ def test_cli_with_policy_factory(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 1
 
 
+def test_cli_without_out_prints_the_summary_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    args = ["--policy", f"{__name__}:toy_factory", "--task", "lift", "--episodes", "1", "--nfe", "2"]
+    data = main([*args, "--max-episode-steps", "4"])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == data["episodes"] == 1
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(SystemExit) as err:
+        main([*args, "--max-episode-steps", "4", "--mcap", "1"])
+    assert err.value.code == 2 and "--mcap needs --mcap-dir" in capsys.readouterr().err
+
+
 def test_cli_task_comes_from_the_policy(tmp_path, capsys):
     out = ["--episodes", "1", "--max-episode-steps", "3", "--out", str(tmp_path / "o.json")]
     assert main(["--policy", f"{__name__}:lift_factory", *out])["task"] == "lift"

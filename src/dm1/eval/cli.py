@@ -46,7 +46,9 @@ def parser() -> argparse.ArgumentParser:
         help=f"task, one of {sorted(TASKS)} (default: the one the policy was trained on)",
     )
     add_field_flags(p, EvalSetup("lift"))  # the fields of the run; the contract comes from the policy
-    p.add_argument("--out", required=True, help="results JSON path")
+    p.add_argument(
+        "--out", default=None, help="results JSON path (default: none; the summary line is printed)"
+    )
     p.add_argument(
         "--mcap",
         type=at_least(0),
@@ -70,9 +72,8 @@ def _episode_recorder_from_args(args: argparse.Namespace, loaded, setup: EvalSet
     """An :class:`~dm1.rollout_log.EpisodeRecorder` of the first ``--mcap`` episodes."""
     from dm1.rollout_log import EpisodeRecorder
 
-    out = Path(args.out)
     return EpisodeRecorder(
-        Path(args.mcap_dir) if args.mcap_dir else out.with_name(f"{out.stem}_mcap"),
+        Path(args.mcap_dir) if args.mcap_dir else Path(args.out).with_name(f"{Path(args.out).stem}_mcap"),
         task=setup.task,
         obs=setup.obs,
         normalizer=loaded.normalizer,
@@ -84,7 +85,7 @@ def _episode_recorder_from_args(args: argparse.Namespace, loaded, setup: EvalSet
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    """Run the evaluation described by ``argv``, write ``--out`` and print a one-line summary. A bad
+    """Run the evaluation described by ``argv``, write ``--out`` (if given) and print a one-line summary. A bad
     checkpoint or a failed evaluation is one line on stderr (:mod:`dm1.cli.errors`)."""
     args = parser().parse_args(argv)
     with one_line_errors("dm1.eval"):
@@ -108,7 +109,10 @@ def _check_sampler(policy, name: str | None, nfe: int | None, source: str) -> No
 
 
 def _evaluate(args: argparse.Namespace) -> dict:
-    check_writable(Path(args.out).parent, "--out result")  # before the evaluation, not after it
+    if args.out is not None:
+        check_writable(Path(args.out).parent, "--out result")  # before the evaluation, not after it
+    if args.mcap and args.out is None and args.mcap_dir is None:
+        parser().error("--mcap needs --mcap-dir (or --out, beside which the MCAP folder goes)")
     given = given_fields(args, EvalSetup("lift"))
     flags = {f.name: flag_of(f) for f in fields(EvalSetup)}
     try:  # the values alone, before any checkpoint is read

@@ -305,7 +305,9 @@ def test_a_stopped_or_killed_worker_ends_the_evaluation_with_an_error(sig, messa
         dm1.eval.workers.roll_out_in_workers(
             ToyModule(), setup, [1001000, 1001001], [20, 20], False, on_episodes=signal_env1
         )
-    assert signal_env1.sent and time.monotonic() - tic < 120
+    # the bound tells an ended evaluation from a hung one, not a speed: 142 s were seen with 5 other jobs
+    # sharing the 2 cores, where the workers' start-up alone takes a minute
+    assert signal_env1.sent and time.monotonic() - tic < 300
     assert not [p for p in mp.active_children() if p.name.startswith("dm1-eval-env")]
 
 

@@ -120,15 +120,10 @@ class ExplorationHead(TensorDictModuleBase):
         return self.min_std + (self.max_std - self.min_std) * torch.sigmoid(self.std_logit)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        batch = tensordict.batch_size
+        flat = tensordict.select(*self.in_keys).reshape(-1)  # any batch shape -> [B]
         *obs_keys, noise_key = self.in_keys
-        observation = [
-            tensordict.get(k).reshape(-1, *tensordict.get(k).shape[len(batch) :]) for k in obs_keys
-        ]
-        noise = tensordict.get(noise_key).reshape(-1, *self.policy.action_shape)
-        loc = self.policy.differentiable_sample(*observation, noise=noise).reshape(
-            *batch, *self.policy.action_shape
-        )
+        loc = self.policy.differentiable_sample(*(flat.get(k) for k in obs_keys), noise=flat.get(noise_key))
+        loc = loc.reshape(*tensordict.batch_size, *self.policy.action_shape)
         tensordict.set("loc", loc)
         return tensordict.set("scale", self.std().expand_as(loc))
 

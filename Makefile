@@ -27,8 +27,8 @@ toy: $(STAMP)
 	$(BIN)/python -m dm1.toy
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks recipes studies
-	$(BIN)/ruff format --check src tests benchmarks recipes studies
+	$(BIN)/ruff check src tests benchmarks recipes studies conftest.py
+	$(BIN)/ruff format --check src tests benchmarks recipes studies conftest.py
 
 # One pytest worker per core; a test file stays on one worker (its module fixtures are built once).
 TEST_WORKERS ?= auto

@@ -1,4 +1,4 @@
-"""The plain-torch reference (``dm1.analysis.plain_reference``) as the smallest independent version of
+"""The plain-torch reference (``studies/plain_reference.py``) as the smallest independent version of
 dm1's speed figures: policy latency RF(128)/MF(1) at batch 1, and the MeanFlow / ReFlow training-step
 ratio at batch 256; interleaved medians, one thread.
 Command: ``OMP_NUM_THREADS=1 python benchmarks/plain_reference_cost.py``.
@@ -12,8 +12,9 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-from dm1.analysis.plain_reference import Net, loss_fn, sample  # noqa: E402
+sys.path[:0] = [str(ROOT / "benchmarks"), str(ROOT / "studies")]
+from plain_reference import Net, loss_fn, sample  # noqa: E402
+
 from timing import interleaved_medians  # noqa: E402
 
 

@@ -1,6 +1,6 @@
 """MF + InfoNCE-cosine dispersion (tau 0.5, alpha 0.5) on image Can: the paper's weight, scale-invariant.
 
-The third arm of the image dispersion question (``python -m dm1.analysis.dispersion_seeds --task can
+The third arm of the image dispersion question (``python studies/dispersion_seeds.py --task can
 --obs image``): on image Can it spreads the condition embedding most and scores lowest
 (docs/results.md, "Does dispersion help on images?")."""
 

@@ -6,7 +6,7 @@ recorded states (``data/square_image_200_noise0.1_agentview+robot0_eye_in_hand_8
 first run). A checkpoint is kept every 8 000 steps for the success-vs-training-time curve::
 
     python recipes/mf_disp_square_image.py --out runs/mf_disp_square_image
-    python -m dm1.analysis.success_curve --run runs/mf_disp_square_image --nfe 1 --episodes 10 --num-envs 2
+    python studies/success_curve.py --run runs/mf_disp_square_image --nfe 1 --episodes 10 --num-envs 2
 
 The budget and the results are in docs/results.md, "Image Square"."""
 

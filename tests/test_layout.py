@@ -4,6 +4,7 @@ name, as the same module object, with a DeprecationWarning."""
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
@@ -85,7 +86,6 @@ def test_a_name_that_never_existed_still_fails_to_import():
         ([str(SCRIPTS / "dm1-sweep"), "--help"], "--recipes"),
         ([str(SCRIPTS / "dm1-zoo"), "--help"], "check"),
         ([str(SCRIPTS / "dm1-toy"), "--help"], "--methods"),
-        ([str(SCRIPTS / "dm1-analysis"), "success_curve", "--help"], "--run"),
     ],
 )
 def test_the_commands_run(command, expected):
@@ -94,11 +94,24 @@ def test_the_commands_run(command, expected):
     assert expected in done.stdout
 
 
-def test_an_unknown_analysis_program_is_a_usage_error():
-    done = subprocess.run(
-        [str(SCRIPTS / "dm1-analysis"), "no_such_program"], capture_output=True, text=True, timeout=60
-    )
-    assert done.returncode == 2 and "unknown program 'no_such_program'" in done.stderr
+def test_no_library_module_or_library_test_imports_a_study():
+    """``studies/`` is not installed: the library, its tests, recipes and benchmarks stand without it."""
+    studies = {path.stem for path in (ROOT / "studies").glob("*.py")}
+    assert studies, "studies/ holds no programs"
+    for folder in ("src", "tests", "recipes"):
+        for path in (ROOT / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                if isinstance(node, ast.Import):
+                    names = [alias.name for alias in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                    names = [node.module or ""]
+                else:
+                    continue
+                for name in names:
+                    root = name.split(".")[0]
+                    assert root not in studies and root != "studies", f"{path} imports the study {name}"
+    entry_points = (ROOT / "pyproject.toml").read_text()
+    assert "studies" not in entry_points.split("[project.scripts]")[1].split("[")[0]
 
 
 @pytest.mark.parametrize(

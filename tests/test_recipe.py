@@ -6,15 +6,12 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
 from checkpoint_mutation import rewritten
-from dm1.envs.tasks import get_task
 from dm1.recipe import QUICK_LOW_DIM, RecipeError, check_resume, configure, run
-from dm1.train import CheckpointError, load_checkpoint, load_policy
-from robomimic_fixture import write_robomimic
+from dm1.train import CheckpointError, load_policy
 from tiny_recipe import TINY
 
 
@@ -67,20 +64,6 @@ def test_image_recipe_renders_its_demos_once_and_logs_camera_frames(tmp_path):
     with log.open("rb") as file:
         topics = {channel.topic for _, channel, _ in make_reader(file).iter_messages()}
     assert {"/camera/agentview", "/camera/robot0_eye_in_hand"} <= topics
-
-
-def test_kept_checkpoints_give_a_success_curve(tmp_path):
-    from dm1.analysis import success_curve
-
-    out = tmp_path / "run"
-    run(TINY.with_(keep_every=10, nfe=(1,), mcap_episodes=0), out, tmp_path / "data")
-    (out / "train_log.csv").unlink()  # the wall time comes from each snapshot itself
-    success_curve.main(["--run", str(out), "--episodes", "1", "--max-episode-steps", "5"])
-    table = (out / "curve" / "curve.md").read_text().splitlines()
-    assert [row.split("|")[1].strip() for row in table[2:]] == ["10", "20"]
-    kept = [load_checkpoint(path)["train_seconds"] for path in sorted((out / "snapshots").glob("step_*.pt"))]
-    assert [row.split("|")[5].strip() for row in table[2:]] == [f"{s:.0f}" for s in kept]
-    assert (out / "curve" / "step_0000020_nfe1.json").exists()
 
 
 def test_recipe_validation_and_foreign_checkpoint(tmp_path):
@@ -466,116 +449,6 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
         check_resume(TINY.with_(vit_stride=3), older.parent)
     with pytest.raises(RecipeError, match="image_backbone: checkpoint 'vit', asked 'cnn'"):
         check_resume(TINY.with_(image_backbone="cnn"), older.parent)
-
-
-def test_task_progress_reads_the_transport_milestones_from_the_observation():
-    """dm1.analysis.task_progress: lid lifted and off, trash lifted, hammer out of the bin and over
-    the gap, in-bin flags, read from the right places of the 59-value observation."""
-    from dm1.analysis import task_progress
-
-    def milestones(obs, success):
-        return task_progress.milestones("transport", obs, success)
-
-    obs = torch.zeros(3, 59)
-    obs[:, 18:21] = torch.tensor([0.2, -0.45, 0.83])  # hammer in the start bin
-    obs[:, 25:28] = torch.tensor([-0.2, 0.45, 0.83])  # trash in the target bin
-    obs[:, 32:35] = torch.tensor([0.2, -0.45, 0.96])  # lid on the start bin
-    assert not any(milestones(obs, False).values())
-    obs[1, 34] = 1.05  # lid lifted, then carried aside
-    obs[2, 32:35] = torch.tensor([-0.2, -0.45, 0.83])
-    obs[2, 18:21] = torch.tensor([0.0, 0.0, 1.05])  # hammer at the handover point
-    obs[2, 46] = 1.0  # trash_in_trash_bin (object-state starts at 18, flag at 28)
-    got = milestones(obs, True)
-    assert got == {
-        "lid_lifted": True,
-        "lid_off": True,
-        "trash_lifted": False,
-        "trash_in_bin": True,
-        "hammer_lifted": True,
-        "hammer_over_gap": True,
-        "hammer_in_bin": False,
-        "success": True,
-    }
-
-
-def test_task_progress_reads_the_square_milestones_from_the_observation():
-    """Square: a grasp that closed on nothing, the nut lifted, over the peg, down on it."""
-    from dm1.analysis import task_progress
-
-    obs = torch.zeros(4, 23)
-    obs[:, 7:9] = torch.tensor([0.04, -0.04])  # fingers open
-    obs[:, 16:19] = torch.tensor([-0.11, 0.15, 0.83])  # the nut on the table
-    assert not any(task_progress.milestones("square", obs, False).values())
-    obs[1, 7:9] = torch.tensor([0.001, -0.001])  # closed, the nut still down: missed
-    obs[2, 16:19] = torch.tensor([0.22, 0.11, 0.95])  # lifted, over the peg
-    obs[3, 16:19] = torch.tensor([0.23, 0.10, 0.84])  # down on it
-    assert task_progress.milestones("square", obs, True) == dict.fromkeys(
-        task_progress.MILESTONES["square"], True
-    )
-    obs[1, 7:9] = torch.tensor([0.015, -0.015])  # closed on the handle's width: not a miss
-    assert not task_progress.milestones("square", obs, True)["grasp_missed"]
-
-
-def test_task_progress_curve_reuses_finished_points_and_tabulates(tmp_path, capsys):
-    """Several checkpoints: a stored point made from the same checkpoint bytes with the same NFE, seed
-    and episode count is read back (no evaluation); other settings or a rewritten checkpoint are not
-    reused; the table lists every milestone in order."""
-    from dm1.analysis import task_progress
-
-    names = task_progress.MILESTONES["transport"]
-    obs = torch.zeros(2, 59)
-    obs[:, 32:35] = torch.tensor([0.2, -0.45, 0.96])
-    assert tuple(task_progress.milestones("transport", obs, False)) == names  # the table's columns
-    checkpoints = [tmp_path / f"step_{k}.pt" for k in (10, 20)]
-    for k, checkpoint in enumerate(checkpoints):
-        checkpoint.write_bytes(bytes([k]) * 64)
-        stored = {
-            "checkpoint": str(checkpoint),
-            "checkpoint_sha256": task_progress.file_sha256(checkpoint),
-            "nfe": 1,
-            "seed": 100,
-            "counts": {name: k for name in names},
-            "episodes": [{}] * 3,
-        }
-        (tmp_path / f"{checkpoint.stem}_progress_nfe1.json").write_text(json.dumps(stored))
-    finished = task_progress.finished
-    point, later = tmp_path / "step_20_progress_nfe1.json", str(checkpoints[1])
-    assert finished(point, later, 3, 1, 100)["counts"]["success"] == 1
-    assert finished(point, later, 10, 1, 100) is None  # another episode count
-    assert finished(point, later, 3, 5, 100) is None  # another NFE
-    assert finished(point, later, 3, 1, 7) is None  # another evaluation seed
-    assert finished(tmp_path / "missing.json", later, 3, 1, 100) is None
-    task_progress.main(["--checkpoint", *map(str, checkpoints), "--episodes", "3"])
-    table = capsys.readouterr().out.splitlines()[-4:]
-    assert table[0] == "| checkpoint | episodes | " + " | ".join(names) + " |"
-    assert table[3] == f"| {checkpoints[1]} | 3 | " + " | ".join(["1"] * len(names)) + " |"
-    checkpoints[1].write_bytes(b"trained further")  # e.g. a resumed run's checkpoint.pt
-    assert finished(point, later, 3, 1, 100) is None
-
-
-@pytest.mark.parametrize("task", ["can", "transport"])
-def test_plain_reference_concatenates_the_observation_in_the_env_order(task, tmp_path):
-    """dm1.analysis.plain_reference reads each arm's keys, then the objects, in the order of the env's
-    ``observation`` (dm1.envs.tasks), and normalises every value into [-1, 1]."""
-    from dm1.analysis import plain_reference
-
-    spec = get_task(task)
-    widths = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2}
-    dims = {f"robot{i}_{k}": w for i in range(len(spec.robots)) for k, w in widths.items()}
-    dims["object"] = spec.obs_dim - sum(dims.values())
-    path = tmp_path / "demos.hdf5"
-    written = write_robomimic(path, (5, 3), obs_dims={**dims, "robot0_joint_pos": 7}, action_dim=7)
-    env_keys = [key.replace("object-state", "object") for key in spec.low_dim_keys]
-    obs, chunks, stats = plain_reference.load(str(path), horizon=2)
-    assert obs.shape == (8, 1, spec.obs_dim) and chunks.shape == (8, 2, 7)
-    raw = np.concatenate([written["demo_0"][key] for key in env_keys], 1)
-    lo, hi = stats["observation"]
-    np.testing.assert_allclose(obs[:5, 0].numpy(), 2 * (raw - lo) / (hi - lo) - 1, rtol=1e-5, atol=1e-6)
-    assert obs.abs().max() <= 1 + 1e-6
-    history, _, _ = plain_reference.load(str(path), horizon=2, history=2)  # [previous, current]
-    assert history.shape == (8, 2, spec.obs_dim) and torch.equal(history[:, 1], obs[:, 0])
-    assert torch.equal(history[1:5, 0], obs[:4, 0]) and torch.equal(history[0, 0], obs[0, 0])
-    assert torch.equal(history[5, 0], obs[5, 0])  # the second demo starts with its own first frame
 
 
 def test_training_threads_default_to_omp_num_threads_or_every_core(monkeypatch):

@@ -12,8 +12,10 @@ Packages (import what you need; nothing heavy is imported here):
   :mod:`dm1.rollout_log`, :mod:`dm1.recipe`, :mod:`dm1.deploy`, :mod:`dm1.zoo`: demonstrations to
   replay buffer, trainer, robosuite envs, evaluation, scripted experts, MCAP logs, recipes and presets,
   export, pretrained policies.
-- :mod:`dm1.analysis`, :mod:`dm1.toy`, :mod:`dm1.cli`, :mod:`dm1.utils`: measurements and study programs,
-  the 2-D toy, the command lines, shared helpers.
+- :mod:`dm1.metrics`, :mod:`dm1.toy`, :mod:`dm1.cli`, :mod:`dm1.utils`: measurements of trained
+  policies (fit, embedding collapse), the 2-D toy, the command lines, shared helpers.
+
+The study programs that produced ``docs/results.md`` live in the repository's ``studies/`` folder, not here.
 
 See ``docs/conventions.md`` for the time convention, shapes and key names.
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 
-__all__ = ["analysis", "collect", "evaluate", "export", "sweep", "toy", "train", "zoo"]
+__all__ = ["collect", "evaluate", "export", "sweep", "toy", "train", "zoo"]
 
 
 def _run(module: str) -> Callable[[], None]:
@@ -25,4 +25,3 @@ export = _run("dm1.deploy.export")
 collect = _run("dm1.experts.__main__")
 zoo = _run("dm1.zoo.__main__")
 toy = _run("dm1.toy.demo")
-analysis = _run("dm1.analysis.__main__")

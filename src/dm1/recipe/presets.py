@@ -22,7 +22,7 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
   stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal success);
   on Can and Square a CNN per camera instead (:data:`IMAGE_TASK_DEFAULTS`); it trains with the constant
   lr 3e-4 image Lift was measured with. ``mf_cos_image``: InfoNCE-cosine at the paper's 0.5 (the former
-  ``mf_disp_image``), the third arm of the dispersion question (``dm1.analysis.dispersion_seeds --obs
+  ``mf_disp_image``), the third arm of the dispersion question (``studies/dispersion_seeds.py --obs
   image``). ``mf_image`` and ``rf_image``: the same network without dispersion, and rectified flow. The
   cameras and budget per task are :data:`IMAGE_TASK_DEFAULTS`.
 """
@@ -108,7 +108,7 @@ _TWO_CAMERAS_CNN = {
 #: 19 minutes of the 2-core CPU. Square: Can's cameras, network and batch with low-dim Square's lessons
 #: (DART-style demonstrations, 2 of the 4 actions of a chunk executed), for 48 000 steps (about 75 minutes
 #: at Can's step rate, inside the 2-hour budget) with a checkpoint kept every 8 000 for the
-#: success-vs-training-time curve (``python -m dm1.analysis.success_curve``); the step count is the
+#: success-vs-training-time curve (``python studies/success_curve.py``); the step count is the
 #: curve's budget, not a measured optimum.
 IMAGE_TASK_DEFAULTS: dict[str, dict] = {
     "can": _TWO_CAMERAS_CNN | {"train_steps": 12_000},

@@ -7,15 +7,15 @@ image recipes' evaluation), executing the preset's ``act_steps``; each run goes 
 ``<out>/<preset>_s<seed>``. The table pools the
 successes of the seeds (Wilson 95%) and gives the effective rank of each hooked embedding and, for an
 image policy, of each camera's encoder readout (``cond_embed.readout.<camera>``, measured, not hooked;
-:func:`dm1.analysis.embedding_stats`, the held-out ``valid`` demos) beside it, averaged over the seeds.
+:func:`dm1.metrics.embedding_stats`, the held-out ``valid`` demos) beside it, averaged over the seeds.
 
 Examples::
 
-    python -m dm1.analysis.dispersion_seeds --shard 0/2 &    # two processes (1 thread each) share the runs
-    python -m dm1.analysis.dispersion_seeds --shard 1/2
-    python -m dm1.analysis.dispersion_seeds --collect        # tabulate the finished runs, run nothing
-    python -m dm1.analysis.dispersion_seeds --seeds 1 2 --shard 0/2   # only seeds 1 and 2
-    python -m dm1.analysis.dispersion_seeds --task can --obs image --threads 2 --out runs/dispersion_image
+    python studies/dispersion_seeds.py --shard 0/2 &    # two processes (1 thread each) share the runs
+    python studies/dispersion_seeds.py --shard 1/2
+    python studies/dispersion_seeds.py --collect        # tabulate the finished runs, run nothing
+    python studies/dispersion_seeds.py --seeds 1 2 --shard 0/2   # only seeds 1 and 2
+    python studies/dispersion_seeds.py --task can --obs image --threads 2 --out runs/dispersion_image
 
 Finished runs are skipped and an interrupted one resumes from its checkpoint, so the command can be
 stopped and restarted; the table goes to ``<out>/dispersion_seeds.md`` and ``.json``.
@@ -29,9 +29,9 @@ from pathlib import Path
 
 import torch
 
-from dm1.analysis import embedding_stats
 from dm1.cli.types import shard_spec
 from dm1.eval import read_result, wilson_interval
+from dm1.metrics import embedding_stats
 from dm1.nn import EMBEDDING_LAYERS
 from dm1.recipe import Recipe, demonstrations, eval_paths, run_or_collect
 from dm1.recipe.presets import preset
@@ -54,7 +54,7 @@ def run_recipe(name: str, task: str, seed: int, episodes: int) -> Recipe:
 
 
 def _ranks(recipe: Recipe, run_dir: Path, data_dir: Path) -> dict[str, float] | None:
-    """Effective rank per layer of :func:`~dm1.analysis.embedding_stats` (the hooked ones, then the camera
+    """Effective rank per layer of :func:`~dm1.metrics.embedding_stats` (the hooked ones, then the camera
     readouts of an image policy) of the run's checkpoint on its held-out demos (``None`` without one)."""
     if not (run_dir / "checkpoint.pt").exists():
         return None

@@ -9,10 +9,10 @@ of ``plain`` (:data:`VARIANTS`), among them ``study_default``, today's defaults 
 
 Examples::
 
-    python -m dm1.analysis.learner_ablation --rows single --shard 0/2 &   # two processes share the rows
-    python -m dm1.analysis.learner_ablation --rows single --shard 1/2
-    python -m dm1.analysis.learner_ablation --rows cumulative --recipe rf --nfe 1 128
-    python -m dm1.analysis.learner_ablation --rows single cumulative --collect   # tabulate, run nothing
+    python studies/learner_ablation.py --rows single --shard 0/2 &   # two processes share the rows
+    python studies/learner_ablation.py --rows single --shard 1/2
+    python studies/learner_ablation.py --rows cumulative --recipe rf --nfe 1 128
+    python studies/learner_ablation.py --rows single cumulative --collect   # tabulate, run nothing
 
 Each row goes to ``<out>/<recipe>_<row>`` (finished rows are skipped, ``--resume`` continues an
 interrupted one); the table is printed and written to ``<out>/<recipe>_ablation.md``.

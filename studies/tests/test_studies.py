@@ -6,17 +6,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import loss_curves
 import numpy as np
+import plain_ddpm
 import pytest
 import torch
+from action_fit import action_fit
 
 from tiny_recipe import TINY
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
-
-import loss_curves
-import plain_ddpm
-from action_fit import action_fit
 
 
 def test_action_fit_measures_a_policy_against_its_demonstrations(tmp_path):

@@ -15,8 +15,8 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
-from dm1.analysis.fit import demo_batch
 from dm1.losses import Dispersion, InfoNCEL2
+from dm1.metrics.fit import demo_batch
 
 __all__ = [
     "effective_rank",

@@ -1,11 +1,12 @@
-"""``dm1.analysis.dispersion_seeds``: its runs are the presets at their defaults, evaluated on the held-out
+"""``studies/dispersion_seeds.py``: its runs are the presets at their defaults, evaluated on the held-out
 seed, and its table pools the seeds of each method."""
 
 from __future__ import annotations
 
 import json
 
-from dm1.analysis import dispersion_seeds
+import dispersion_seeds
+
 from dm1.recipe.presets import preset
 
 

@@ -1,14 +1,15 @@
-"""The plain-torch page's image mode (dm1.analysis.plain_reference --cameras): what it reads from a
-robomimic file, that its CNNs learn through the MeanFlow loss, and the policy it hands to dm1.eval."""
+"""The plain-torch page (``studies/plain_reference.py``): the observation order it reads, and its image
+mode (``--cameras``): what it reads from a robomimic file, that its CNNs learn through the MeanFlow loss, and the policy it hands to dm1.eval."""
 
 from __future__ import annotations
 
 import numpy as np
+import plain_reference as page
 import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.analysis import plain_reference as page
+from dm1.envs.tasks import get_task
 from robomimic_fixture import write_robomimic
 
 ARM = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2}
@@ -83,3 +84,26 @@ def test_the_image_policy_reads_the_env_keys_with_any_batch_shape():
     assert first.shape == (2, 3, 4, 7) and first.abs().max() <= 1
     torch.manual_seed(1)
     assert torch.equal(policy(td.clone())["action"], first)  # eval mode: no random shift
+
+
+@pytest.mark.parametrize("task", ["can", "transport"])
+def test_plain_reference_concatenates_the_observation_in_the_env_order(task, tmp_path):
+    """The page reads each arm's keys, then the objects, in the order of the env's
+    ``observation`` (dm1.envs.tasks), and normalises every value into [-1, 1]."""
+    spec = get_task(task)
+    widths = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2}
+    dims = {f"robot{i}_{k}": w for i in range(len(spec.robots)) for k, w in widths.items()}
+    dims["object"] = spec.obs_dim - sum(dims.values())
+    path = tmp_path / "demos.hdf5"
+    written = write_robomimic(path, (5, 3), obs_dims={**dims, "robot0_joint_pos": 7}, action_dim=7)
+    env_keys = [key.replace("object-state", "object") for key in spec.low_dim_keys]
+    obs, chunks, stats = page.load(str(path), horizon=2)
+    assert obs.shape == (8, 1, spec.obs_dim) and chunks.shape == (8, 2, 7)
+    raw = np.concatenate([written["demo_0"][key] for key in env_keys], 1)
+    lo, hi = stats["observation"]
+    np.testing.assert_allclose(obs[:5, 0].numpy(), 2 * (raw - lo) / (hi - lo) - 1, rtol=1e-5, atol=1e-6)
+    assert obs.abs().max() <= 1 + 1e-6
+    history, _, _ = page.load(str(path), horizon=2, history=2)  # [previous, current]
+    assert history.shape == (8, 2, spec.obs_dim) and torch.equal(history[:, 1], obs[:, 0])
+    assert torch.equal(history[1:5, 0], obs[:4, 0]) and torch.equal(history[0, 0], obs[0, 0])
+    assert torch.equal(history[5, 0], obs[5, 0])  # the second demo starts with its own first frame

@@ -1,8 +1,9 @@
-"""``dm1.analysis.learner_ablation``: its rows lead from the former defaults to today's ``Recipe`` defaults."""
+"""``studies/learner_ablation.py``: its rows lead from the former defaults to today's ``Recipe`` defaults."""
 
 from __future__ import annotations
 
-from dm1.analysis import learner_ablation
+import learner_ablation
+
 from dm1.losses import objective_options
 from dm1.recipe import Recipe
 

@@ -3,7 +3,7 @@
 Train with kept checkpoints first (``--keep-every``), then evaluate each one::
 
     python recipes/mf_disp_square.py --keep-every 5000 --train-steps 30000 --out runs/mf_disp_square_curve
-    python -m dm1.analysis.success_curve --run runs/mf_disp_square_curve --nfe 1 --episodes 20
+    python studies/success_curve.py --run runs/mf_disp_square_curve --nfe 1 --episodes 20
 
 Each snapshot ``<run>/snapshots/step_<k>.pt`` is evaluated on the task it was trained on (read from the
 checkpoint) with the evaluation seed given, into ``<run>/curve/step_<k>_nfe<K>.json``; finished points

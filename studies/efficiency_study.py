@@ -15,9 +15,9 @@ minutes (``train_log.csv``) and the final training error.
 
 Examples::
 
-    python -m dm1.analysis.efficiency_study --wave 1 --shard 0/2 &   # two processes share the rows
-    python -m dm1.analysis.efficiency_study --wave 1 --shard 1/2
-    python -m dm1.analysis.efficiency_study --wave 1 --collect       # tabulate, run nothing
+    python studies/efficiency_study.py --wave 1 --shard 0/2 &   # two processes share the rows
+    python studies/efficiency_study.py --wave 1 --shard 1/2
+    python studies/efficiency_study.py --wave 1 --collect       # tabulate, run nothing
 
 Rows go to ``<out>/<row>`` (a finished row is skipped; ``--resume`` continues an interrupted one) and
 the table to ``<out>/study.md``. ``--threads`` sets torch's intra-op threads for training (two
@@ -33,8 +33,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
+from learner_ablation import final_mse
 
-from dm1.analysis.learner_ablation import final_mse
 from dm1.eval import read_result
 from dm1.recipe import Recipe, eval_paths, runner
 from dm1.recipe.presets import preset

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-from dm1.analysis import effective_rank, layer_embeddings, mean_pairwise_distance, pca_2d, save_scatter_png
+from dm1.metrics import effective_rank, layer_embeddings, mean_pairwise_distance, pca_2d, save_scatter_png
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 
 
@@ -35,8 +35,8 @@ def test_layer_embeddings_and_png(tmp_path):
 def test_embedding_stats_of_an_image_policy_read_its_cameras_and_proprioception(tmp_path):
     """An image policy's collapse statistics are taken on its own observation keys (no object state)
     and cameras, with one entry per camera's ViT feature beside DM1's layers."""
-    from dm1.analysis import embedding_stats
     from dm1.data import RobomimicDataset
+    from dm1.metrics import embedding_stats
     from dm1.nn import PolicySpec, VelocityNetConfig, build_policy
     from dm1.train import LoadedPolicy
     from robomimic_fixture import write_robomimic

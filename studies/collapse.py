@@ -1,6 +1,6 @@
 """Representation collapse, measured: effective rank and spread of hooked embeddings of trained policies.
 
-    python -m dm1.analysis.collapse --checkpoints runs/mf_lift/checkpoint.pt runs/mf_disp_lift/checkpoint.pt \\
+    python studies/collapse.py --checkpoints runs/mf_lift/checkpoint.pt runs/mf_disp_lift/checkpoint.pt \\
         --data data/lift_low_dim_200.hdf5 --out docs/img
 
 For each checkpoint (EMA weights) and each hooked layer (``time_embed``, ``interval_embed``, ``cond_embed``) the
@@ -17,7 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
-from dm1.analysis import embedding_stats, pca_2d, save_scatter_png
+from dm1.metrics import embedding_stats, pca_2d, save_scatter_png
 from dm1.train import load_policy
 
 

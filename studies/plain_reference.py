@@ -14,7 +14,7 @@ batch 256, constant or (``--cosine``) a linear warm-up of ``--warmup`` steps and
 the last step; EMA 0.999; MeanFlow with ``(r, t)`` from two logit-normal(-0.4, 1) draws, half the batch ``r = t``, JVP
 target with tangent ``(v, 0, 1)``, plain MSE; ReFlow with ``t ~ U(0, 1)``. Both arms' observations
 when the file has a ``robot1``; on Transport the results also count the milestones of
-``dm1.analysis.task_progress``.
+``studies/task_progress.py``.
 
 Images (``--cameras``): the observation is then the arms' proprioception only (no ``object``), and each
 camera's ``obs/<camera>_image`` (uint8 ``[H, W, 3]``) goes through its own small CNN: a random shift of up
@@ -23,9 +23,9 @@ to 4 pixels (replicate padding, then a random crop; training only), ``x / 255 - 
 camera and history step join the proprioception in front of the velocity net. The encoder runs once per
 batch, outside the JVP (the observation's tangent is 0), and is trained through ``u``.
 
-    python -m dm1.analysis.plain_reference --data data/can_low_dim_100.hdf5 --method mf --nfe 1 5 \\
+    python studies/plain_reference.py --data data/can_low_dim_100.hdf5 --method mf --nfe 1 5 \\
         --out runs/plain/mf.json
-    python -m dm1.analysis.plain_reference --data data/can_image_200_noise0.1_agentview+robot0_eye_in_hand_84px.hdf5 \\
+    python studies/plain_reference.py --data data/can_image_200_noise0.1_agentview+robot0_eye_in_hand_84px.hdf5 \\
         --cameras agentview robot0_eye_in_hand --batch 128 --train-steps 12000 --out runs/plain/can_image.json
 """
 
@@ -41,14 +41,14 @@ import time
 import h5py
 import numpy as np
 import torch
+from task_progress import (  # the milestone counts dm1's checkpoints get
+    MILESTONES,
+    milestone_recorder,
+)
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torch.func import jvp
 
-from dm1.analysis.task_progress import (  # the milestone counts dm1's checkpoints get
-    MILESTONES,
-    milestone_recorder,
-)
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.eval import EvalSetup, evaluate
 from dm1.utils.atomic import atomic_path

@@ -3,7 +3,7 @@
 A success rate says nothing about which phase a policy fails in. This evaluates a checkpoint and counts,
 over the episodes, how many ever show each milestone of its task (Transport and Square)::
 
-    python -m dm1.analysis.task_progress --checkpoint runs/repro/mf_disp_transport/checkpoint.pt --episodes 10
+    python studies/task_progress.py --checkpoint runs/repro/mf_disp_transport/checkpoint.pt --episodes 10
 
 Milestones, read from the de-normalised low-dim observation (world frame, metres):
 
@@ -21,7 +21,7 @@ checkpoints give a curve: one JSON next to each (kept, so that an interrupted cu
 reused only for the same checkpoint bytes, NFE, seed and episode count) and a markdown table of the
 counts::
 
-    python -m dm1.analysis.task_progress --checkpoint runs/mf_disp_transport/snapshots/step_*.pt
+    python studies/task_progress.py --checkpoint runs/mf_disp_transport/snapshots/step_*.pt
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
-"""``dm1.analysis.efficiency_study``: rows are valid recipes, plans are kept, and the table ranks by 1-NFE success."""
+"""``studies/efficiency_study.py``: rows are valid recipes, plans are kept, and the table ranks by 1-NFE success."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import efficiency_study
 import pytest
 
-from dm1.analysis import efficiency_study
 from dm1.recipe.presets import preset
 
 

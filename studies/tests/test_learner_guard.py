@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import pytest
 import torch
+from learner_ablation import FORMER_DEFAULTS
 
-from dm1.analysis.learner_ablation import FORMER_DEFAULTS
 from dm1.nn import build_policy, build_velocity_net
 from dm1.recipe import Recipe, objective, policy_spec
 from dm1.toy import ChunkMixture

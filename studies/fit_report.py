@@ -1,15 +1,15 @@
 """How well trained policies fit their demonstrations, without closed-loop rollouts.
 
-    python -m dm1.analysis.fit_report --data data/can_low_dim_100.hdf5 \\
+    python studies/fit_report.py --data data/can_low_dim_100.hdf5 \\
         --checkpoints runs/ablation_can/mf_former/checkpoint.pt runs/ablation_can/mf_default/checkpoint.pt
 
 For each checkpoint (EMA weights), on up to ``--max-samples`` chunks of the demonstrations (evenly
 spaced over the file; ``--split`` selects a mask), it prints
 
 - the sample error at each ``--nfe``: mean squared distance per action entry (normalised units) between
-  the policy's chunks and the demonstrated ones for the same observations (:func:`dm1.analysis.sample_error`);
+  the policy's chunks and the demonstrated ones for the same observations (:func:`dm1.metrics.sample_error`);
 - for MeanFlow checkpoints, the MeanFlow residual at fixed intervals ``(r, t)``
-  (:func:`dm1.analysis.meanflow_residual`), the one-step query ``(0, 1)`` first;
+  (:func:`dm1.metrics.meanflow_residual`), the one-step query ``(0, 1)`` first;
 - for flow-matching checkpoints (ReFlow, ShortCut), the flow-matching error at fixed times ``t``
   (the residual at ``r = t``).
 
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from dm1.analysis import demo_batch, meanflow_residual, sample_error
+from dm1.metrics import demo_batch, meanflow_residual, sample_error
 from dm1.train import load_policy
 from dm1.utils.atomic import atomic_path
 

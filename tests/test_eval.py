@@ -33,6 +33,7 @@ from dm1.eval import (
 from dm1.eval.cli import main
 from dm1.eval.rollout import roll_out_env
 from dm1.nn import PolicySpec
+from dm1.recipe.config import EvalConfig
 from dm1.train import CheckpointError
 
 REQUIRED_FIELDS = {
@@ -402,6 +403,7 @@ def test_cli_with_policy_factory(tmp_path, capsys):
     assert json.loads(out.read_text()) == json.loads(json.dumps(data))
     assert data["method"] == "toy" and data["nfe"] == 2 and data["act_steps"] == 2
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 1
+    assert data["seed"] == EvalConfig().eval_seed  # no --seed: the recipes' evaluation scenes
 
 
 def test_cli_without_out_prints_the_summary_and_writes_nothing(tmp_path, capsys, monkeypatch):

@@ -10,7 +10,11 @@ from __future__ import annotations
 
 from dm1.utils.seeds import EVAL_SEED_OFFSET
 
-__all__ = ["EVAL_SEED_OFFSET", "EVAL_SEED_STRIDE", "eval_base_seed"]
+__all__ = ["DEFAULT_EVAL_SEED", "EVAL_SEED_OFFSET", "EVAL_SEED_STRIDE", "eval_base_seed"]
+
+DEFAULT_EVAL_SEED = 100
+"""The evaluation seed of ``dm1-eval``, :class:`~dm1.eval.EvalSetup` and the recipes' ``eval_seed`` unless
+one is given: the same scenes whichever of them scores a policy."""
 
 EVAL_SEED_STRIDE = 1_000
 """Env seeds reserved per evaluation seed (the most envs one evaluation may run)."""

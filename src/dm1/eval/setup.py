@@ -18,6 +18,7 @@ from dm1.data.normalize import MinMaxNormalizer
 from dm1.data.robomimic_file import file_obs_key
 from dm1.envs.robosuite_import import OBS_MODES
 from dm1.envs.tasks import get_task
+from dm1.eval.seeds import DEFAULT_EVAL_SEED
 from dm1.nn import PolicySpec
 from dm1.samplers import SAMPLERS
 from dm1.train.inference_checkpoint import LoadedPolicy
@@ -62,7 +63,7 @@ class EvalSetup:
     num_envs: int = flag_field(
         1, "envs, each in its own worker process; under torchrun, shared among the ranks"
     )
-    seed: int = flag_field(0, "evaluation seed (env seeds follow dm1.eval.seeds)")
+    seed: int = flag_field(DEFAULT_EVAL_SEED, "evaluation seed (env seeds follow dm1.eval.seeds)")
     nfe: int | None = flag_field(None, "NFE to set on the policy", shown="the policy's")
     sampler: str | None = flag_field(
         None, "sampler to set on the policy", shown="the policy's", choices=(None, *sorted(SAMPLERS))

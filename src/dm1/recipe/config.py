@@ -21,6 +21,7 @@ from dataclasses import MISSING, Field, asdict, dataclass, field, fields, replac
 
 from dm1.envs.robosuite_import import OBS_MODES
 from dm1.envs.tasks import get_task
+from dm1.eval.seeds import DEFAULT_EVAL_SEED
 from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, VelocityNetConfig
@@ -147,8 +148,8 @@ class EvalConfig:
     before re-planning (``None``: the whole chunk; stored in the policy's spec, which the evaluation of
     a checkpoint reads), over ``eval_episodes`` episodes (limit
     ``max_episode_steps`` control steps, ``None``: the task's robomimic horizon) in ``num_envs`` envs at
-    evaluation seed ``eval_seed`` (the default 100 is none of the training seeds, so evaluation scenes
-    are the same for every training seed), MCAP logs of the first ``mcap_episodes`` episodes; with
+    evaluation seed ``eval_seed`` (default :data:`dm1.eval.DEFAULT_EVAL_SEED`, 100, as ``dm1-eval``'s: none of
+    the training seeds, so evaluation scenes are the same for every training seed), MCAP logs of the first ``mcap_episodes`` episodes; with
     ``num_envs > 1``, a worker silent for ``heartbeat_timeout_s`` seconds (stopped, hung) ends the
     evaluation with an error naming it."""
 
@@ -164,7 +165,7 @@ class EvalConfig:
         None, "episode limit in control steps (none: the task's robomimic horizon)"
     )
     num_envs: int = flag_field(2, "parallel evaluation envs (one worker process each)")
-    eval_seed: int = flag_field(100, "evaluation seed")
+    eval_seed: int = flag_field(DEFAULT_EVAL_SEED, "evaluation seed (dm1-eval's default too)")
     mcap_episodes: int = flag_field(2, "episodes of the first NFE logged as MCAP")
     heartbeat_timeout_s: float = flag_field(
         HEARTBEAT_TIMEOUT_S,

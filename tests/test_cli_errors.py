@@ -7,14 +7,16 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
 
-from dm1.cli.errors import USER_ERROR
+from dm1.cli.errors import TERMINATED, USER_ERROR
 from tiny_recipe import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -238,3 +240,58 @@ def test_export_and_zoo_refuse_an_unwritable_out_before_loading(tmp_path, monkey
             and err[-1].startswith(f"{prog}: error: ")
             and "cannot write" in err[-1]
         )
+
+
+def _children(pid: int) -> set[int]:
+    """The live processes whose parent is ``pid`` (from /proc)."""
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # the process ended while we looked
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.add(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads the process table from /proc")
+def test_a_sigterm_while_workers_collect_stops_them_and_leaves_no_partial_file(tmp_path):
+    """A recipe stopped by ``kill`` (SIGTERM) while its 2 demonstration workers run exits 143, its
+    workers end with it, and the data folder holds no temporary file (nothing half-written)."""
+    data = tmp_path / "data"
+    code = textwrap.dedent(
+        f"""
+        import sys
+        sys.path.insert(0, {str(ROOT / "tests")!r})
+        from tiny_recipe import TINY
+        from dm1.recipe import main
+        main(TINY.with_(demos=40), ["--out", {str(tmp_path / "run")!r}, "--data-dir", {str(data)!r}])
+        """
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    recipe = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 240
+    workers: set[int] = set()
+    while len(workers) < 2 and time.monotonic() < deadline and recipe.poll() is None:
+        workers = {
+            pid for pid in _children(recipe.pid) if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text()
+        }
+        time.sleep(0.2)
+    assert len(workers) == 2, "the recipe never started its 2 demonstration workers"
+    time.sleep(3)  # collecting: the atomic writer's temporary file exists
+    assert list(data.glob(".*.tmp")), "no collection under way to stop"
+    recipe.send_signal(signal.SIGTERM)
+    assert recipe.wait(timeout=60) == TERMINATED, recipe.stderr.read()
+    stop = time.monotonic() + 30
+    while any(map(_alive, workers)) and time.monotonic() < stop:
+        time.sleep(0.2)
+    assert not any(map(_alive, workers)), "demonstration workers outlived the recipe"
+    assert list(data.iterdir()) == []

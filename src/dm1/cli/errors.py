@@ -7,18 +7,25 @@ mismatched checkpoint, a missing or unwritable path; :data:`EVALUATION_FAILED` (
 could not finish (a worker died or hung, the policy returned non-finite actions). Anything else is a bug
 and keeps its traceback. A command that only checks (``python -m dm1.zoo check``) exits 1 when the check
 finds problems.
+
+A SIGTERM (``kill``, a scheduler stopping the job) ends a command as Ctrl-C does: its ``with`` blocks
+unwind, so temporary files are removed and worker processes stopped, and it exits with
+:data:`TERMINATED` (143, the shell's status for a SIGTERM).
 """
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["EVALUATION_FAILED", "USER_ERROR", "one_line_errors"]
+__all__ = ["EVALUATION_FAILED", "TERMINATED", "USER_ERROR", "one_line_errors"]
 
 USER_ERROR = 2
 EVALUATION_FAILED = 3
+TERMINATED = 128 + signal.SIGTERM
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -48,9 +55,17 @@ def _one_line(err: BaseException) -> str:
     return lines[0] if len(lines) == 1 else f"{lines[0]} ... {lines[-1].strip()}"
 
 
+def _exit_on_sigterm(signum: int, frame) -> None:
+    raise SystemExit(TERMINATED)
+
+
 @contextmanager
 def one_line_errors(prog: str) -> Iterator[None]:
-    """Run a command's body; a detected fault becomes ``<prog>: error: <message>`` and its exit status."""
+    """Run a command's body; a detected fault becomes ``<prog>: error: <message>`` and its exit status,
+    and a SIGTERM a :class:`SystemExit` (:data:`TERMINATED`) raised where the body is (main thread only;
+    the previous handler is restored after)."""
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if main_thread else None
     try:
         yield
     except _user_errors() as err:
@@ -59,3 +74,6 @@ def one_line_errors(prog: str) -> Iterator[None]:
     except _evaluation_failures() as err:
         print(f"{prog}: evaluation failed: {_one_line(err)}", file=sys.stderr)
         raise SystemExit(EVALUATION_FAILED) from None
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)

@@ -10,7 +10,6 @@ Options: ``--obs {low_dim,image}``, ``--cameras CAM [CAM ...]`` (default: the ta
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -63,8 +62,6 @@ def main(argv: list[str] | None = None) -> int:
     """Parse ``argv``, collect, print a one-line summary; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    # SIGTERM becomes SystemExit, so the writer removes its temporary file as on Ctrl-C.
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
         task = get_task(args.task)
         cameras = tuple(args.cameras or (task.cameras[0],)) if args.obs == "image" else ()

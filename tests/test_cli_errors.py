@@ -126,7 +126,7 @@ def test_sweep_refuses_an_unwritable_out_before_any_run(tmp_path, monkeypatch, c
             ["--tasks", "lift", "--recipes", "mf", "--out", str(tmp_path / "file" / "sweep")]
         )
     err = capsys.readouterr().err
-    assert stop.value.code == USER_ERROR and err.startswith("dm1.recipe.sweep: error: ")
+    assert stop.value.code == USER_ERROR and err.startswith("dm1-sweep: error: ")
     assert "file/sweep: cannot write the sweep's runs and summary there" in err and len(err.splitlines()) == 1
 
 
@@ -210,7 +210,7 @@ def test_export_and_zoo_refuse_an_unwritable_out_before_loading(tmp_path, monkey
             lambda: dm1.deploy.export.main(
                 ["--checkpoint", checkpoint, "--out", str(tmp_path / "file" / "p.pt2")]
             ),
-            "dm1.deploy",
+            "dm1-export",
         ),
         (
             lambda: zoo_main(
@@ -229,7 +229,7 @@ def test_export_and_zoo_refuse_an_unwritable_out_before_loading(tmp_path, monkey
                     "r.json",
                 ]
             ),
-            "dm1.zoo",
+            "dm1-zoo",
         ),
     ):
         with pytest.raises(SystemExit) as stop:

@@ -473,7 +473,7 @@ def test_cli_answers_a_missing_text_or_hdf5_checkpoint_in_one_line(tmp_path, cap
         with pytest.raises(SystemExit) as err:
             main(["--checkpoint", str(tmp_path / name), "--task", "lift", "--out", str(tmp_path / "o.json")])
         printed = capsys.readouterr().err
-        assert err.value.code == 2 and printed.startswith("dm1.eval: error: ") and message in printed
+        assert err.value.code == 2 and printed.startswith("dm1-eval: error: ") and message in printed
         assert len(printed.strip().splitlines()) == 1 and "weights_only" not in printed
 
 

@@ -80,6 +80,7 @@ def test_a_name_that_never_existed_still_fails_to_import():
         ([sys.executable, "-m", "dm1.run", "--list"], "mf_disp"),  # an old ``python -m`` name
         ([sys.executable, "-m", "dm1.export", "--help"], "--checkpoint"),  # an old package name
         ([str(SCRIPTS / "dm1-train"), "--list"], "mf_disp"),
+        ([str(SCRIPTS / "dm1-train"), "--help"], "--list"),
         ([str(SCRIPTS / "dm1-eval"), "--help"], "--checkpoint"),
         ([str(SCRIPTS / "dm1-export"), "--help"], "--checkpoint"),
         ([str(SCRIPTS / "dm1-collect"), "--help"], "--task"),
@@ -92,6 +93,10 @@ def test_the_commands_run(command, expected):
     done = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert expected in done.stdout
+    if Path(command[0]).name.startswith("dm1-") and "--help" in command:  # a console script, as users meet it
+        assert done.stdout.startswith(f"usage: {Path(command[0]).name} "), done.stdout[:80]
+        for markup in ("``", ":mod:", ":class:", ":func:", ":data:"):
+            assert markup not in done.stdout, f"{command[0]} --help prints reStructuredText ({markup})"
 
 
 def test_no_library_module_or_library_test_imports_a_study():

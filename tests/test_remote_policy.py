@@ -167,7 +167,7 @@ def test_a_server_that_breaks_the_protocol_is_one_line_and_exit_3(tiny_run, tmp_
         eval_main(argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 3 and not out.exists()
-    assert len([line for line in err if line.startswith("dm1.eval")]) == 1
+    assert len([line for line in err if line.startswith("dm1-eval")]) == 1
     assert __import__("re").search(match, err[-1]), err[-1]
 
 

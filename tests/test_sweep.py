@@ -178,9 +178,17 @@ def test_a_preset_runs_from_the_package(monkeypatch, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         run_main(["mf_dips"])
     assert stop.value.code == 2
-    assert (
-        "dm1.recipe.run_preset: error: unknown preset 'mf_dips' (did you mean 'mf_disp'"
-        in capsys.readouterr().err
-    )
+    assert "dm1-train: error: unknown preset 'mf_dips' (did you mean 'mf_disp'" in capsys.readouterr().err
     run_main(["--list"])
-    assert "mf_disp (mf on square)" in capsys.readouterr().out
+    listed = dict(line.split(maxsplit=1) for line in capsys.readouterr().out.splitlines()[1:])
+    assert listed.keys() == PRESETS.keys()
+    assert (
+        listed["mf_disp"]
+        == "MeanFlowLoss + InfoNCEL2 (alpha 0.02), low-dim observations, task square, NFE 1 2 5"
+    )
+    assert listed["dp_image"].startswith("DDPMLoss, images (") and "NFE 100 10 1" in listed["dp_image"]
+    run_main(["--help"])
+    help_text = capsys.readouterr().out
+    assert (
+        help_text.startswith("usage: dm1-train PRESET") and "``" not in help_text and ":mod:" not in help_text
+    )

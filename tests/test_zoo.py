@@ -175,7 +175,7 @@ def test_add_refuses_what_would_mislead(tmp_path, capsys):
         with pytest.raises(SystemExit) as stop:
             zoo_main([*add, "--checkpoint", str(checkpoint), "--results", str(results)])
         err = capsys.readouterr().err
-        assert stop.value.code == 2 and err.startswith("dm1.zoo: error: ") and message in err
+        assert stop.value.code == 2 and err.startswith("dm1-zoo: error: ") and message in err
         assert len(err.splitlines()) == 1
 
 

@@ -198,7 +198,7 @@ def read_io(path: str | os.PathLike) -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m dm1.deploy", description="Export a trained dm1 policy as a torch.export program."
+        prog="dm1-export", description="Export a trained dm1 policy as a torch.export program."
     )
     parser.add_argument("--checkpoint", required=True, help="training checkpoint (dm1.eval.load_policy)")
     parser.add_argument("--out", required=True, help="program path, e.g. policy.pt2")
@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     from dm1.cli.errors import one_line_errors
     from dm1.eval import load_policy
 
-    with one_line_errors("dm1.deploy"):
+    with one_line_errors("dm1-export"):
         check_writable(Path(args.out).parent, "--out program")
         if args.aoti is not None:
             check_writable(Path(args.aoti).parent, "--aoti package")

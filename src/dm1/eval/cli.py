@@ -30,7 +30,7 @@ __all__ = ["main", "parser"]
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m dm1.eval", description="Evaluate a dm1 policy on a task.")
+    p = argparse.ArgumentParser(prog="dm1-eval", description="Evaluate a dm1 policy on a task.")
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--checkpoint", help="checkpoint path (read by dm1.eval.load_policy)")
     source.add_argument("--policy", help="'package.module:factory' returning a dm1.eval.LoadedPolicy")
@@ -88,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     """Run the evaluation described by ``argv``, write ``--out`` (if given) and print a one-line summary. A bad
     checkpoint or a failed evaluation is one line on stderr (:mod:`dm1.cli.errors`)."""
     args = parser().parse_args(argv)
-    with one_line_errors("dm1.eval"):
+    with one_line_errors("dm1-eval"):
         return _evaluate(args)
 
 

@@ -30,7 +30,10 @@ def _positive(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The CLI's argument parser."""
-    parser = argparse.ArgumentParser(prog="python -m dm1.experts", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="dm1-collect",
+        description="Write scripted expert demonstrations of a robosuite task (robomimic HDF5 or LeRobotDataset).",
+    )
     parser.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
     parser.add_argument("--episodes", type=_positive, required=True, help="successful demos to write")
     parser.add_argument("--out", required=True, help="destination .hdf5 file (with --format lerobot: folder)")
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--out: {args.out} is a folder; give the .hdf5 file to write")
     if Path(args.out).exists() and not args.overwrite:
         parser.error(f"--out: {args.out} exists; give --overwrite to replace it")
-    with one_line_errors("dm1.experts"):
+    with one_line_errors("dm1-collect"):
         check_writable(Path(args.out).parent, "--out demonstrations")  # before the collection, not after it
         with tempfile.TemporaryDirectory(dir=Path(args.out).parent, prefix=".collect.") as scratch:
             hdf5 = Path(scratch) / "demos.hdf5" if args.format == "lerobot" else Path(args.out)

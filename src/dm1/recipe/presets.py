@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import replace
 from difflib import get_close_matches
 
+from dm1.losses import OBJECTIVES, REGULARIZERS
 from dm1.nn import VelocityNetConfig
 from dm1.recipe.config import (
     QUICK_IMAGE,
@@ -50,6 +51,7 @@ __all__ = [
     "IMAGE_TASK_DEFAULTS",
     "PRESETS",
     "TASK_DEFAULTS",
+    "describe",
     "on_task",
     "preset",
 ]
@@ -243,6 +245,21 @@ PRESETS: dict[str, Recipe] = {
         _image_preset("dp_image", "dp", nfe=_DP_NFE, samplers=_DP_SAMPLERS),
     )
 }
+
+
+def describe(recipe: Recipe) -> str:
+    """One line saying what a recipe is: objective, regularizer and weight, observations, default task,
+    evaluated NFEs; e.g. ``MeanFlowLoss + InfoNCEL2 (alpha 0.02), low-dim observations, task square, NFE 1 2 5``."""
+    objective = recipe.objective
+    what = OBJECTIVES[objective.method].__name__
+    if objective.dispersion is not None:
+        what += f" + {REGULARIZERS[objective.dispersion].__name__} (alpha {objective.alpha:g})"
+    data = recipe.data
+    seen = (
+        "low-dim observations" if data.obs == "low_dim" else f"images ({', '.join(data.cameras)}) + arm state"
+    )
+    nfe = " ".join(map(str, recipe.evaluation.nfe))
+    return f"{what}, {seen}, task {recipe.task}, NFE {nfe}"
 
 
 def preset(name: str, task: str | None = None) -> Recipe:

@@ -56,10 +56,20 @@ def _write_summary(out: Path, results: list[dict]) -> str:
     return table
 
 
+HELP = """Run several presets in turn, each moved to every --tasks task, and write one results table
+(<out>/summary.md and .json). Finished runs are skipped and --resume continues an interrupted one, so a
+sweep can be stopped and restarted; --collect runs nothing and tabulates what is finished.
+
+examples:
+  dm1-sweep --tasks lift can square --recipes rf sc mf mf_disp
+  dm1-sweep --tasks square --recipes sc_l2 sc_cos sc_hinge sc_cov --quick
+  dm1-sweep --tasks square --recipes mf_disp --alphas 0.1 0.5 0.9"""
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(
-        prog="python -m dm1.recipe.sweep",
-        description=__doc__,
+        prog="dm1-sweep",
+        description=HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--tasks", nargs="+", default=["lift", "can", "square"], choices=sorted(TASKS))
@@ -77,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
     add_recipe_flags(p, Recipe("sweep"), exclude=("alpha",), default_text="each recipe's")  # alpha: --alphas
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    with one_line_errors("dm1.recipe.sweep"):
+    with one_line_errors("dm1-sweep"):
         _sweep(args)
 
 

@@ -72,10 +72,15 @@ def train_toy_policy(
     return FlowPolicy(result.ema.module, sampler)
 
 
+HELP = (
+    "Train MF + Disp, MF and ReFlow (--methods; dp: DDPM) on a 2-D mixture and print sliced W2, mode "
+    "coverage and precision at each --nfe; the data row scores fresh samples of the true mixture (the "
+    "metrics' noise floor). The default takes under a minute per method on one core."
+)
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="dm1-toy", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(prog="dm1-toy", description=HELP)
     parser.add_argument("--train-steps", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--methods", nargs="+", default=["mf_disp", "mf", "rf"], choices=list(METHODS))

@@ -21,7 +21,10 @@ def _machine() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dm1.zoo", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="dm1-zoo",
+        description="Add a trained policy to the zoo (add) or check every entry against its file (check).",
+    )
     p.add_argument("--zoo", default="zoo", help="the zoo folder (default zoo/)")
     sub = p.add_subparsers(dest="verb", required=True)
     add = sub.add_parser("add", help="publish a training checkpoint as an inference-only zoo entry")
@@ -40,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     sub.add_parser("check", help="verify every manifest row against its file")
     args = p.parse_args(argv)
-    with one_line_errors("dm1.zoo"):
+    with one_line_errors("dm1-zoo"):
         if args.verb == "add":
             check_writable(args.zoo, "zoo entry")
             row = add_policy(

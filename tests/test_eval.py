@@ -406,15 +406,26 @@ def test_cli_with_policy_factory(tmp_path, capsys):
     assert data["seed"] == EvalConfig().eval_seed  # no --seed: the recipes' evaluation scenes
 
 
-def test_cli_without_out_prints_the_summary_and_writes_nothing(tmp_path, capsys, monkeypatch):
+def test_cli_without_out_writes_to_a_default_place_that_it_prints(tmp_path, capsys, monkeypatch):
+    """No ``--out``: the result goes under runs/eval/ with a name made of the policy, NFE, seed and
+    episodes, the summary line names it, and the MCAP logs go beside it."""
+    from dm1.eval.cli import DEFAULT_OUT_DIR, default_out
+
     monkeypatch.chdir(tmp_path)
     args = ["--policy", f"{__name__}:toy_factory", "--task", "lift", "--episodes", "1", "--nfe", "2"]
-    data = main([*args, "--max-episode-steps", "4"])
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == data["episodes"] == 1
-    assert list(tmp_path.iterdir()) == []
-    with pytest.raises(SystemExit) as err:
-        main([*args, "--max-episode-steps", "4", "--mcap", "1"])
-    assert err.value.code == 2 and "--mcap needs --mcap-dir" in capsys.readouterr().err
+    data = main([*args, "--max-episode-steps", "4", "--mcap", "1"])
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    out = DEFAULT_OUT_DIR / f"{__name__.replace('.', '_')}_toy_factory_nfe2_seed100_1ep.json"
+    assert printed["out"] == str(out) and printed["episodes"] == data["episodes"] == 1
+    assert json.loads((tmp_path / out).read_text()) == json.loads(json.dumps(data))
+    assert len(list((tmp_path / out.with_name(f"{out.stem}_mcap")).glob("*.mcap"))) == 1
+    setup = EvalSetup("lift", episodes=50, seed=7, sampler="ddim")
+    assert default_out("runs/dp/square_1x/checkpoint.pt", "checkpoint", setup, 10) == (
+        DEFAULT_OUT_DIR / "square_1x_nfe10_ddim_seed7_50ep.json"
+    )
+    assert default_out("zoo/square_mf_disp.pt", "checkpoint", EvalSetup("lift"), 1).name == (
+        "square_mf_disp_nfe1_seed100_50ep.json"
+    )
 
 
 def test_cli_task_comes_from_the_policy(tmp_path, capsys):

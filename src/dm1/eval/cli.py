@@ -1,4 +1,7 @@
-"""Command line of ``python -m dm1.eval`` (run ``python -m dm1.eval --help``).
+"""Command line of ``dm1-eval`` / ``python -m dm1.eval`` (run ``dm1-eval --help``).
+
+The result goes to ``--out``, or else to :data:`DEFAULT_OUT_DIR` under a name made of the policy, NFE,
+sampler, seed and episode count (:func:`default_out`); the summary line printed names the file.
 
 Under ``torchrun --nproc-per-node N -m dm1.eval ...`` the ``--num-envs`` envs are shared among the N
 processes (gloo), with the episodes and success rate of a one-process run; rank 0 writes ``--out`` and
@@ -26,7 +29,10 @@ from dm1.utils.atomic import check_writable
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
 from dm1.utils.distributed import DistributedContext
 
-__all__ = ["main", "parser"]
+__all__ = ["DEFAULT_OUT_DIR", "default_out", "main", "parser"]
+
+DEFAULT_OUT_DIR = Path("runs") / "eval"
+"""Where a result goes without ``--out`` (relative to the working directory)."""
 
 
 def parser() -> argparse.ArgumentParser:
@@ -47,7 +53,9 @@ def parser() -> argparse.ArgumentParser:
     )
     add_field_flags(p, EvalSetup("lift"))  # the fields of the run; the contract comes from the policy
     p.add_argument(
-        "--out", default=None, help="results JSON path (default: none; the summary line is printed)"
+        "--out",
+        default=None,
+        help=f"results JSON path (default: {DEFAULT_OUT_DIR}/<policy>_nfe<K>[_<sampler>]_seed<S>_<E>ep.json)",
     )
     p.add_argument(
         "--mcap",
@@ -68,12 +76,29 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def _episode_recorder_from_args(args: argparse.Namespace, loaded, setup: EvalSetup):
+def default_out(source: str, kind: str, setup: EvalSetup, nfe: int | None) -> Path:
+    """The result path without ``--out``: ``DEFAULT_OUT_DIR/<policy>_nfe<K>[_<sampler>]_seed<S>_<E>ep.json``.
+
+    ``<policy>`` is a checkpoint's file stem (its folder's name for a run's ``checkpoint.pt``), a factory's
+    ``module_factory``, or ``policy_command``; ``kind`` is which of ``checkpoint``, ``policy``, ``command``
+    ``source`` is."""
+    if kind == "checkpoint":
+        path = Path(source)
+        label = path.parent.name if path.stem == "checkpoint" and path.parent.name else path.stem
+    elif kind == "policy":
+        label = source.replace(":", "_").replace(".", "_")
+    else:
+        label = "policy_command"
+    sampler = f"_{setup.sampler}" if setup.sampler else ""
+    return DEFAULT_OUT_DIR / f"{label}_nfe{nfe}{sampler}_seed{setup.seed}_{setup.episodes}ep.json"
+
+
+def _episode_recorder_from_args(args: argparse.Namespace, out: Path, loaded, setup: EvalSetup):
     """An :class:`~dm1.rollout_log.EpisodeRecorder` of the first ``--mcap`` episodes."""
     from dm1.rollout_log import EpisodeRecorder
 
     return EpisodeRecorder(
-        Path(args.mcap_dir) if args.mcap_dir else Path(args.out).with_name(f"{Path(args.out).stem}_mcap"),
+        Path(args.mcap_dir) if args.mcap_dir else out.with_name(f"{out.stem}_mcap"),
         task=setup.task,
         obs=setup.obs,
         normalizer=loaded.normalizer,
@@ -85,8 +110,9 @@ def _episode_recorder_from_args(args: argparse.Namespace, loaded, setup: EvalSet
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    """Run the evaluation described by ``argv``, write ``--out`` (if given) and print a one-line summary. A bad
-    checkpoint or a failed evaluation is one line on stderr (:mod:`dm1.cli.errors`)."""
+    """Run the evaluation described by ``argv``, write its result (``--out`` or :func:`default_out`) and
+    print a one-line summary naming the file. A bad checkpoint or a failed evaluation is one line on
+    stderr (:mod:`dm1.cli.errors`)."""
     args = parser().parse_args(argv)
     with one_line_errors("dm1-eval"):
         return _evaluate(args)
@@ -111,8 +137,6 @@ def _check_sampler(policy, name: str | None, nfe: int | None, source: str) -> No
 def _evaluate(args: argparse.Namespace) -> dict:
     if args.out is not None:
         check_writable(Path(args.out).parent, "--out result")  # before the evaluation, not after it
-    if args.mcap and args.out is None and args.mcap_dir is None:
-        parser().error("--mcap needs --mcap-dir (or --out, beside which the MCAP folder goes)")
     given = given_fields(args, EvalSetup("lift"))
     flags = {f.name: flag_of(f) for f in fields(EvalSetup)}
     try:  # the values alone, before any checkpoint is read
@@ -147,15 +171,21 @@ def _evaluate_loaded(args: argparse.Namespace, given: dict, loaded, source: str)
         )
     _check_sampler(loaded.policy, given.get("sampler"), given.get("nfe"), source)
     setup = EvalSetup.for_policy(loaded, task, **given)  # the contract's errors: one line (obs keys)
+    nfe = setup.nfe if setup.nfe is not None else getattr(loaded.policy, "nfe", None)
+    kind = "checkpoint" if args.checkpoint else "policy" if args.policy else "command"
+    out = Path(args.out) if args.out is not None else default_out(source, kind, setup, nfe)
+    check_writable(out.parent, "result")
     distributed = DistributedContext.from_env(backend="gloo")
     try:
         recorder = (
-            _episode_recorder_from_args(args, loaded, setup) if args.mcap and distributed.is_main else None
+            _episode_recorder_from_args(args, out, loaded, setup)
+            if args.mcap and distributed.is_main
+            else None
         )
         result = evaluate(
             loaded.policy,
             setup,
-            out=args.out,
+            out=out,
             progress=not args.quiet,
             episode_callback=recorder,
             distributed=distributed,
@@ -165,5 +195,5 @@ def _evaluate_loaded(args: argparse.Namespace, given: dict, loaded, source: str)
     data = result.to_dict()
     if distributed.is_main:
         summary = {k: data[k] for k in ("task", "method", "nfe", "episodes", "success_rate", "success_ci95")}
-        print(json.dumps(summary))
+        print(json.dumps(summary | {"out": str(out)}))
     return data

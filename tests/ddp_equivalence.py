@@ -26,16 +26,9 @@ BATCH, STEPS = 8, 3
 METHODS = ("rf", "mf", "mf_disp", "mf_torch_jvp", "mf_fused", "mf_fused_disp")
 
 
-class AutodiffJVPNet(FlowVelocityNet):
-    """Without the hand-written JVP: MeanFlow's target takes the ``torch.func.jvp`` fallback."""
-
-    has_time_derivative = False
-
-
 def objective(method: str):
     torch.manual_seed(0)
-    net_class = AutodiffJVPNet if method == "mf_torch_jvp" else FlowVelocityNet
-    net = net_class((4, 2), MLPObsEncoder(3, hidden=16, out_dim=8), width=32, depth=1)
+    net = FlowVelocityNet((4, 2), MLPObsEncoder(3, hidden=16, out_dim=8), width=32, depth=1)
     if method == "rf":
         return ReFlowLoss(net)
     dispersion = (
@@ -43,7 +36,8 @@ def objective(method: str):
         if method.endswith("_disp")
         else None
     )
-    return MeanFlowLoss(net, dispersion=dispersion, jvp="fused" if "fused" in method else "split")
+    jvp = "fused" if "fused" in method else "autograd" if method == "mf_torch_jvp" else "split"
+    return MeanFlowLoss(net, dispersion=dispersion, jvp=jvp)
 
 
 def global_batch(step: int) -> TensorDict:

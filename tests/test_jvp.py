@@ -159,19 +159,33 @@ def test_networks_the_rules_do_not_describe_have_no_hand_written_jvp():
     shared = _net()  # interval="length": both embeddings are recorded, a shared one would be ambiguous
     shared.interval_embed = shared.time_embed
     assert not shared.has_time_derivative
+    assert net.time_derivative_gaps == [
+        "a nonlinear layer shared with the condition (or interval) embedding, whose tangent is 0"
+    ]
+    assert "shared" in " ".join(shared.time_derivative_gaps)
+    assert scaled.time_derivative_gaps == ["_ScaledVelocityNet overrides forward or _condition"]
     td, losses = _batch(), []
-    for mode in ("split", "fused"):  # MeanFlow still trains it, through torch.func.jvp
+    for mode in ("autograd", "fused"):  # MeanFlow still trains it, through torch.func.jvp
         torch.manual_seed(3)
         losses.append(MeanFlowLoss(net, jvp=mode)(td)["loss_meanflow"])
     torch.testing.assert_close(*losses)
 
 
-def test_unsupported_trunk_falls_back_to_torch_func():
+def test_a_layer_without_a_jvp_rule_is_refused_by_name_unless_the_slow_path_is_asked_for():
+    """jvp='split' on a FlowVelocityNet promises the hand-written JVP: a trunk layer without a rule is a
+    construction error naming it, not a silent second pass; jvp='autograd' takes that pass on request."""
     net = _net()
-    assert net.has_time_derivative
-    net.trunk.output[0] = nn.ReLU()  # the user's own activation: no rule, so MeanFlow uses torch.func.jvp
+    assert net.has_time_derivative and net.time_derivative_gaps == []
+    net.trunk.output[0] = nn.ReLU()  # the user's own activation: no rule
+    net.time_embed[2] = nn.Mish(inplace=True)  # an in-place one would overwrite its recorded input
     assert not net.has_time_derivative
-    assert torch.isfinite(MeanFlowLoss(net)(_batch())["loss_meanflow"])
+    assert net.time_derivative_gaps == ["time_embed.2 (Mish, in place)", "trunk.output.0 (ReLU)"]
+    with pytest.raises(ValueError, match=r"no hand-written JVP for time_embed\.2 \(Mish, in place\); trunk"):
+        MeanFlowLoss(net)
+    torch.manual_seed(0)
+    autograd = MeanFlowLoss(net, jvp="autograd")(_batch())["loss_meanflow"]
+    torch.manual_seed(0)
+    torch.testing.assert_close(autograd, MeanFlowLoss(net, jvp="fused")(_batch())["loss_meanflow"])
 
 
 def test_meanflow_split_uses_the_hand_written_jvp_on_the_r_below_t_rows(monkeypatch):

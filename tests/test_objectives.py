@@ -215,9 +215,11 @@ def test_split_and_fused_meanflow_agree():
 def test_split_mode_rejects_stochastic_networks_without_hand_written_jvps():
     net = small_net()
     net.trunk.blocks[0].body.insert(1, torch.nn.Dropout(0.5))  # no JVP rule: torch.func.jvp, second pass
-    assert not net.has_time_derivative
+    assert net.time_derivative_gaps == ["trunk.blocks.0.body.1 (Dropout)"]
+    with pytest.raises(ValueError, match=r"trunk\.blocks\.0\.body\.1 \(Dropout\)"):
+        MeanFlowLoss(net)  # split mode: refused by name at construction
     with pytest.raises(RuntimeError, match="fused"):
-        MeanFlowLoss(net)(batch())
+        MeanFlowLoss(net, jvp="autograd")(batch())
     assert torch.isfinite(MeanFlowLoss(net, jvp="fused")(batch())["loss_meanflow"])
     encoder_dropout = small_net()  # outside the trunk: the hand-written JVP reuses the one forward pass,
     encoder_dropout.cond_embed.mlp.insert(1, torch.nn.Dropout(0.5))  # so split mode is exact, as fused

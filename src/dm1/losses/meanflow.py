@@ -20,7 +20,7 @@ from dm1.paths import conditional_velocity, interpolate
 
 __all__ = ["MeanFlowLoss", "meanflow_target"]
 
-_JVP_MODES = ("split", "fused")
+_JVP_MODES = ("split", "autograd", "fused")
 
 
 @contextmanager
@@ -79,11 +79,16 @@ class MeanFlowLoss(FlowLoss):
     - ``jvp="split"`` (default): ``u`` from an ordinary forward pass over the batch (it carries the
       gradient and the dispersion features) and ``du/dt``, without gradient, for only the samples with
       ``r < t`` (``r = t`` multiplies ``du/dt`` by zero). Cheapest. A network that offers hand-written
-      JVPs (``has_time_derivative``, ``record_primal``, ``time_derivative``, as
+      JVPs (``time_derivative_gaps``, ``record_primal``, ``time_derivative``, as
       :class:`~dm1.nn.FlowVelocityNet` does) gets ``du/dt`` from the activations of that same forward
-      pass, with no second pass, so augmentation or dropout outside its trunk is fine. Any other
-      network gets a second, ``torch.func.jvp`` pass whose primal output is compared with ``u``: if the
-      network is not deterministic in training mode, that raises an error asking for ``jvp="fused"``.
+      pass, with no second pass, so augmentation or dropout outside its trunk is fine; if one of its
+      layers has no rule (a GELU in the trunk, say), construction raises ``ValueError`` naming it rather
+      than silently taking the slower path. A network without that interface (your own module) gets
+      the ``"autograd"`` path.
+    - ``jvp="autograd"``: as ``"split"``, but ``du/dt`` from a second, ``torch.func.jvp`` pass over the
+      ``r < t`` rows, whose primal output is compared with ``u``: if the network is not deterministic in
+      training mode, that raises an error asking for ``jvp="fused"``. Any network; about one more
+      forward pass (with forward-mode AD) over those rows.
     - ``jvp="fused"``: one JVP over the whole batch with gradient enabled; ``u`` is its primal output and
       the dispersion features leave the JVP as auxiliary outputs. For stochastic networks without
       hand-written JVPs.
@@ -97,7 +102,7 @@ class MeanFlowLoss(FlowLoss):
             (:func:`~dm1.losses.time_sampling.as_time_sampler`). Defaults to ``LogitNormal(-0.4, 1.0)``.
         adaptive_p: power of the adaptive weight; 0 disables it. Defaults to ``0.0``.
         adaptive_c: its offset ``c``. Defaults to ``1e-3``.
-        jvp: ``"split"`` or ``"fused"``. Defaults to ``"split"``.
+        jvp: ``"split"``, ``"autograd"`` or ``"fused"``. Defaults to ``"split"``.
         dispersion, action_bounds, reduction: see :class:`~dm1.losses.flow_base.FlowLoss`.
 
     Output keys: ``loss_meanflow``, optional dispersion terms, ``mse`` (unweighted), ``frac_r_eq_t``.
@@ -142,6 +147,13 @@ class MeanFlowLoss(FlowLoss):
         self.time_sampler = as_time_sampler(time_sampler, LogitNormal(-0.4, 1.0))
         self.adaptive_p = check_real("adaptive_p", adaptive_p)
         self.adaptive_c = check_real("adaptive_c", adaptive_c, positive=True)
+        gaps = getattr(mean_velocity_net, "time_derivative_gaps", ())
+        if jvp == "split" and gaps:
+            raise ValueError(
+                f"MeanFlowLoss(jvp='split'): {type(mean_velocity_net).__name__} has no hand-written JVP for "
+                f"{'; '.join(gaps)}. jvp='autograd' takes a torch.func.jvp pass for it (slower), "
+                "jvp='fused' one JVP pass over the batch"
+            )
         self.jvp = jvp
 
     def _split_target(
@@ -149,7 +161,7 @@ class MeanFlowLoss(FlowLoss):
     ) -> tuple[Tensor, Tensor, list[FeatureStore] | None]:
         """``idx``: the rows with ``r < t`` (a slice, or indices)."""
         net = self.velocity_net
-        hand_written = getattr(net, "has_time_derivative", False)
+        hand_written = self.jvp == "split" and getattr(net, "has_time_derivative", False)
         with self._capture() as features, net.record_primal() if hand_written else nullcontext() as primal:
             u = self._velocity(td, x_t, r, t)
         target = v.clone()
@@ -195,7 +207,7 @@ class MeanFlowLoss(FlowLoss):
             rows = _rows_below(r, t)
         x_t = interpolate(action, noise, t)
         v = conditional_velocity(action, noise)
-        compute = self._split_target if self.jvp == "split" else self._fused_target
+        compute = self._fused_target if self.jvp == "fused" else self._split_target
         u, target, features = compute(tensordict, x_t, r, t, v, rows)
         sq_error = self._per_sample_sq_error(u, target, mask)
         if self.adaptive_p > 0:

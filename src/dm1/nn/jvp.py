@@ -31,7 +31,7 @@ from torch.nn import functional as F
 from dm1.nn.embeddings import SinusoidalEmbedding
 from dm1.nn.mlp import ResidualBlock, ResidualMLP
 
-__all__ = ["PrimalInputs", "nonlinear_layers", "record_primal", "supports_tangent", "tangent"]
+__all__ = ["PrimalInputs", "nonlinear_layers", "record_primal", "supports_tangent", "tangent", "tangent_gaps"]
 
 #: nonlinear layer -> its input during the recorded forward pass ``[B, ...]`` (detached)
 PrimalInputs = dict[nn.Module, Tensor]
@@ -79,6 +79,32 @@ def supports_tangent(module: nn.Module) -> bool:
 
     layers = nonlinear_layers(module)
     return rules(module) and len(layers) == len(set(layers))
+
+
+def tangent_gaps(module: nn.Module, prefix: str = "") -> list[str]:
+    """Why :func:`supports_tangent` refuses ``module``, one entry per layer named by its path under
+    ``prefix``: ``"<path> (<class>)"`` for a layer without a rule (the outermost one; an in-place
+    activation or a subclass that overrides ``forward`` included), ``"<path> (<class>, shared)"`` for a
+    nonlinear layer that occurs more than once. Empty when :func:`supports_tangent` accepts it."""
+
+    def missing(m: nn.Module, path: str) -> list[str]:
+        if not _has_rule(m):
+            inplace = ", in place" if getattr(m, "inplace", False) else ""
+            return [f"{path or type(m).__name__} ({type(m).__name__}{inplace})"]
+        return [gap for name, child in m.named_children() for gap in missing(child, _join(path, name))]
+
+    gaps = missing(module, prefix)
+    seen: dict[nn.Module, str] = {}
+    for name, layer in module.named_modules(remove_duplicate=False):
+        if isinstance(layer, _NONLINEAR):
+            if layer in seen:
+                gaps.append(f"{_join(prefix, name)} ({type(layer).__name__}, shared with {seen[layer]})")
+            seen.setdefault(layer, _join(prefix, name))
+    return gaps
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix and name else prefix or name
 
 
 @contextmanager

@@ -12,7 +12,7 @@ from torch import nn
 
 from dm1.nn.conditioned import INTERVALS, ConditionedNet
 from dm1.nn.embeddings import TimeEmbedding
-from dm1.nn.jvp import PrimalInputs, nonlinear_layers, record_primal, supports_tangent, tangent
+from dm1.nn.jvp import PrimalInputs, nonlinear_layers, record_primal, tangent, tangent_gaps
 from dm1.nn.mlp import ResidualMLP
 
 __all__ = ["EMBEDDING_LAYERS", "INTERVALS", "FlowVelocityNet"]
@@ -128,26 +128,36 @@ class FlowVelocityNet(ConditionedNet):
         return self.time_embed, self.trunk
 
     @property
-    def has_time_derivative(self) -> bool:
-        """Whether :meth:`time_derivative` is exact for this network: hand-written JVP rules
-        (:mod:`dm1.nn.jvp`) cover the time embeddings and the trunk, the condition (and ``r`` with
-        ``interval="start"``) have zero tangent, and :meth:`forward` is this class's own (a subclass that
-        overrides it, a condition that reads ``x_t``/``r``/``t``, or layers shared between the parts make
-        it ``False``, and :class:`~dm1.losses.MeanFlowLoss` then uses ``torch.func.jvp``)."""
-        moving = self._moving_parts()
+    def time_derivative_gaps(self) -> list[str]:
+        """Why :meth:`time_derivative` would not be exact for this network, one entry each (empty: it is).
+        It needs hand-written JVP rules (:mod:`dm1.nn.jvp`) for every layer of the time embeddings and
+        the trunk (a layer without one is named by its path, e.g. ``"trunk.output.0 (ReLU)"``), a
+        condition (and ``r`` with ``interval="start"``) with zero tangent, no nonlinear layer shared
+        between the parts, and this class's own :meth:`forward`."""
+        gaps = []
+        if not self.has_feature_path:  # the JVP rules assume this class's forward and condition
+            gaps.append(f"{type(self).__name__} overrides forward or _condition")
+        reads = {self.noisy_action_key, self.interval_start_key, self.time_key} & set(self.obs_keys)
+        if reads:  # the condition must not depend on x_t, r or t (zero tangent)
+            gaps.append(f"the condition reads the flow inputs {sorted(map(str, reads))}")
+        names = {"time_embed": self.time_embed, "interval_embed": self.interval_embed, "trunk": self.trunk}
+        moving = {name: part for name, part in names.items() if part in self._moving_parts()}
+        for name, part in moving.items():
+            gaps += tangent_gaps(part, name)
+        layers = nonlinear_layers(*moving.values())
+        if len(layers) != len(set(layers)):
+            gaps.append("a nonlinear layer shared between time_embed, interval_embed and trunk")
         still = [self.cond_embed] + ([self.interval_embed] if self.interval == "start" else [])
-        layers = nonlinear_layers(*moving)
-        recorded = set(layers)
-        reads_flow_inputs = {self.noisy_action_key, self.interval_start_key, self.time_key} & set(
-            self.obs_keys
-        )
-        return (
-            self.has_feature_path  # the JVP rules assume this class's forward and condition
-            and not reads_flow_inputs  # the condition must not depend on x_t, r or t (zero tangent)
-            and all(supports_tangent(part) for part in moving)
-            and not recorded & set(nonlinear_layers(*still))  # no layer shared with the still parts
-            and len(layers) == len(recorded)  # and none shared between the moving ones
-        )
+        if set(layers) & set(nonlinear_layers(*still)):
+            gaps.append(
+                "a nonlinear layer shared with the condition (or interval) embedding, whose tangent is 0"
+            )
+        return gaps
+
+    @property
+    def has_time_derivative(self) -> bool:
+        """Whether :meth:`time_derivative` is exact for this network (no :attr:`time_derivative_gaps`)."""
+        return not self.time_derivative_gaps
 
     @contextmanager
     def record_primal(self) -> Iterator[PrimalInputs]:

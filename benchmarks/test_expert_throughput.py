@@ -29,9 +29,9 @@ def _rollout_rate(worker: int) -> tuple[int, float]:
 
     torch.set_num_threads(1)
     from dm1.envs.tasks import get_task
-    from dm1.experts import demo_seed, make_env, make_expert, run_episode
+    from dm1.experts import demo_seed, make_expert, make_expert_env, run_episode
 
-    env = make_env(TASK)
+    env = make_expert_env(TASK)
     expert = make_expert(TASK, env)
     keys = get_task(TASK).low_dim_keys
     start, steps = time.perf_counter(), 0

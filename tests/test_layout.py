@@ -1,6 +1,6 @@
-"""The package layout: ``src/dm1/`` holds packages only, ``recipes/`` holds recipes only, the console
-scripts run, and every module moved in 0.2.0 still imports (and runs with ``python -m``) under its old
-name, as the same module object, with a DeprecationWarning."""
+"""The package layout: ``src/dm1/`` holds packages only, ``recipes/`` holds recipes only, ``studies/``
+is not imported by either, the console scripts run and name themselves, and the names removed in 0.3
+are gone (no import hook, no aliases)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,6 @@ import sysconfig
 from pathlib import Path
 
 import pytest
-
-import dm1
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = Path(sysconfig.get_path("scripts"))
@@ -33,52 +31,50 @@ def test_the_recipes_folder_holds_recipes_only():
         assert len(text.splitlines()) <= 20, f"{recipe.name} is longer than a recipe page"
 
 
-_OLD_NAMES = r"""
-import importlib, json, sys, warnings
+#: names removed in 0.3 (CHANGELOG, "Removed"): moved modules, then renamed attributes
+_REMOVED_MODULES = ("dm1.run", "dm1.export", "dm1.logging", "dm1.presets", "dm1.train.export", "dm1.analysis")
+_REMOVED_ATTRIBUTES = (
+    ("dm1.experts", "Episode"),
+    ("dm1.experts", "make_env"),
+    ("dm1.recipe", "train"),
+    ("dm1.recipe", "TrainingConfig"),
+    ("dm1.recipe", "PolicyConfig"),
+    ("dm1.train", "TrainedPolicy"),
+    ("dm1.train", "load_trained_policy"),
+)
+
+
+_REMOVED_CHECK = """
+import importlib, json, sys
+before = list(sys.meta_path)
 import dm1
-report = {}
-for old, new in dm1.MOVED.items():
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        module = importlib.import_module(old)
-    report[old] = {
-        "same": module is importlib.import_module(new),
-        "spec": module.__spec__.name,
-        "warned": [str(w.message) for w in caught if w.category is DeprecationWarning],
-    }
-import dm1.logging.topics, dm1.rollout_log.topics
-report["submodule"] = dm1.logging.topics is dm1.rollout_log.topics
-from dm1.export import export_policy
-from dm1.deploy import export_policy as new_export_policy
-report["name"] = export_policy is new_export_policy
-print(json.dumps(report))
+hook = sys.meta_path != before
+gone = []
+for name in MODULES:
+    try:
+        importlib.import_module(name)
+    except ModuleNotFoundError:
+        gone.append(name)
+attributes = [hasattr(importlib.import_module(module), name) for module, name in ATTRIBUTES]
+print(json.dumps({"gone": gone, "attributes": attributes, "hook": hook}))
 """
 
 
-def test_every_moved_module_imports_under_its_old_name_as_the_same_module_with_a_warning():
-    done = subprocess.run([sys.executable, "-c", _OLD_NAMES], capture_output=True, text=True, timeout=120)
+def test_the_names_removed_in_0_3_are_gone_and_importing_dm1_installs_no_hook():
+    code = f"MODULES = {_REMOVED_MODULES!r}\nATTRIBUTES = {_REMOVED_ATTRIBUTES!r}\n{_REMOVED_CHECK}"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
-    assert report.pop("submodule") and report.pop("name")
-    assert set(report) == set(dm1.MOVED)
-    for old, seen in report.items():
-        assert seen["same"], f"{old} is another module object than {dm1.MOVED[old]}"
-        assert seen["spec"] == dm1.MOVED[old], f"{old} left its spec on {dm1.MOVED[old]}"
-        assert any(f"{old} moved to {dm1.MOVED[old]}" in w for w in seen["warned"]), old
-
-
-def test_a_name_that_never_existed_still_fails_to_import():
-    with pytest.raises(ModuleNotFoundError):
-        __import__("dm1.no_such_module")
-    with pytest.raises(ModuleNotFoundError):
-        __import__("dm1.logging.no_such_module")
+    assert report == {
+        "gone": list(_REMOVED_MODULES),
+        "attributes": [False] * len(_REMOVED_ATTRIBUTES),
+        "hook": False,
+    }
 
 
 @pytest.mark.parametrize(
     ("command", "expected"),
     [
-        ([sys.executable, "-m", "dm1.run", "--list"], "mf_disp"),  # an old ``python -m`` name
-        ([sys.executable, "-m", "dm1.export", "--help"], "--checkpoint"),  # an old package name
         ([str(SCRIPTS / "dm1-train"), "--list"], "mf_disp"),
         ([str(SCRIPTS / "dm1-train"), "--help"], "--list"),
         ([str(SCRIPTS / "dm1-eval"), "--help"], "--checkpoint"),
@@ -100,7 +96,7 @@ def test_the_commands_run(command, expected):
 
 
 def test_no_library_module_or_library_test_imports_a_study():
-    """``studies/`` is not installed: the library, its tests, recipes and benchmarks stand without it."""
+    """``studies/`` is not installed: the library, its tests and the recipes stand without it."""
     studies = {path.stem for path in (ROOT / "studies").glob("*.py")}
     assert studies, "studies/ holds no programs"
     for folder in ("src", "tests", "recipes"):
@@ -117,24 +113,3 @@ def test_no_library_module_or_library_test_imports_a_study():
                     assert root not in studies and root != "studies", f"{path} imports the study {name}"
     entry_points = (ROOT / "pyproject.toml").read_text()
     assert "studies" not in entry_points.split("[project.scripts]")[1].split("[")[0]
-
-
-@pytest.mark.parametrize(
-    ("module", "old", "new"),
-    [
-        ("dm1.experts", "Episode", "ExpertEpisode"),
-        ("dm1.experts", "make_env", "make_expert_env"),
-        ("dm1.recipe", "train", "train_policy"),
-        ("dm1.recipe", "TrainingConfig", "TrainConfig"),
-        ("dm1.recipe.config", "TrainingConfig", "TrainConfig"),
-        ("dm1.recipe", "PolicyConfig", "VelocityNetConfig"),
-        ("dm1.train", "TrainedPolicy", "LoadedPolicy"),
-        ("dm1.train", "load_trained_policy", "load_policy"),
-    ],
-)
-def test_a_renamed_attribute_still_resolves_to_the_new_one_with_a_warning(module, old, new):
-    import importlib
-
-    package = importlib.import_module(module)
-    with pytest.warns(DeprecationWarning, match=f"{module}.{old} moved to {module}.{new}"):
-        assert getattr(package, old) is getattr(package, new)

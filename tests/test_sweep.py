@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 import dm1.recipe
-from dm1 import sweep
+from dm1.recipe import sweep
 from dm1.recipe.presets import PRESETS, on_task, preset
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"

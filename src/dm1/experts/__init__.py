@@ -13,7 +13,6 @@ from dm1.experts.envs import env_args, make_expert_env, reset_with_seed
 from dm1.experts.registry import EXPERTS, make_expert
 from dm1.experts.rollout import ExpertEpisode, run_episode
 from dm1.experts.seeds import demo_seed
-from dm1.utils.deprecation import renamed_attributes
 
 __all__ = [
     "EXPERTS",
@@ -30,5 +29,3 @@ __all__ = [
     "reset_with_seed",
     "run_episode",
 ]
-
-__getattr__ = renamed_attributes(__name__, {"Episode": "ExpertEpisode", "make_env": "make_expert_env"})

@@ -31,7 +31,6 @@ from dm1.recipe.runner import (
     run_or_collect,
     train_policy,
 )
-from dm1.utils.deprecation import renamed_attributes
 
 __all__ = [
     "QUICK_IMAGE",
@@ -58,7 +57,3 @@ __all__ = [
     "run_or_collect",
     "train_policy",
 ]
-
-__getattr__ = renamed_attributes(
-    __name__, {"train": "train_policy", "TrainingConfig": "TrainConfig", "PolicyConfig": "VelocityNetConfig"}
-)

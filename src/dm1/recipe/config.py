@@ -30,7 +30,6 @@ from dm1.train.config import TrainConfig
 from dm1.train.inference_checkpoint import LoadedPolicy
 from dm1.utils.checks import check_at_least
 from dm1.utils.dataclass_flags import flag_field
-from dm1.utils.deprecation import renamed_attributes
 
 __all__ = [
     "QUICK_IMAGE",
@@ -309,8 +308,3 @@ class Recipe:
         for part in PARTS:
             out |= asdict(getattr(self, part))
         return out | {"quick": dict(self.quick)}
-
-
-__getattr__ = renamed_attributes(
-    __name__, {"TrainingConfig": "TrainConfig", "PolicyConfig": "VelocityNetConfig"}
-)

@@ -14,7 +14,6 @@ from dm1.train.inference_checkpoint import LoadedPolicy, load_policy, save_polic
 from dm1.train.logs import CSVLog, TensorBoardLog
 from dm1.train.schedule import warmup_cosine
 from dm1.train.trainer import NonFiniteLossError, Trainer, TrainResult, total_loss, train
-from dm1.utils.deprecation import renamed_attributes
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -37,7 +36,3 @@ __all__ = [
     "train",
     "warmup_cosine",
 ]
-
-__getattr__ = renamed_attributes(
-    __name__, {"TrainedPolicy": "LoadedPolicy", "load_trained_policy": "load_policy"}
-)

@@ -74,9 +74,10 @@ class ChunkNoise(TensorDictModuleBase):
 
 
 class ExplorationHead(TensorDictModuleBase):
-    """``loc`` = the policy's chunk from ``chunk_noise`` (with gradient), ``scale`` = the exploration std.
+    """``loc`` = the executed part of the policy's chunk from ``chunk_noise`` (with gradient), ``scale``
+    = the exploration std: both ``[*B, act_steps, A]``.
 
-    The std is one learnable value per (step, action dim) of the chunk, ``min_std + (max_std - min_std)
+    The std is one learnable value per (executed step, action dim), ``min_std + (max_std - min_std)
     * sigmoid(theta)``, so it stays in ``[min_std, max_std]`` whatever the optimiser does.
 
     Args:
@@ -85,10 +86,13 @@ class ExplorationHead(TensorDictModuleBase):
         init_std: the std at the start, in normalised action units. Defaults to ``0.05``.
         min_std, max_std: its bounds. Default ``0.01`` and ``0.2``.
         noise_key: the stored initial noise. Defaults to ``"chunk_noise"``.
+        act_steps: the first actions of each chunk that are executed, the decision PPO scores (the rest
+            of the chunk never reaches the env). Defaults to the whole chunk.
 
     Raises:
         TypeError: a policy without the tensor-level path (:meth:`FlowPolicy.differentiable_sample`).
-        ValueError: bounds that do not hold ``0 < min_std < init_std < max_std``.
+        ValueError: bounds that do not hold ``0 < min_std < init_std < max_std``, or ``act_steps``
+            outside ``[1, H]``.
     """
 
     def __init__(
@@ -98,6 +102,7 @@ class ExplorationHead(TensorDictModuleBase):
         min_std: float = 0.01,
         max_std: float = 0.2,
         noise_key: NestedKey = NOISE_KEY,
+        act_steps: int | None = None,
     ) -> None:
         super().__init__()
         if not policy.samples_at_tensor_level:
@@ -109,21 +114,28 @@ class ExplorationHead(TensorDictModuleBase):
             raise ValueError(
                 f"exploration std needs 0 < min_std < init_std < max_std, got {min_std}, {init_std}, {max_std}"
             )
+        horizon, action_dim = policy.action_shape
+        self.act_steps = horizon if act_steps is None else act_steps
+        if not 1 <= self.act_steps <= horizon:
+            raise ValueError(
+                f"act_steps must be in [1, {horizon}] (the policy's chunk length), got {act_steps}"
+            )
         self.policy, self.min_std, self.max_std = policy, min_std, max_std
         fraction = (init_std - min_std) / (max_std - min_std)
-        self.std_logit = nn.Parameter(torch.full(policy.action_shape, math.log(fraction / (1 - fraction))))
+        logit = math.log(fraction / (1 - fraction))
+        self.std_logit = nn.Parameter(torch.full((self.act_steps, action_dim), logit))
         self.in_keys = [*policy.in_keys, noise_key]
         self.out_keys = ["loc", "scale"]
 
     def std(self) -> Tensor:
-        """``[H, A]``: the exploration std, in ``[min_std, max_std]``."""
+        """``[act_steps, A]``: the exploration std, in ``[min_std, max_std]``."""
         return self.min_std + (self.max_std - self.min_std) * torch.sigmoid(self.std_logit)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         flat = tensordict.select(*self.in_keys).reshape(-1)  # any batch shape -> [B]
         *obs_keys, noise_key = self.in_keys
         loc = self.policy.differentiable_sample(*(flat.get(k) for k in obs_keys), noise=flat.get(noise_key))
-        loc = loc.reshape(*tensordict.batch_size, *self.policy.action_shape)
+        loc = loc.reshape(*tensordict.batch_size, *self.policy.action_shape)[..., : self.act_steps, :]
         tensordict.set("loc", loc)
         return tensordict.set("scale", self.std().expand_as(loc))
 

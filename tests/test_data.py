@@ -557,3 +557,54 @@ def test_observation_noise_touches_only_the_observation_and_is_reproducible():
     for bad in (-0.1, float("nan")):
         with pytest.raises(ValueError, match="std"):
             ObservationNoise(bad)
+
+
+def _point_actions_elsewhere(path: Path, other: Path, how: str) -> None:
+    """Replace ``data/demo_0/actions`` of ``path`` by a reference to the same dataset in ``other``."""
+    with h5py.File(path, "r+") as file:
+        del file["data/demo_0/actions"]
+        if how == "external":
+            file["data/demo_0/actions"] = h5py.ExternalLink(str(other), "/data/demo_0/actions")
+        else:
+            with h5py.File(other, "r") as source:
+                shape, dtype = source["data/demo_0/actions"].shape, source["data/demo_0/actions"].dtype
+            layout = h5py.VirtualLayout(shape, dtype)
+            layout[:] = h5py.VirtualSource(str(other), "data/demo_0/actions", shape)
+            file["data/demo_0"].create_virtual_dataset("actions", layout)
+
+
+@pytest.mark.parametrize(
+    ("how", "message"),
+    [("external", "is an external link to"), ("virtual", "is a virtual dataset reading")],
+)
+def test_data_read_from_another_file_is_refused_unless_asked_for(tmp_path, how, message):
+    """An HDF5 external link or a virtual dataset that reads another file on the machine: one line naming
+    the member and the other file, before anything is read; ``allow_outside_links=True`` reads it."""
+    path, other = tmp_path / "demos.hdf5", tmp_path / "elsewhere.hdf5"
+    write_robomimic(path)
+    written = write_robomimic(other)
+    _point_actions_elsewhere(path, other, how)
+    with pytest.raises(DatasetError) as err:
+        RobomimicDataset(path)
+    text = str(err.value)
+    assert f"'data/demo_0/actions' {message} {other}" in text and str(path) in text
+    assert "--allow-outside-links" in text
+    dataset = RobomimicDataset(path, allow_outside_links=True)
+    assert dataset.demo_names and written["demo_0"]["actions"].shape[0] == 5
+
+
+def test_a_lerobot_folder_with_a_symlink_out_is_refused(tmp_path):
+    from dm1.data.lerobot_folder import LeRobotFolder
+
+    fixture = Path(__file__).parent / "fixtures" / "lerobot_written"
+    folder = tmp_path / "dataset"
+    import shutil
+
+    shutil.copytree(fixture, folder)
+    outside = tmp_path / "outside.parquet"
+    (parquet,) = sorted((folder / "data").glob("chunk-*/file-*.parquet"))[:1]
+    shutil.move(parquet, outside)
+    parquet.symlink_to(outside)
+    with pytest.raises(DatasetError, match=r"a symbolic link out of the dataset folder"):
+        LeRobotFolder(folder)
+    assert LeRobotFolder(folder, allow_outside_links=True).demo_names

@@ -86,6 +86,8 @@ class RobomimicDataset:
         clip_actions: a file of a dm1 task whose actions leave the task's action space
             (:data:`ACTION_BOUNDS`) is refused, naming the demo, step and value; ``True`` clips them to it
             instead, with a warning that counts them.
+        allow_outside_links: read data the file only points to (HDF5 external links, virtual datasets
+            with sources in other files, a folder's symbolic links out of it); refused by default.
 
     Every file is also checked for what shapes cannot show: a low-dim key named ``*quat`` must hold unit
     quaternions (width 4, norm within :data:`QUAT_NORM_TOL` of 1), so that, e.g., swapped position and
@@ -118,6 +120,7 @@ class RobomimicDataset:
         normalizer: MinMaxNormalizer | None = None,
         normalization: str = "minmax",
         clip_actions: bool = False,
+        allow_outside_links: bool = False,
     ) -> None:
         if chunk_len < 1 or obs_horizon < 1:
             raise ValueError(f"chunk_len and obs_horizon must be >= 1, got {chunk_len} and {obs_horizon}")
@@ -125,7 +128,7 @@ class RobomimicDataset:
             raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
         image_keys = list(image_keys)
         self.path = Path(path)
-        with open_demonstrations(path) as file:
+        with open_demonstrations(path, allow_outside_links) as file:
             task = task_for_env(file.env_name)
             low_dim_keys = _low_dim_keys(file, obs_keys, task)
             _check_unique([*low_dim_keys, *image_keys])

@@ -19,6 +19,7 @@ unknown feature name asked for, non-finite values, a video with fewer frames tha
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -43,13 +44,19 @@ class LeRobotFolder:
 
     Attributes:
         path, env_args, env_name, demo_names, masks (``{}``), fps, features (``info.json``'s).
+
+    ``allow_outside_links``: read files that are symbolic links leading out of the folder, or that
+    ``info.json``'s ``video_path`` places outside it (refused by default, naming the file).
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, allow_outside_links: bool = False) -> None:
         self.path = Path(path)
+        self.allow_outside_links = allow_outside_links
         info_path = self.path / "meta" / "info.json"
         if not info_path.is_file():
             raise DatasetError(f"{self.path}: not a LeRobotDataset folder (no meta/info.json)")
+        if not allow_outside_links:
+            self._refuse_links_out()
         info = self._json(info_path)
         self.info_path = info_path
         version = str(info.get("codebase_version", ""))
@@ -88,6 +95,19 @@ class LeRobotFolder:
 
     def _fail(self, message: str) -> DatasetError:
         return DatasetError(f"{self.path}: {message}")
+
+    def _refuse_links_out(self) -> None:
+        """:class:`DatasetError` naming the first file or folder under the dataset that is a symbolic
+        link leading out of it."""
+        root = self.path.resolve()
+        for folder, names, files in os.walk(self.path):
+            for name in [*names, *files]:
+                entry = Path(folder) / name
+                if entry.is_symlink() and not entry.resolve().is_relative_to(root):
+                    raise DatasetError(
+                        f"{entry}: a symbolic link out of the dataset folder (to {entry.resolve()}); dm1 "
+                        "reads only the folder it is given (--allow-outside-links to read it anyway)"
+                    )
 
     @staticmethod
     def _json(path: Path) -> dict:
@@ -258,6 +278,10 @@ class LeRobotFolder:
             chunk_index=int(self._episodes[prefix + "chunk_index"][index]),
             file_index=int(self._episodes[prefix + "file_index"][index]),
         )
+        if not self.allow_outside_links and not path.resolve().is_relative_to(self.path.resolve()):
+            raise self._fail(
+                f"video {path} is outside the folder (info.json's video_path); --allow-outside-links"
+            )
         frames = self._decoded(path)
         first = round(float(self._episodes[prefix + "from_timestamp"][index]) * self.fps)
         timestamps = (

@@ -83,12 +83,15 @@ def check_same_shapes(path: Path, demos: Sequence[Demo], where: str = "") -> Non
                 )
 
 
-def open_demonstrations(path: str | Path):
+def open_demonstrations(path: str | Path, allow_outside_links: bool = False):
     """The demonstrations at ``path``: a :class:`RobomimicFile`, or a
-    :class:`~dm1.data.lerobot_folder.LeRobotFolder` for a LeRobotDataset folder (same interface)."""
+    :class:`~dm1.data.lerobot_folder.LeRobotFolder` for a LeRobotDataset folder (same interface).
+    ``allow_outside_links``: read data that the file or folder only points to (refused by default)."""
     from dm1.data.lerobot_folder import LeRobotFolder, is_lerobot_folder
 
-    return LeRobotFolder(path) if is_lerobot_folder(path) else RobomimicFile(path)
+    if is_lerobot_folder(path):
+        return LeRobotFolder(path, allow_outside_links=allow_outside_links)
+    return RobomimicFile(path, allow_outside_links=allow_outside_links)
 
 
 def _demo_sort_key(name: str) -> tuple[int, int, str]:
@@ -117,18 +120,26 @@ class RobomimicFile:
         demo_names: every demo in ``data``, in robomimic's numeric order.
         masks: ``{split: demo names}`` from the ``mask`` group (empty when the file has none).
 
+    Args:
+        path: the file.
+        allow_outside_links: read members whose data lives in another file (HDF5 external links, virtual
+            datasets with sources in other files). Refused by default: dm1 trains on the file it is given.
+
     Raises:
-        DatasetError: the file is missing, not HDF5, truncated, lacks ``data`` or demos, or has a malformed
-            ``env_args`` or mask.
+        DatasetError: the file is missing, not HDF5, truncated, lacks ``data`` or demos, has a malformed
+            ``env_args`` or mask, or (unless allowed) a member whose data lives in another file.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, allow_outside_links: bool = False) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise DatasetError(f"{self.path}: no such file")
         with self._errors("open the file as HDF5"):
             self._file = h5py.File(self.path, "r")
         try:
+            if not allow_outside_links:
+                with self._errors("list the file's members"):
+                    self._refuse_outside_references()
             with self._errors("read the 'data' group"):
                 self._data = self._group(self._file, "data")
                 self.env_args = self._read_env_args()
@@ -148,6 +159,30 @@ class RobomimicFile:
 
     def close(self) -> None:
         self._file.close()
+
+    def _refuse_outside_references(self) -> None:
+        """:class:`DatasetError` naming the first member whose data would come from outside this file: an
+        external link (its target file and path) or a virtual dataset with a source in another file."""
+        outside: list[str] = []
+
+        def check(name: str, link) -> int | None:
+            if isinstance(link, h5py.ExternalLink):
+                outside.append(f"'{name}' is an external link to {link.filename}:{link.path}")
+                return 1  # stop: nothing beyond it is read
+            if isinstance(link, h5py.HardLink):
+                member = self._file.get(name)
+                if isinstance(member, h5py.Dataset) and member.is_virtual:
+                    files = sorted({source.file_name for source in member.virtual_sources()} - {"."})
+                    if files:
+                        outside.append(f"'{name}' is a virtual dataset reading {', '.join(files)}")
+                        return 1
+            return None
+
+        self._file.visititems_links(check)
+        if outside:
+            raise self._fail(
+                f"{outside[0]}: dm1 reads only the file it is given (--allow-outside-links to read it anyway)"
+            )
 
     @contextmanager
     def _errors(self, what: str) -> Iterator[None]:

@@ -51,6 +51,12 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
         "generating demonstrations",
     )
     p.add_argument(
+        "--allow-outside-links",
+        action="store_true",
+        help="let --data read HDF5 external links and virtual datasets into other files, or a folder's "
+        "symbolic links out of it (refused by default)",
+    )
+    p.add_argument(
         "--resume",
         action="store_true",
         help="continue from <out>/checkpoint.pt (an error if it is missing or from another configuration)",
@@ -124,7 +130,9 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
         parser.error(f"--alpha: recipe {recipe.name!r} has no dispersion to weigh (--dispersion names one)")
     if args.data is not None:
         try:
-            runner.check_demonstrations(Path(args.data), recipe.task)
+            runner.check_demonstrations(
+                Path(args.data), recipe.task, allow_outside_links=args.allow_outside_links
+            )
         except DatasetError as err:
             parser.error(f"--data: {err}")
     return recipe, args
@@ -147,4 +155,5 @@ def main(recipe: Recipe, argv: Sequence[str] | None = None) -> list[dict]:
             data=data,
             device=args.device,
             overwrite=args.overwrite,
+            allow_outside_links=args.allow_outside_links,
         )

@@ -94,16 +94,19 @@ def objective(recipe: Recipe, net):
     return OBJECTIVES[recipe.objective.method](net, dispersion=dispersion, **recipe.objective.options)
 
 
-def check_demonstrations(path: Path, task: str, obs: str = "low_dim") -> None:
+def check_demonstrations(
+    path: Path, task: str, obs: str = "low_dim", allow_outside_links: bool = False
+) -> None:
     """:class:`~dm1.data.DatasetError` naming ``path`` unless it holds demonstrations of ``task`` (its
     ``env_args`` name the task's env) whose low-dim observations in mode ``obs`` have the task env's size
-    (:meth:`~dm1.envs.tasks.TaskSpec.observation_dim`). Reads the header and the first demo only."""
+    (:meth:`~dm1.envs.tasks.TaskSpec.observation_dim`), and that nothing it holds points outside it
+    (unless ``allow_outside_links``). Reads the header and the first demo only."""
     from dm1.data import DatasetError
     from dm1.data.dataset import task_for_env
     from dm1.data.robomimic_file import file_obs_key, open_demonstrations
 
     spec = get_task(task)
-    with open_demonstrations(path) as file:
+    with open_demonstrations(path, allow_outside_links) as file:
         found = task_for_env(file.env_name)
         if found != task:
             raise DatasetError(
@@ -119,13 +122,13 @@ def check_demonstrations(path: Path, task: str, obs: str = "low_dim") -> None:
         )
 
 
-def load_dataset(recipe: Recipe, path: Path):
+def load_dataset(recipe: Recipe, path: Path, allow_outside_links: bool = False):
     """The recipe's :class:`~dm1.data.RobomimicDataset` over the demonstration file ``path``, after
     :func:`check_demonstrations`."""
     from dm1.data import RobomimicDataset
 
     obs = recipe.data.obs
-    check_demonstrations(path, recipe.task, obs)
+    check_demonstrations(path, recipe.task, obs, allow_outside_links)
     image_keys = [f"{c}_image" for c in recipe.data.cameras] if obs == "image" else []
     return RobomimicDataset(
         path,
@@ -134,6 +137,7 @@ def load_dataset(recipe: Recipe, path: Path):
         chunk_len=recipe.data.chunk_len,
         obs_horizon=recipe.data.obs_horizon,
         split=recipe.data.split,
+        allow_outside_links=allow_outside_links,
     )
 
 
@@ -239,6 +243,7 @@ def run(
     data: Path | None = None,
     device: str | None = None,
     overwrite: bool = False,
+    allow_outside_links: bool = False,
 ) -> list[dict]:
     """Train and evaluate ``recipe``; returns the evaluation results (one dict per NFE).
 
@@ -249,6 +254,8 @@ def run(
     file of the recipe's task to train on (every demo, or its ``recipe.data.split`` mask), instead of the
     scripted demonstrations cached in ``data_dir``. ``device``: where training runs (default: CUDA when
     available, else the CPU); evaluation always runs the policy on the CPU beside its envs.
+    ``allow_outside_links``: read a ``data`` file's external links and virtual datasets, or a folder's
+    symbolic links out (refused by default: :class:`~dm1.data.robomimic_file.RobomimicFile`).
     """
     from dm1.eval import LoadedPolicy, evaluate
 
@@ -266,7 +273,7 @@ def run(
     distributed.barrier()
     if data is None:  # ...the others then find them
         data = demonstrations(recipe, data_dir)
-    dataset = load_dataset(recipe, data)
+    dataset = load_dataset(recipe, data, allow_outside_links)
     tic = time.perf_counter()
     device = default_device() if device is None else device
     if distributed.world_size > 1 and torch.device(device).type == "cuda":

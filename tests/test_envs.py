@@ -296,4 +296,5 @@ def test_task_obs_dim_is_what_the_env_observes(task):
 
     env = RobosuiteGymEnv(get_task(task))
     assert env.observation_space["observation"].shape == (get_task(task).obs_dim,)
+    assert env.action_space.shape == (get_task(task).action_dim,)
     env.close()

@@ -456,6 +456,12 @@ def test_cli_bad_arguments_are_usage_errors(tmp_path, capsys, argv, message):
     assert err.value.code == 2 and message in capsys.readouterr().err
 
 
+def test_cli_refuses_a_folder_as_out_before_reading_the_checkpoint(tmp_path, capsys):
+    with pytest.raises(SystemExit) as err:
+        main(["--checkpoint", str(tmp_path / "never_read.pt"), "--out", str(tmp_path)])
+    assert err.value.code == 2 and f"--out: {tmp_path} is a folder" in capsys.readouterr().err
+
+
 def test_cli_checkpoint_hook_and_factory_errors(tmp_path):
     with pytest.raises(CheckpointError, match=r"x\.pt: no such checkpoint"):
         load_policy(tmp_path / "x.pt")

@@ -199,3 +199,23 @@ def test_aoti_package_runs_with_plain_torch_and_equals_eager(tmp_path):
         torch.testing.assert_close(out, _eager(policy, normalizer, observation, noise), atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match=r"must end in \.pt2"):
         compile_program(export_policy(policy, normalizer, spec), tmp_path / "policy.so")
+
+
+def test_an_export_whose_actions_are_not_finite_is_refused_and_writes_nothing(tmp_path, capsys):
+    """EMA weights of 1e30 are finite, but the policy's actions are not: the export check must fail
+    (``max(0.0, nan)`` is 0.0, which once printed a difference of 0 for an all-NaN program)."""
+    from pathlib import Path
+
+    from checkpoint_mutation import rewritten
+    from dm1.deploy.export import main as export_main
+
+    def absurd(state):
+        state["ema"] = {k: v.fill_(1e30) if v.is_floating_point() else v for k, v in state["ema"].items()}
+
+    zoo = Path(__file__).resolve().parents[1] / "zoo" / "square_mf.pt"
+    checkpoint = rewritten(zoo, tmp_path / "absurd.pt", absurd)
+    with pytest.raises(SystemExit) as stop:
+        export_main(["--checkpoint", str(checkpoint), "--out", str(tmp_path / "p.pt2"), "--check", "1"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert stop.value.code == 2 and err.startswith("dm1-export: error: ") and "non-finite actions" in err
+    assert not (tmp_path / "p.pt2").exists()

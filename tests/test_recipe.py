@@ -6,6 +6,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -362,6 +363,16 @@ def test_a_file_with_other_observation_sizes_is_refused_by_the_parser(tiny_check
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert "--data:" in err and "low-dim observations of 17 features" in err and "lift env observes 19" in err
+    wide = shutil.copy(data, tmp_path / "wide.hdf5")  # 8 action values for the 7 of one arm
+    with h5py.File(wide, "r+") as file:
+        for demo in file["data"].values():
+            actions = demo["actions"][()]
+            del demo["actions"]
+            demo["actions"] = np.concatenate([actions, np.zeros_like(actions[:, :1])], 1)
+    with pytest.raises(SystemExit) as exit_info:
+        configure(TINY, ["--data", str(wide)])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "actions of 8 values, but the lift env takes 7" in err
 
 
 def test_the_checkpoint_carries_the_policy_contract_once(tiny_checkpoint, tmp_path, monkeypatch):

@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.aoti is not None and not args.aoti.endswith(".pt2"):
         parser.error(f"--aoti: an AOTInductor package must end in .pt2, got {args.aoti}")
     from dm1.cli.errors import one_line_errors
-    from dm1.eval import load_policy
+    from dm1.eval import NonFiniteActionError, load_policy
 
     with one_line_errors("dm1-export"):
         check_writable(Path(args.out).parent, "--out program")
@@ -231,7 +231,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.nfe is not None:
         loaded.policy.nfe = args.nfe
     program = export_policy(loaded.policy, loaded.normalizer, loaded.spec)
-    error = max_export_error(program, loaded.policy, loaded.normalizer, loaded.spec, args.check)
+    with one_line_errors("dm1-export"):
+        try:
+            error = max_export_error(program, loaded.policy, loaded.normalizer, loaded.spec, args.check)
+        except NonFiniteActionError as err:
+            from dm1.train.checkpoint import CheckpointError
+
+            raise CheckpointError(f"{args.checkpoint}: {err}; nothing was written") from None
     save_program(program, loaded.spec, args.out)
     if args.aoti is not None:
         compile_program(program, args.aoti)
@@ -252,8 +258,13 @@ def max_export_error(
     batch: int = 3,
 ) -> float:
     """Largest ``|program - eager|`` over ``batches`` random batches; the eager side runs the
-    TensorDict policy on normalised observations and de-normalises (:meth:`MinMaxNormalizer.normalize`)."""
+    TensorDict policy on normalised observations and de-normalises (:meth:`MinMaxNormalizer.normalize`).
+
+    Raises :class:`~dm1.eval.NonFiniteActionError` when either side gives a non-finite action (a
+    difference of NaN would otherwise vanish from the maximum)."""
     from tensordict import TensorDict
+
+    from dm1.eval.finite import NonFiniteActionError
 
     exported, worst = program.module(), 0.0
     for i in range(batches):
@@ -264,7 +275,11 @@ def max_export_error(
         eager = policy.sample(*(td[k] for k in policy.in_keys), noise=noise)
         if normalizer is not None:
             eager = normalizer.denormalize_tensor("action", eager)
-        worst = max(worst, (exported(observation, noise) - eager).abs().max().item())
+        out = exported(observation, noise)
+        for side, actions in (("exported program", out), ("eager policy", eager)):
+            if not torch.isfinite(actions).all():
+                raise NonFiniteActionError(f"the {side} gives non-finite actions on check batch {i}")
+        worst = max(worst, (out - eager).abs().max().item())
     return worst
 
 

@@ -14,10 +14,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from difflib import get_close_matches
 
-__all__ = ["PROPRIO_DIM_PER_ARM", "TASKS", "TaskSpec", "get_task"]
+__all__ = ["ACTION_DIM_PER_ARM", "PROPRIO_DIM_PER_ARM", "TASKS", "TaskSpec", "get_task"]
 
 #: ``robot<k>_eef_pos`` (3) + ``robot<k>_eef_quat`` (4) + ``robot<k>_gripper_qpos`` (2) of a Panda arm
 PROPRIO_DIM_PER_ARM = 9
+#: actions per arm of the BASIC (OSC pose) controller: 6 end-effector deltas and the gripper
+ACTION_DIM_PER_ARM = 7
 _OBJECT_KEY = "object-state"
 
 
@@ -51,6 +53,11 @@ class TaskSpec:
         return (
             self.low_dim_keys if obs == "low_dim" else tuple(k for k in self.low_dim_keys if k != _OBJECT_KEY)
         )
+
+    @property
+    def action_dim(self) -> int:
+        """The size of an action: :data:`ACTION_DIM_PER_ARM` per arm (tested against the env)."""
+        return ACTION_DIM_PER_ARM * len(self.robots)
 
     def observation_dim(self, obs: str = "low_dim") -> int:
         """The size of ``observation`` in mode ``obs`` (:meth:`observation_keys`; tested against the env)."""

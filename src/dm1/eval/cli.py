@@ -136,6 +136,8 @@ def _check_sampler(policy, name: str | None, nfe: int | None, source: str) -> No
 
 def _evaluate(args: argparse.Namespace) -> dict:
     if args.out is not None:
+        if Path(args.out).is_dir():
+            parser().error(f"--out: {args.out} is a folder; give the result's .json file")
         check_writable(Path(args.out).parent, "--out result")  # before the evaluation, not after it
     given = given_fields(args, EvalSetup("lift"))
     flags = {f.name: flag_of(f) for f in fields(EvalSetup)}

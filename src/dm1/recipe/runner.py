@@ -114,6 +114,11 @@ def check_demonstrations(
                 f"task is {task!r}" + (f" (to train on them: --task {found})" if found else "")
             )
         demo = file.read_demo(file.demo_names[0], [file_obs_key(k) for k in spec.observation_keys(obs)])
+    if demo.actions.shape[1] != spec.action_dim:
+        raise DatasetError(
+            f"{path}: actions of {demo.actions.shape[1]} values, but the {task} env takes {spec.action_dim} "
+            f"({len(spec.robots)} arm(s) x 7): a policy trained on them could not be evaluated"
+        )
     sizes = {key: array.shape[1] for key, array in demo.low_dim.items()}
     if sum(sizes.values()) != spec.observation_dim(obs):
         raise DatasetError(

@@ -130,9 +130,8 @@ class Finetuner:
     def _resume(self) -> None:
         path = self.out / CHECKPOINT_NAME
         state = load_checkpoint(path, required=("iteration", "actor", "critic", "optimizer", "config"))
-        stored, asked = dict(state["config"]), self.config.to_dict()
-        for key in _RESUMABLE_CHANGES:
-            stored.pop(key, None), asked.pop(key)
+        stored = {k: v for k, v in state["config"].items() if k not in _RESUMABLE_CHANGES}
+        asked = {k: v for k, v in self.config.to_dict().items() if k not in _RESUMABLE_CHANGES}
         if stored != asked:
             changed = sorted(k for k in asked if stored.get(k) != asked[k])
             raise CheckpointError(
@@ -174,22 +173,22 @@ class Finetuner:
     def step(self) -> dict:
         """One iteration: collect, advantages, update; returns its statistics."""
         config, k = self.config, self.iteration
-        self.collector.set_seed(iteration_seed(config.seed, k), static_seed=True)
-        self.noise.manual_seed(iteration_seed(config.seed, k))
-        torch.manual_seed(iteration_seed(config.seed, k))  # the exploration draws (torchrl samples globally)
+        seed = iteration_seed(config.seed, k)
+        self.collector.set_seed(seed, static_seed=True)
+        self.noise.manual_seed(seed)
+        torch.manual_seed(seed)  # the exploration draws: torchrl's actor samples from the global generator
         self.collector.reset()
         with torch.no_grad():
             batch = self.collector.rollout().clone()
             self.gae(batch)
         stats = _episode_stats(batch) | self._drift(batch)
-        stats |= self._update(
-            batch.reshape(-1),
-            warmup=k < config.critic_warmup,
-            generator=torch.Generator().manual_seed(iteration_seed(config.seed, k)),
-        )
+        minibatch_order = torch.Generator().manual_seed(seed)
+        stats |= self._update(batch.reshape(-1), warmup=k < config.critic_warmup, generator=minibatch_order)
+        done = k + 1
+        # env steps: act_steps per decision, an upper bound where an episode ended inside a chunk
         return stats | {
-            "decisions": config.decisions * (k + 1),
-            "env_steps": config.decisions * self.act_steps * (k + 1),
+            "decisions": config.decisions * done,
+            "env_steps": config.decisions * self.act_steps * done,
         }
 
     def _drift(self, batch: TensorDictBase) -> dict:

@@ -295,3 +295,15 @@ def test_a_sigterm_while_workers_collect_stops_them_and_leaves_no_partial_file(t
         time.sleep(0.2)
     assert not any(map(_alive, workers)), "demonstration workers outlived the recipe"
     assert list(data.iterdir()) == []
+
+
+def test_a_non_finite_loss_is_one_line_and_exit_4(capsys):
+    from dm1.cli.errors import TRAINING_FAILED, one_line_errors
+    from dm1.train import NonFiniteLossError
+
+    with pytest.raises(SystemExit) as stop, one_line_errors("dm1-train"):
+        raise NonFiniteLossError("step 3: loss term 'loss_meanflow' is nan")
+    assert stop.value.code == TRAINING_FAILED == 4
+    assert capsys.readouterr().err == (
+        "dm1-train: training failed: step 3: loss term 'loss_meanflow' is nan (the last checkpoint is kept)\n"
+    )

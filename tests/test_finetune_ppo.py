@@ -114,3 +114,21 @@ def test_bad_settings_are_refused_by_name():
         FinetuneConfig(init="x", gamma=1.5)
     with pytest.raises(ValueError, match="reaches the evaluation seeds"):
         iteration_seed(7, 0)
+
+
+def test_a_non_finite_batch_stops_the_run_and_keeps_the_last_checkpoint(pretrained, tmp_path, monkeypatch):
+    """A critic gone NaN (as from a damaged state) stops fine-tuning with one error naming the iteration and
+    the key, before an update or a checkpoint: the last good ``finetune.pt`` is the one on disk."""
+    from dm1.train import NonFiniteLossError
+
+    out = tmp_path / "ft"
+    Finetuner(_config(pretrained, iterations=1), out).run(progress=False)
+    before = (out / CHECKPOINT_NAME).read_bytes()
+    tuner = Finetuner(_config(pretrained), out, resume=True)
+    with torch.no_grad():
+        tuner.critic.module[-1].bias.fill_(float("nan"))
+    with pytest.raises(
+        NonFiniteLossError, match=r"iteration 1: the collected batch's 'advantage' is not finite"
+    ):
+        tuner.run(progress=False)
+    assert (out / CHECKPOINT_NAME).read_bytes() == before

@@ -4,7 +4,8 @@ the recipes).
 
 Exit statuses: :data:`USER_ERROR` (2, as argparse uses for a bad flag) for a bad or foreign file, a
 mismatched checkpoint, a missing or unwritable path; :data:`EVALUATION_FAILED` (3) for an evaluation that
-could not finish (a worker died or hung, the policy returned non-finite actions). Anything else is a bug
+could not finish (a worker died or hung, the policy returned non-finite actions); :data:`TRAINING_FAILED`
+(4) for a training or fine-tuning run stopped by a non-finite loss (its last checkpoint is kept). Anything else is a bug
 and keeps its traceback. A command that only checks (``python -m dm1.zoo check``) exits 1 when the check
 finds problems.
 
@@ -21,10 +22,11 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["EVALUATION_FAILED", "TERMINATED", "USER_ERROR", "one_line_errors"]
+__all__ = ["EVALUATION_FAILED", "TERMINATED", "TRAINING_FAILED", "USER_ERROR", "one_line_errors"]
 
 USER_ERROR = 2
 EVALUATION_FAILED = 3
+TRAINING_FAILED = 4
 TERMINATED = 128 + signal.SIGTERM
 
 
@@ -47,6 +49,12 @@ def _evaluation_failures() -> tuple[type[BaseException], ...]:
     from dm1.eval.workers import EvaluationWorkerError
 
     return (EvaluationWorkerError, NonFiniteActionError, PolicyServerError, ShardedEvaluationError)
+
+
+def _training_failures() -> tuple[type[BaseException], ...]:
+    from dm1.train.trainer import NonFiniteLossError
+
+    return (NonFiniteLossError,)
 
 
 def _one_line(err: BaseException) -> str:
@@ -74,6 +82,9 @@ def one_line_errors(prog: str) -> Iterator[None]:
     except _evaluation_failures() as err:
         print(f"{prog}: evaluation failed: {_one_line(err)}", file=sys.stderr)
         raise SystemExit(EVALUATION_FAILED) from None
+    except _training_failures() as err:
+        print(f"{prog}: training failed: {_one_line(err)} (the last checkpoint is kept)", file=sys.stderr)
+        raise SystemExit(TRAINING_FAILED) from None
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, previous)

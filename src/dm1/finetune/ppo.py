@@ -42,6 +42,7 @@ from dm1.finetune.exploration import collection_policy, exploration_actor
 from dm1.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from dm1.train.inference_checkpoint import POLICY_ENTRIES, load_policy
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
+from dm1.train.trainer import NonFiniteLossError
 
 __all__ = ["CHECKPOINT_NAME", "POLICY_NAME", "Finetuner", "iteration_seed"]
 
@@ -181,6 +182,9 @@ class Finetuner:
         with torch.no_grad():
             batch = self.collector.rollout().clone()
             self.gae(batch)
+        for key in ("advantage", "value_target", "action_log_prob"):
+            if not torch.isfinite(batch[key]).all():
+                raise NonFiniteLossError(f"iteration {k}: the collected batch's {key!r} is not finite")
         stats = _episode_stats(batch) | self._drift(batch)
         minibatch_order = torch.Generator().manual_seed(seed)
         stats |= self._update(batch.reshape(-1), warmup=k < config.critic_warmup, generator=minibatch_order)
@@ -223,6 +227,11 @@ class Finetuner:
                     if config.bc_weight:
                         bc = self._bc_loss(minibatch)
                         loss = loss + config.bc_weight * bc
+                if not torch.isfinite(loss):
+                    terms = {key: float(out[key]) for key in ("loss_objective", "loss_critic")}
+                    raise NonFiniteLossError(
+                        f"iteration {self.iteration}: the PPO loss is {float(loss)} ({terms}, bc {float(bc)})"
+                    )
                 self.optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)

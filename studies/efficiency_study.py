@@ -33,7 +33,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-from learner_ablation import final_mse
+from learner_ablation import final_mse, result_cell
 
 from dm1.eval import read_result
 from dm1.recipe import Recipe, eval_paths, runner
@@ -139,14 +139,6 @@ def run_row(recipe: Recipe, run_dir: Path, data: Path, budget_s: float, probe_st
     runner.run(recipe, run_dir, data.parent, resume=resume, data=data)
 
 
-def _cell(result: dict | None) -> str:
-    if result is None:
-        return "-"
-    lo, hi = result["success_ci95"]
-    wins = round(result["success_rate"] * result["episodes"])
-    return f"{wins}/{result['episodes']} [{lo:.2f}, {hi:.2f}]"
-
-
 def table(rows: list[tuple[str, dict]], out: Path, nfe: tuple[int, ...]) -> str:
     """The rows ranked by 1-NFE success (markdown)."""
     found = []
@@ -163,7 +155,7 @@ def table(rows: list[tuple[str, dict]], out: Path, nfe: tuple[int, ...]) -> str:
     head = ["row", "changes", *(f"NFE {k}" for k in nfe), *ratio_head, "steps", "training min", "final mse"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, changes, results, plan in found:
-        cells = [_cell(results.get(k)) for k in nfe]
+        cells = [result_cell(results.get(k)) for k in nfe]
         if ratio_head:
             a, b = results.get(nfe[0]), results.get(nfe[-1])
             cells.append(

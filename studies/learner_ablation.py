@@ -122,7 +122,8 @@ def with_row(base: Recipe, overrides: dict) -> Recipe:
     return base.with_(**(overrides | {"options": base.objective.options | kept}))
 
 
-def _cell(result: dict | None) -> str:
+def result_cell(result: dict | None) -> str:
+    """``wins/episodes [lo, hi]`` of an evaluation result, ``-`` for none."""
     if result is None:
         return "-"
     lo, hi = result["success_ci95"]
@@ -152,7 +153,7 @@ def _table(recipe: Recipe, found: dict[str, tuple[list[dict], float | None]]) ->
     for name, (results, mse) in found.items():
         by_nfe = {r["nfe"]: r for r in results}
         switched = ", ".join(f"{k}={v}" for k, v in changes.get(name, {}).items()) or "-"
-        cells = " | ".join(_cell(by_nfe.get(k)) for k in recipe.evaluation.nfe)
+        cells = " | ".join(result_cell(by_nfe.get(k)) for k in recipe.evaluation.nfe)
         lines.append(f"| {name} | {switched} | {cells} | {'-' if mse is None else f'{mse:.4f}'} |")
     return "\n".join(lines)
 

@@ -132,3 +132,16 @@ def test_a_non_finite_batch_stops_the_run_and_keeps_the_last_checkpoint(pretrain
     ):
         tuner.run(progress=False)
     assert (out / CHECKPOINT_NAME).read_bytes() == before
+
+
+def test_every_fine_tuning_recipe_names_itself_and_starts_from_a_policy_of_its_task():
+    import runpy
+    from pathlib import Path
+
+    recipes = sorted((Path(__file__).resolve().parents[1] / "recipes").glob("ft_*.py"))
+    assert {p.stem for p in recipes} >= {"ft_mf_disp_square", "ft_mf_disp_transport"}
+    for path in recipes:
+        recipe = runpy.run_path(str(path))["RECIPE"]
+        assert isinstance(recipe, FinetuneConfig) and recipe.name == path.stem, path
+        start = load_policy(Path(__file__).resolve().parents[1] / recipe.init)
+        assert path.stem.endswith(f"_{start.spec.task}") and start.spec.nfe == 1, path

@@ -19,7 +19,10 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 def test_every_recipe_file_runs_its_preset():
     assert {"rf", "sc", "mf", "mf_disp", "sc_l2", "sc_cos", "sc_hinge", "sc_cov"} <= set(PRESETS)
     tasks = ("lift", "can", "square", "transport")
-    recipe_files = [p for p in RECIPES.glob("*.py") if p.stem.endswith(tasks)]
+    # ft_<...>_<task>.py fine-tune a pretrained policy instead (tests/test_finetune_ppo.py)
+    recipe_files = [
+        p for p in RECIPES.glob("*.py") if p.stem.endswith(tasks) and not p.stem.startswith("ft_")
+    ]
     assert len(recipe_files) >= 17
     for path in recipe_files:
         recipe = runpy.run_path(str(path))["RECIPE"]

@@ -156,7 +156,9 @@ DP_TASK_DEFAULTS: dict[str, dict] = {
     "transport": {"train_steps": 3_900},
     "can": {"train_steps": 2_500},
 }
-DP_IMAGE_TASK_DEFAULTS: dict[str, dict] = {"can": {"train_steps": 9_400, "batch_size": 64}}
+#: image Can: 6 200 steps at batch 64 is the MF + Disp image recipe's 18-29 training minutes (alone, 2 threads) at
+#: the step rate a run measured, 4.2 steps/s; 9 400, from a side-by-side step-cost ratio at 1 thread, was 1.5x that
+DP_IMAGE_TASK_DEFAULTS: dict[str, dict] = {"can": {"train_steps": 6_200, "batch_size": 64}}
 
 
 def _fields_changed_by(table: dict[str, dict], recipe: Recipe) -> dict:

@@ -219,3 +219,28 @@ def test_an_export_whose_actions_are_not_finite_is_refused_and_writes_nothing(tm
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert stop.value.code == 2 and err.startswith("dm1-export: error: ") and "non-finite actions" in err
     assert not (tmp_path / "p.pt2").exists()
+
+
+def test_a_checkpoint_whose_normaliser_is_constant_is_refused_by_eval_and_export(tmp_path, capsys):
+    """A normaliser with high == low everywhere (damaged statistics, content hash recomputed) would map
+    every action to one point: dm1-eval and dm1-export refuse it in one line, exit 2."""
+    from pathlib import Path
+
+    from checkpoint_mutation import rewritten
+    from dm1.deploy.export import main as export_main
+    from dm1.eval.cli import main as eval_main
+
+    def flatten(state):
+        stats = state["extra"]["normalizer"]  # {"keys", "eps", "low": [per key], "high": [per key]}
+        stats["high"] = [low.clone() for low in stats["low"]]
+
+    zoo = Path(__file__).resolve().parents[1] / "zoo" / "square_mf.pt"
+    checkpoint = rewritten(zoo, tmp_path / "flat.pt", flatten)
+    for command, args in (
+        (export_main, ["--out", str(tmp_path / "p.pt2")]),
+        (eval_main, ["--episodes", "1", "--out", str(tmp_path / "r.json")]),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            command(["--checkpoint", str(checkpoint), *args])
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert stop.value.code == 2 and "every feature is constant" in err and str(checkpoint) in err

@@ -125,6 +125,9 @@ def test_normalizer_round_trip_and_state():
         MinMaxNormalizer.from_state({"keys": ["a"]})
     with pytest.raises(ValueError, match="high < low"):
         MinMaxNormalizer({"a": (torch.ones(2), torch.zeros(2))})
+    with pytest.raises(ValueError, match="'a': every feature is constant"):  # e.g. damaged, re-hashed stats
+        MinMaxNormalizer({"a": (torch.ones(2), torch.ones(2))})
+    MinMaxNormalizer({"a": (torch.zeros(2), torch.tensor([0.0, 1.0]))})  # one constant feature is a dataset's
 
 
 class _Killed(Exception):

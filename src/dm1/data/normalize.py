@@ -29,6 +29,9 @@ class MinMaxNormalizer(nn.Module):
         stats: ``{key: (low, high)}``; ``low`` and ``high`` are tensors of the feature shape.
         eps: ranges narrower than this are treated as constant features. Defaults to ``1e-6``.
 
+    Raises ``ValueError`` for statistics that cannot be a dataset's: non-finite, ``high < low``, or every
+    feature of a key constant.
+
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -56,6 +59,11 @@ class MinMaxNormalizer(nn.Module):
                 raise ValueError(f"stats for {key!r} contain non-finite values")
             if (high < low).any():
                 raise ValueError(f"stats for {key!r}: some high < low")
+            if low.numel() and ((high - low) < eps).all():
+                raise ValueError(
+                    f"stats for {key!r}: every feature is constant (high - low < {eps:g}); the {key!r} values "
+                    "would all map to one point (damaged statistics?)"
+                )
             self.register_buffer(f"low_{i}", low)
             self.register_buffer(f"high_{i}", high)
 

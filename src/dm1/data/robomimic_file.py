@@ -191,7 +191,8 @@ class RobomimicFile:
             yield
         except DatasetError:
             raise
-        except (OSError, KeyError, ValueError, TypeError, RuntimeError) as err:
+        except (OSError, KeyError, ValueError, TypeError, RuntimeError, SystemError) as err:
+            # SystemError: what h5py raises when a damaged name fails inside one of its visit callbacks
             raise DatasetError(f"{self.path}: cannot {what}: {type(err).__name__}: {err}") from err
 
     def _fail(self, message: str) -> DatasetError:

@@ -175,8 +175,11 @@ def _evaluate_loaded(args: argparse.Namespace, given: dict, loaded, source: str)
     setup = EvalSetup.for_policy(loaded, task, **given)  # the contract's errors: one line (obs keys)
     nfe = setup.nfe if setup.nfe is not None else getattr(loaded.policy, "nfe", None)
     kind = "checkpoint" if args.checkpoint else "policy" if args.policy else "command"
-    out = Path(args.out) if args.out is not None else default_out(source, kind, setup, nfe)
-    check_writable(out.parent, "result")
+    if args.out is not None:
+        out = Path(args.out)  # its folder was probed before the policy was loaded
+    else:
+        out = default_out(source, kind, setup, nfe)
+        check_writable(out.parent, "result")
     distributed = DistributedContext.from_env(backend="gloo")
     try:
         recorder = (

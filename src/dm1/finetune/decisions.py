@@ -28,7 +28,7 @@ def decision_env(
     spec = loaded.spec
     env = make_env(
         spec.task,
-        obs="image" if spec.cameras else "low_dim",
+        obs=spec.obs,
         cameras=spec.cameras or None,
         image_size=spec.image_size,
         num_envs=num_envs,

@@ -174,6 +174,7 @@ def test_resume_refuses_a_missing_checkpoint_or_another_configuration(tiny_check
     with pytest.raises(RecipeError, match=r"alpha: checkpoint 0\.5, asked 0\.1"):
         check_resume(TINY.with_(alpha=0.1), out)
     check_resume(TINY.with_(nfe=(5,), eval_episodes=9, train_steps=40), out)  # evaluation / longer: fine
+    check_resume(TINY.with_(nfe=(1, 10), samplers=("meanflow", "euler")), out)  # other evaluation rows: fine
 
 
 def test_resume_mismatch_stops_the_command_line(tiny_checkpoint, capsys):

@@ -3,7 +3,7 @@ command (``python -m dm1.eval``, ``dm1.deploy``, ``dm1.recipe.run_preset``, ``dm
 the recipes).
 
 Exit statuses: :data:`USER_ERROR` (2, as argparse uses for a bad flag) for a bad or foreign file, a
-mismatched checkpoint, a missing or unwritable path; :data:`EVALUATION_FAILED` (3) for an evaluation that
+mismatched checkpoint, a missing or unwritable path, an output another command is writing; :data:`EVALUATION_FAILED` (3) for an evaluation that
 could not finish (a worker died or hung, the policy returned non-finite actions); :data:`TRAINING_FAILED`
 (4) for a training or fine-tuning run stopped by a non-finite loss (its last checkpoint is kept). Anything else is a bug
 and keeps its traceback. A command that only checks (``python -m dm1.zoo check``) exits 1 when the check
@@ -36,10 +36,20 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from dm1.recipe.resume import RecipeError
     from dm1.train.checkpoint import CheckpointError
     from dm1.utils.atomic import UnwritableError
+    from dm1.utils.output_lock import OutputInUseError
     from dm1.zoo import ZooError
 
     # OSError: a missing, existing or unreadable path, a full disk (the file systems' own one-line messages)
-    return (CheckpointError, DatasetError, RecipeError, ResultFileError, UnwritableError, ZooError, OSError)
+    return (
+        CheckpointError,
+        DatasetError,
+        OutputInUseError,
+        RecipeError,
+        ResultFileError,
+        UnwritableError,
+        ZooError,
+        OSError,
+    )
 
 
 def _evaluation_failures() -> tuple[type[BaseException], ...]:

@@ -302,6 +302,7 @@ def _move_into_place(staging: Path, out: Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     from dm1.cli.errors import one_line_errors
+    from dm1.utils.output_lock import lock_output
 
     p = argparse.ArgumentParser(
         prog="python -m dm1.data.lerobot_export", description=__doc__.split("\n\n")[0]
@@ -314,7 +315,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--task-text", default=None, help="the episodes' task description")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = p.parse_args(argv)
-    with one_line_errors("dm1.data.lerobot_export"):
+    with one_line_errors("dm1.data.lerobot_export"), lock_output(args.out, "dataset"):
         out = export_lerobot(
             args.hdf5, args.out, cameras=args.cameras, task_text=args.task_text, overwrite=args.overwrite
         )

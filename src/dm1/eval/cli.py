@@ -28,6 +28,7 @@ from dm1.train.inference_checkpoint import load_policy
 from dm1.utils.atomic import check_writable
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
 from dm1.utils.distributed import DistributedContext
+from dm1.utils.output_lock import lock_output
 
 __all__ = ["DEFAULT_OUT_DIR", "default_out", "main", "parser"]
 
@@ -182,19 +183,20 @@ def _evaluate_loaded(args: argparse.Namespace, given: dict, loaded, source: str)
         check_writable(out.parent, "result")
     distributed = DistributedContext.from_env(backend="gloo")
     try:
-        recorder = (
-            _episode_recorder_from_args(args, out, loaded, setup)
-            if args.mcap and distributed.is_main
-            else None
-        )
-        result = evaluate(
-            loaded.policy,
-            setup,
-            out=out,
-            progress=not args.quiet,
-            episode_callback=recorder,
-            distributed=distributed,
-        )
+        with lock_output(out, "evaluation", enabled=distributed.is_main):
+            recorder = (
+                _episode_recorder_from_args(args, out, loaded, setup)
+                if args.mcap and distributed.is_main
+                else None
+            )
+            result = evaluate(
+                loaded.policy,
+                setup,
+                out=out,
+                progress=not args.quiet,
+                episode_callback=recorder,
+                distributed=distributed,
+            )
     finally:
         distributed.close()
     data = result.to_dict()

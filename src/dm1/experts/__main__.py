@@ -19,6 +19,7 @@ from dm1.envs.tasks import TASKS, get_task
 from dm1.experts.collect import CollectSpec, collect
 from dm1.experts.config import ExpertConfig
 from dm1.utils.atomic import check_writable
+from dm1.utils.output_lock import lock_output
 
 
 def _positive(text: str) -> int:
@@ -84,7 +85,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--out: {args.out} exists; give --overwrite to replace it")
     with one_line_errors("dm1-collect"):
         check_writable(Path(args.out).parent, "--out demonstrations")  # before the collection, not after it
-        with tempfile.TemporaryDirectory(dir=Path(args.out).parent, prefix=".collect.") as scratch:
+        with (
+            lock_output(args.out, "dataset"),
+            tempfile.TemporaryDirectory(dir=Path(args.out).parent, prefix=".collect.") as scratch,
+        ):
             hdf5 = Path(scratch) / "demos.hdf5" if args.format == "lerobot" else Path(args.out)
             result = collect(
                 spec,

@@ -18,6 +18,7 @@ from dm1.finetune.config import FinetuneConfig
 from dm1.finetune.ppo import CHECKPOINT_NAME, POLICY_NAME, Finetuner
 from dm1.utils.atomic import check_writable
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
+from dm1.utils.output_lock import lock_output
 
 __all__ = ["main"]
 
@@ -61,7 +62,7 @@ def main(config: FinetuneConfig, argv: Sequence[str] | None = None) -> list[dict
     if args.resume and not (out / CHECKPOINT_NAME).exists():
         parser.error(f"--resume: no {out / CHECKPOINT_NAME}")
     torch.set_num_threads(args.threads or default_threads())
-    with one_line_errors(config.name):
+    with one_line_errors(config.name), lock_output(out, "fine-tuning run"):
         check_writable(out, "fine-tuning run")
         rows = Finetuner(config, out, resume=args.resume).run()
         if config.eval_episodes:

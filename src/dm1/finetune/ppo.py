@@ -203,7 +203,8 @@ class Finetuner:
             now, start = self.actor.get_dist(obs.clone()), self.reference.get_dist(obs.clone())
             kl = distributions.kl_divergence(now, start).mean()
         value, target = batch["state_value"], batch["value_target"]
-        explained = 1 - (target - value).var() / target.var().clamp_min(1e-12)
+        spread = target.var()  # explained variance is undefined (NaN) when every target is the same
+        explained = 1 - (target - value).var() / spread if spread > 0 else torch.tensor(float("nan"))
         std = self.actor.module[0].std()
         return {
             "exploration_std": float(std.detach().mean()),
@@ -242,7 +243,7 @@ class Finetuner:
                     ("loss_bc", bc),
                     ("clip_fraction", out["clip_fraction"]),
                 ):
-                    sums[key] += float(value)
+                    sums[key] += float(value.detach()) if torch.is_tensor(value) else float(value)
                 steps += 1
         return {key: value / steps for key, value in sums.items()}
 

@@ -20,6 +20,7 @@ RESUMABLE_CHANGES = frozenset(
         "train_steps",
         "keep_every",
         "nfe",
+        "samplers",
         "eval_episodes",
         "max_episode_steps",
         "num_envs",

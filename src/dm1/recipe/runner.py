@@ -34,6 +34,7 @@ from dm1.train import LogConfig, Trainer
 from dm1.train.trainer import CHECKPOINT_NAME
 from dm1.utils.atomic import check_writable
 from dm1.utils.distributed import DistributedContext
+from dm1.utils.output_lock import lock_output
 
 __all__ = [
     "demonstrations",
@@ -254,7 +255,8 @@ def run(
 
     ``resume``: continue from ``out``'s checkpoint, which must exist and match (:func:`check_resume`).
     Without it, an ``out`` that holds a checkpoint is refused before any work (a finished or running
-    run is not overwritten) unless ``overwrite``; ``out`` must be writable.
+    run is not overwritten) unless ``overwrite``; ``out`` must be writable, and no other command may be
+    writing it (:func:`~dm1.utils.output_lock.lock_output`: a second run on the same ``out`` fails at once).
     ``init_from``: start from another checkpoint's weights (:func:`train_policy`). ``data``: a robomimic HDF5
     file of the recipe's task to train on (every demo, or its ``recipe.data.split`` mask), instead of the
     scripted demonstrations cached in ``data_dir``. ``device``: where training runs (default: CUDA when
@@ -264,61 +266,62 @@ def run(
     """
     from dm1.eval import LoadedPolicy, evaluate
 
-    if resume:
-        check_resume(recipe, out)
-    elif not overwrite and (out / CHECKPOINT_NAME).exists():
-        raise RecipeError(
-            f"{out} holds a run's checkpoint ({out / CHECKPOINT_NAME}): --resume continues it, --overwrite "
-            "replaces it; or choose another --out"
-        )
-    distributed = DistributedContext.from_env()
-    check_writable(out, "run")
-    if data is None and distributed.is_main:  # rank 0 generates missing demonstrations...
-        data = demonstrations(recipe, data_dir)
-    distributed.barrier()
-    if data is None:  # ...the others then find them
-        data = demonstrations(recipe, data_dir)
-    dataset = load_dataset(recipe, data, allow_outside_links)
-    tic = time.perf_counter()
-    device = default_device() if device is None else device
-    if distributed.world_size > 1 and torch.device(device).type == "cuda":
-        device = f"cuda:{distributed.local_rank}"
-    trainer, spec = train_policy(
-        recipe, dataset, out, resume=resume, init_from=init_from, device=device, distributed=distributed
-    )
-    if distributed.is_main:
-        print(
-            f"trained {recipe.training.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
-        )
-    net = trainer.ema.module if trainer.device.type == "cpu" else copy.deepcopy(trainer.ema.module).cpu()
-    loaded = LoadedPolicy(build_policy(spec, net), spec, dataset.normalizer)
-    setup = recipe.evaluation.setup(loaded)
-    results = []
-    try:
-        for i, ((sampler, nfe), path) in enumerate(
-            zip(recipe.eval_rows(), eval_paths(recipe, out), strict=True)
-        ):
-            recorder = (
-                _run_episode_recorder(recipe, out, nfe, dataset.normalizer)
-                if i == 0 and recipe.evaluation.mcap_episodes and distributed.is_main
-                else None
+    with lock_output(out, "run", enabled=DistributedContext.rank_from_env() == 0):
+        if resume:
+            check_resume(recipe, out)
+        elif not overwrite and (out / CHECKPOINT_NAME).exists():
+            raise RecipeError(
+                f"{out} holds a run's checkpoint ({out / CHECKPOINT_NAME}): --resume continues it, --overwrite "
+                "replaces it; or choose another --out"
             )
-            with torch_threads(1):  # a batch-1 policy call is fastest on one thread; workers use one too
-                result = evaluate(
-                    loaded.policy,
-                    replace(setup, nfe=nfe, sampler=sampler),
-                    out=path,
-                    episode_callback=recorder,
-                    progress=True,
-                    distributed=distributed,  # the envs are shared among the ranks; rank 0 writes
+        distributed = DistributedContext.from_env()
+        check_writable(out, "run")
+        if data is None and distributed.is_main:  # rank 0 generates missing demonstrations...
+            data = demonstrations(recipe, data_dir)
+        distributed.barrier()
+        if data is None:  # ...the others then find them
+            data = demonstrations(recipe, data_dir)
+        dataset = load_dataset(recipe, data, allow_outside_links)
+        tic = time.perf_counter()
+        device = default_device() if device is None else device
+        if distributed.world_size > 1 and torch.device(device).type == "cuda":
+            device = f"cuda:{distributed.local_rank}"
+        trainer, spec = train_policy(
+            recipe, dataset, out, resume=resume, init_from=init_from, device=device, distributed=distributed
+        )
+        if distributed.is_main:
+            print(
+                f"trained {recipe.training.train_steps} steps in {time.perf_counter() - tic:.0f} s -> {trainer.checkpoint_path}"
+            )
+        net = trainer.ema.module if trainer.device.type == "cpu" else copy.deepcopy(trainer.ema.module).cpu()
+        loaded = LoadedPolicy(build_policy(spec, net), spec, dataset.normalizer)
+        setup = recipe.evaluation.setup(loaded)
+        results = []
+        try:
+            for i, ((sampler, nfe), path) in enumerate(
+                zip(recipe.eval_rows(), eval_paths(recipe, out), strict=True)
+            ):
+                recorder = (
+                    _run_episode_recorder(recipe, out, nfe, dataset.normalizer)
+                    if i == 0 and recipe.evaluation.mcap_episodes and distributed.is_main
+                    else None
                 )
-            results.append(result.to_dict())
-    finally:
-        distributed.close()
-    if not distributed.is_main:
-        return []
-    print_table(recipe, results)
-    return results
+                with torch_threads(1):  # a batch-1 policy call is fastest on one thread; workers use one too
+                    result = evaluate(
+                        loaded.policy,
+                        replace(setup, nfe=nfe, sampler=sampler),
+                        out=path,
+                        episode_callback=recorder,
+                        progress=True,
+                        distributed=distributed,  # the envs are shared among the ranks; rank 0 writes
+                    )
+                results.append(result.to_dict())
+        finally:
+            distributed.close()
+        if not distributed.is_main:
+            return []
+        print_table(recipe, results)
+        return results
 
 
 def _run_episode_recorder(recipe: Recipe, out: Path, nfe: int, normalizer):

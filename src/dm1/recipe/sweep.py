@@ -32,6 +32,7 @@ from dm1.recipe.cli import add_recipe_flags, given_recipe_fields
 from dm1.recipe.config import Recipe
 from dm1.recipe.presets import PRESETS, preset
 from dm1.utils.atomic import atomic_path, check_writable
+from dm1.utils.output_lock import lock_output
 
 
 def _row(result: dict) -> str:
@@ -87,7 +88,10 @@ def main(argv: list[str] | None = None) -> None:
     add_recipe_flags(p, Recipe("sweep"), exclude=("alpha",), default_text="each recipe's")  # alpha: --alphas
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    with one_line_errors("dm1-sweep"):
+    with (
+        one_line_errors("dm1-sweep"),
+        lock_output(args.out, "sweep's runs and summary", enabled=not args.collect),
+    ):
         _sweep(args)
 
 

@@ -48,6 +48,12 @@ class DistributedContext:
         """Whether this is rank 0, the process that writes."""
         return self.rank == 0
 
+    @staticmethod
+    def rank_from_env() -> int:
+        """This process's global rank as ``torchrun`` sets it (0 without ``torchrun``), without joining
+        the process group."""
+        return int(os.environ.get("RANK", "0"))
+
     @classmethod
     def from_env(cls, backend: str | None = None) -> DistributedContext:
         """The context ``torchrun`` describes in the environment, joining its process group when there
@@ -55,7 +61,7 @@ class DistributedContext:
         without ``torchrun``."""
         world_size = int(os.environ.get("WORLD_SIZE", "1"))
         context = cls(
-            rank=int(os.environ.get("RANK", "0")),
+            rank=cls.rank_from_env(),
             world_size=world_size,
             local_rank=int(os.environ.get("LOCAL_RANK", "0")),
         )

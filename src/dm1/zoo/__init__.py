@@ -26,6 +26,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from dm1.utils.atomic import atomic_path
+from dm1.utils.output_lock import lock_output
 
 __all__ = [
     "MANIFEST_NAME",
@@ -101,7 +102,8 @@ def add_policy(
     ``act_steps``: the actions per chunk the entry executes by default (its recipe's, when the training
     checkpoint predates that default; :func:`~dm1.train.save_policy_checkpoint`).
     :class:`ZooError` for a name that is not a plain file stem, a result of another task, or a file over
-    :data:`MAX_BYTES` (nothing is kept then)."""
+    :data:`MAX_BYTES` (nothing is kept then); :class:`~dm1.utils.output_lock.OutputInUseError` while
+    another process adds to the same zoo."""
     from dm1.train import load_policy, save_policy_checkpoint
     from dm1.train.logs import training_seconds
 
@@ -115,36 +117,37 @@ def add_policy(
     if training_minutes is None:
         seconds = training_seconds(checkpoint.parent)
         training_minutes = max(seconds.values()) / 60 if seconds else None
-    zoo.mkdir(parents=True, exist_ok=True)
-    target = zoo / f"{name}.pt"
-    save_policy_checkpoint(
-        checkpoint, target, info={"name": name, "command": command, "commit": commit}, act_steps=act_steps
-    )
-    size = target.stat().st_size
-    if size > MAX_BYTES:
-        target.unlink()
-        raise ZooError(
-            f"{checkpoint}: its inference-only checkpoint is {size} bytes, over the zoo's {MAX_BYTES}"
+    with lock_output(zoo, "zoo"):  # one writer of the manifest at a time
+        zoo.mkdir(parents=True, exist_ok=True)
+        target = zoo / f"{name}.pt"
+        save_policy_checkpoint(
+            checkpoint, target, info={"name": name, "command": command, "commit": commit}, act_steps=act_steps
         )
-    spec = trained.spec if act_steps is None else replace(trained.spec, act_steps=act_steps)
-    row = {
-        "name": name,
-        "file": target.name,
-        "sha256": _sha256(target),
-        "bytes": size,
-        "task": spec.task,
-        "method": spec.method,
-        "sampler": spec.sampler,
-        "act_steps": spec.act_steps or spec.chunk_len,
-        "train_steps": (trained.extra.get("recipe") or {}).get("train_steps"),
-        "command": command,
-        "commit": commit,
-        "machine": machine,
-        "training_minutes": None if training_minutes is None else round(training_minutes, 1),
-        "results": sorted(entries, key=lambda e: (e["act_steps"] or 0, e["nfe"], e["seed"])),
-    }
-    rows = [r for r in read_manifest(zoo) if r["name"] != name] + [row]
-    _write(zoo, sorted(rows, key=lambda r: r["name"]))
+        size = target.stat().st_size
+        if size > MAX_BYTES:
+            target.unlink()
+            raise ZooError(
+                f"{checkpoint}: its inference-only checkpoint is {size} bytes, over the zoo's {MAX_BYTES}"
+            )
+        spec = trained.spec if act_steps is None else replace(trained.spec, act_steps=act_steps)
+        row = {
+            "name": name,
+            "file": target.name,
+            "sha256": _sha256(target),
+            "bytes": size,
+            "task": spec.task,
+            "method": spec.method,
+            "sampler": spec.sampler,
+            "act_steps": spec.act_steps or spec.chunk_len,
+            "train_steps": (trained.extra.get("recipe") or {}).get("train_steps"),
+            "command": command,
+            "commit": commit,
+            "machine": machine,
+            "training_minutes": None if training_minutes is None else round(training_minutes, 1),
+            "results": sorted(entries, key=lambda e: (e["act_steps"] or 0, e["nfe"], e["seed"])),
+        }
+        rows = [r for r in read_manifest(zoo) if r["name"] != name] + [row]
+        _write(zoo, sorted(rows, key=lambda r: r["name"]))
     return row
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import random
+import re
 
 import pytest
 import torch
@@ -128,3 +129,36 @@ def test_structural_mutants_are_refused(trained, tmp_path):
         save_checkpoint(mutant, target)
         outcomes = _outcome(target, dataset)
         assert "refused" in outcomes, f"mutant {name!r} was accepted by both loaders"
+
+
+def _weight_mutants(state):
+    """(name, change, message, refused by load_policy too): weights no trained network holds."""
+    ema_key = next(k for k, v in state["ema"].items() if v.is_floating_point())
+    model_key = next(k for k, v in state["model"].items() if v.is_floating_point())
+    first_param = next(iter(state["optimizer"]["state"]))
+    yield "ema int64", lambda s: s["ema"].update({ema_key: s["ema"][ema_key].long()}), "is torch.int64", True
+    yield "ema 1e30", lambda s: s["ema"][ema_key].fill_(1e30), "holds values up to 1e+30", True
+    yield "model 1e30", lambda s: s["model"][model_key].fill_(-1e30), "holds values up to 1e+30", False
+    yield (
+        "nan optimizer moment",
+        lambda s: s["optimizer"]["state"][first_param]["exp_avg"].fill_(float("nan")),
+        f"optimizer state 'exp_avg' of parameter {first_param} has non-finite values",
+        False,
+    )
+
+
+def test_weights_no_trained_network_holds_are_refused_by_resume_and_by_the_policy_loader(trained, tmp_path):
+    path, dataset = trained
+    state = load_checkpoint(path)
+    state.pop("format")
+    for name, change, message, policy_refuses in _weight_mutants(state):
+        mutant = copy.deepcopy(state)
+        change(mutant)
+        target = tmp_path / f"{name.replace(' ', '_')}.pt"
+        save_checkpoint(mutant, target)
+        with pytest.raises(CheckpointError, match=re.escape(message)) as refused:
+            _fresh_trainer(dataset).load(target)
+        assert str(target) in str(refused.value), name
+        if policy_refuses:
+            with pytest.raises(CheckpointError, match=re.escape(message)):
+                load_policy(target)

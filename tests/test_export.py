@@ -202,15 +202,18 @@ def test_aoti_package_runs_with_plain_torch_and_equals_eager(tmp_path):
 
 
 def test_an_export_whose_actions_are_not_finite_is_refused_and_writes_nothing(tmp_path, capsys):
-    """EMA weights of 1e30 are finite, but the policy's actions are not: the export check must fail
-    (``max(0.0, nan)`` is 0.0, which once printed a difference of 0 for an all-NaN program)."""
+    """EMA weights of 1e5 are finite and within the loaders' bound (``MAX_ABS_WEIGHT``), but the
+    policy's actions are not: the export check must fail (``max(0.0, nan)`` is 0.0, which once printed a
+    difference of 0 for an all-NaN program)."""
     from pathlib import Path
 
     from checkpoint_mutation import rewritten
     from dm1.deploy.export import main as export_main
+    from dm1.train.checkpoint import MAX_ABS_WEIGHT
 
     def absurd(state):
-        state["ema"] = {k: v.fill_(1e30) if v.is_floating_point() else v for k, v in state["ema"].items()}
+        big = MAX_ABS_WEIGHT / 10
+        state["ema"] = {k: v.fill_(big) if v.is_floating_point() else v for k, v in state["ema"].items()}
 
     zoo = Path(__file__).resolve().parents[1] / "zoo" / "square_mf.pt"
     checkpoint = rewritten(zoo, tmp_path / "absurd.pt", absurd)

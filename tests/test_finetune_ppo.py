@@ -5,6 +5,7 @@ like any checkpoint, and the flags' checks."""
 from __future__ import annotations
 
 import csv
+import re
 
 import pytest
 import torch
@@ -77,6 +78,34 @@ def test_resuming_a_run_continues_it_exactly(pretrained, tmp_path):
     assert float(logged[1]["kl_to_start"]) == pytest.approx(rows[1]["kl_to_start"])
     with pytest.raises(ValueError, match=r"another fine-tuning configuration \(differs in \['actor_lr'\]\)"):
         Finetuner(_config(pretrained, actor_lr=1e-3), tmp_path / "split", resume=True)
+
+
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda s: s["actor"].update({k: v.double() for k, v in s["actor"].items()}), "is torch.float64"),
+        (lambda s: next(iter(s["critic"].values())).fill_(1e30), "critic weight"),
+        (
+            lambda s: next(iter(s["optimizer"]["state"].values()))["exp_avg"].fill_(float("nan")),
+            "optimizer state 'exp_avg'",
+        ),
+        (
+            lambda s: s["critic"].update(extra=torch.zeros(1)),
+            "does not match this actor, critic or optimizer",
+        ),
+    ],
+    ids=["float64 actor", "absurd critic", "nan optimizer", "unknown critic weight"],
+)
+def test_a_damaged_fine_tuning_checkpoint_is_refused_at_resume(pretrained, tmp_path, damage, message):
+    from checkpoint_mutation import rewritten
+    from dm1.train import CheckpointError
+
+    Finetuner(_config(pretrained, iterations=1), tmp_path / "run").run(progress=False)
+    path = tmp_path / "run" / CHECKPOINT_NAME
+    rewritten(path, path, damage)
+    with pytest.raises(CheckpointError, match=re.escape(message)) as refused:
+        Finetuner(_config(pretrained), tmp_path / "run", resume=True)
+    assert str(path) in str(refused.value)
 
 
 def test_the_fine_tuned_policy_loads_like_any_checkpoint_and_says_how_it_was_made(

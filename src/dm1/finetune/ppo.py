@@ -39,7 +39,13 @@ from dm1.finetune.config import FinetuneConfig
 from dm1.finetune.critic import value_network
 from dm1.finetune.decisions import decision_env
 from dm1.finetune.exploration import collection_policy, exploration_actor
-from dm1.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dm1.train.checkpoint import (
+    CheckpointError,
+    check_optimizer_state,
+    check_weights,
+    load_checkpoint,
+    save_checkpoint,
+)
 from dm1.train.inference_checkpoint import POLICY_ENTRIES, load_policy
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.trainer import NonFiniteLossError
@@ -138,9 +144,15 @@ class Finetuner:
             raise CheckpointError(
                 f"{path}: another fine-tuning configuration (differs in {changed}); use another --out"
             )
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        check_weights(state["actor"], path, "actor", like=self.actor.state_dict())
+        check_weights(state["critic"], path, "critic", like=self.critic.state_dict())
+        check_optimizer_state(state["optimizer"], path)
+        try:
+            self.actor.load_state_dict(state["actor"])
+            self.critic.load_state_dict(state["critic"])
+            self.optimizer.load_state_dict(state["optimizer"])
+        except (RuntimeError, ValueError, KeyError, TypeError) as err:
+            raise CheckpointError(f"{path}: does not match this actor, critic or optimizer: {err}") from err
         self.iteration, self.train_seconds = int(state["iteration"]), float(state["train_seconds"])
 
     def run(self, progress: bool = True) -> list[dict]:

@@ -18,9 +18,11 @@ from dm1.utils.digest import tensor_digest
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "MAX_ABS_WEIGHT",
     "CheckpointError",
     "CheckpointWriteError",
-    "check_finite",
+    "check_optimizer_state",
+    "check_weights",
     "load_checkpoint",
     "save_checkpoint",
 ]
@@ -124,10 +126,53 @@ def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ()) -> 
     return state
 
 
-def check_finite(weights: dict, path: str | os.PathLike, name: str) -> None:
-    """:class:`CheckpointError` naming the first tensor of ``weights`` with a NaN or infinite entry."""
+#: the largest weight magnitude a loaded network may have; trained dm1 networks stay below 10, so a
+#: finite but absurd weight (1e30: a damaged or hostile file) is refused before it trains or acts
+MAX_ABS_WEIGHT = 1e6
+
+
+def check_weights(
+    weights: dict, path: str | os.PathLike, name: str, like: dict[str, torch.Tensor] | None = None
+) -> None:
+    """:class:`CheckpointError` naming the first tensor of ``weights`` that no trained network holds: a
+    NaN or infinite entry, a magnitude over :data:`MAX_ABS_WEIGHT`, or (given ``like``, the receiving
+    module's ``state_dict()``) another dtype than the module's, which ``load_state_dict`` would cast
+    silently."""
     if not isinstance(weights, dict):
         raise CheckpointError(f"{path}: {name} weights are {type(weights).__name__}, not a state dict")
     for key, value in weights.items():
-        if isinstance(value, torch.Tensor) and value.is_floating_point() and not torch.isfinite(value).all():
+        if not isinstance(value, torch.Tensor):
+            continue
+        want = None if like is None else like.get(key)
+        if want is not None and value.dtype != want.dtype:
+            raise CheckpointError(
+                f"{path}: {name} weight {key!r} is {value.dtype}, the network's is {want.dtype}"
+            )
+        if not value.is_floating_point() or not value.numel():
+            continue
+        if not torch.isfinite(value).all():
             raise CheckpointError(f"{path}: {name} weight {key!r} has non-finite values (NaN or inf)")
+        largest = float(value.abs().max())
+        if largest > MAX_ABS_WEIGHT:
+            raise CheckpointError(
+                f"{path}: {name} weight {key!r} holds values up to {largest:.3g}, beyond any trained "
+                f"network's (|w| <= {MAX_ABS_WEIGHT:g})"
+            )
+
+
+def check_optimizer_state(optimizer: dict, path: str | os.PathLike) -> None:
+    """A NaN or infinite moment in the optimizer's state would make the first resumed step non-finite:
+    :class:`CheckpointError` naming the parameter and the entry instead."""
+    per_param = optimizer.get("state") if isinstance(optimizer, dict) else None
+    if not isinstance(per_param, dict):
+        return  # not an optimizer's state at all: load_state_dict names that
+    for param, entries in per_param.items():
+        for key, value in entries.items() if isinstance(entries, dict) else ():
+            if (
+                isinstance(value, torch.Tensor)
+                and value.is_floating_point()
+                and not torch.isfinite(value).all()
+            ):
+                raise CheckpointError(
+                    f"{path}: optimizer state {key!r} of parameter {param} has non-finite values"
+                )

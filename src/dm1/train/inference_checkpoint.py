@@ -11,7 +11,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
-from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
+from dm1.train.checkpoint import CheckpointError, check_weights, load_checkpoint, save_checkpoint
 
 __all__ = ["POLICY_ENTRIES", "LoadedPolicy", "load_policy", "save_policy_checkpoint", "stored_spec"]
 
@@ -101,7 +101,6 @@ def load_policy(path: str | os.PathLike, use_ema: bool = True) -> LoadedPolicy:
             f"{path}: checkpoint has no normaliser; the policy's actions would be in raw units"
         )
     weights = state["ema"] if use_ema else state["model"]
-    check_finite(weights, path, "ema" if use_ema else "model")
     try:
         spec = PolicySpec.from_dict(stored_spec(extra))
         normalizer = MinMaxNormalizer.from_state(extra["normalizer"])
@@ -111,21 +110,13 @@ def load_policy(path: str | os.PathLike, use_ema: bool = True) -> LoadedPolicy:
         raise CheckpointError(
             f"{path}: malformed policy_spec or normalizer: {type(err).__name__}: {err}"
         ) from err
-    _check_dtypes(path, weights, net.state_dict())
+    check_weights(weights, path, "ema" if use_ema else "model", like=net.state_dict())
     _check_consistent_with_recipe(path, spec, extra.get("recipe"))
     try:
         net.load_state_dict(weights)
     except RuntimeError as err:
         raise CheckpointError(f"{path}: weights do not match the stored policy spec: {err}") from err
     return LoadedPolicy(build_policy(spec, net).eval(), spec, normalizer, extra)
-
-
-def _check_dtypes(path, weights: dict, expected: dict) -> None:
-    """``load_state_dict`` casts silently: a weight stored in another dtype than the net's is refused."""
-    for key, value in weights.items():
-        want = expected.get(key)
-        if want is not None and hasattr(value, "dtype") and value.dtype != want.dtype:
-            raise CheckpointError(f"{path}: weight {key!r} is {value.dtype}, the policy's is {want.dtype}")
 
 
 def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -> None:

@@ -13,7 +13,13 @@ from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
-from dm1.train.checkpoint import CheckpointError, check_finite, load_checkpoint, save_checkpoint
+from dm1.train.checkpoint import (
+    CheckpointError,
+    check_optimizer_state,
+    check_weights,
+    load_checkpoint,
+    save_checkpoint,
+)
 from dm1.train.config import PRECISIONS, LogConfig, TrainConfig
 from dm1.train.ema import EMA
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
@@ -257,10 +263,11 @@ class Trainer:
                 f"{path}: trained by {world_size} process(es), resumed by {self.distributed.world_size}: "
                 "the batches and random draws of an exact resume need the same number"
             )
-        check_finite(state["model"], path, "model")
-        if state["ema"] is not None:
-            check_finite(state["ema"], path, "ema")
+        check_weights(state["model"], path, "model", like=self.net.state_dict())
+        if state["ema"] is not None and self.ema is not None:
+            check_weights(state["ema"], path, "ema", like=self.ema.module.state_dict())
         _check_counters(path, state)
+        check_optimizer_state(state["optimizer"], path)
         try:
             self.net.load_state_dict(state["model"])
             if self.ema is not None:
@@ -291,9 +298,9 @@ class Trainer:
         """Start from the weights (and EMA weights) of the checkpoint at ``path``, e.g. of a run with another
         configuration; the optimizer, schedule, step and RNG stay fresh (unlike :meth:`load`)."""
         state = load_checkpoint(path, required=("model", "ema"))
-        check_finite(state["model"], path, "model")
+        check_weights(state["model"], path, "model", like=self.net.state_dict())
         ema = state["ema"] if state["ema"] is not None else state["model"]
-        check_finite(ema, path, "ema")
+        check_weights(ema, path, "ema", like=self.net.state_dict())
         try:
             self.net.load_state_dict(state["model"])
             if self.ema is not None:

@@ -356,3 +356,63 @@ def test_a_killed_writers_log_is_read_by_the_mcap_package_to_its_last_complete_c
     with pytest.warns(PartialMCAPWarning, match=r"episode\.partial\.mcap: MCAP file cut short"):
         topics = read_mcap(leftover)
     assert [msg["action"][0] for _, msg in topics[ACTION_TOPIC]] == actions
+
+
+def test_a_killed_writers_log_is_recovered_as_a_complete_file_that_the_default_reader_opens(tmp_path, capsys):
+    import subprocess
+    import sys
+    import warnings
+
+    from mcap.reader import make_reader
+
+    from dm1.rollout_log import read_mcap_metadata, recover_mcap
+    from dm1.rollout_log.__main__ import main as rollout_log_main
+
+    path = tmp_path / "episode.mcap"
+    subprocess.run([sys.executable, "-c", KILLED_WRITER, str(path), "3000"], timeout=120)
+    leftover = partial_path(path)
+    kept = leftover.read_bytes()
+    with pytest.warns(PartialMCAPWarning):
+        readable = [msg["action"][0] for _, msg in read_mcap(leftover)[ACTION_TOPIC]]
+    log = recover_mcap(leftover)
+    assert log.path == path and log.steps == len(readable) > 2000 and leftover.read_bytes() == kept
+    with path.open("rb") as stream:  # the mcap package's reader at its defaults: summary, index, footer
+        reader = make_reader(stream)
+        assert reader.get_summary().statistics.message_count == log.messages
+        actions = [
+            json.loads(m.data)["action"][0]
+            for _, c, m in reader.iter_messages(log_time_order=True)
+            if c.topic == ACTION_TOPIC
+        ]
+    assert actions == readable
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PartialMCAPWarning)  # complete now: no warning
+        read_mcap(path)
+    metadata = read_mcap_metadata(path)
+    assert metadata["dm1.status"]["status"] == "recovered" and metadata["dm1.status"]["num_steps"] == str(
+        log.steps
+    )
+    assert metadata["dm1.episode"] == _episode_metadata_of_partial(leftover)
+    with pytest.raises(FileExistsError, match=r"episode\.mcap: exists"):
+        recover_mcap(leftover)
+    assert rollout_log_main(["recover", str(leftover), "--out", str(tmp_path / "again.mcap")]) == 0
+    assert (
+        capsys.readouterr().out.strip()
+        == f"wrote {tmp_path / 'again.mcap'}: {log.messages} messages, {log.steps} control steps"
+    )
+    (tmp_path / "not.partial.mcap").write_bytes(b"not an mcap file at all")
+    with pytest.raises(SystemExit) as stop:
+        rollout_log_main(["recover", str(tmp_path / "not.partial.mcap")])
+    assert stop.value.code == 2 and "not an MCAP file" in capsys.readouterr().err
+    assert not (tmp_path / "not.mcap").exists()
+
+
+def _episode_metadata_of_partial(path):
+    """The ``dm1.episode`` record of a file without summary, read front to back."""
+    from mcap.reader import NonSeekingReader
+
+    with path.open("rb") as stream:
+        for record in NonSeekingReader(stream).iter_metadata():
+            if record.name == "dm1.episode":
+                return dict(record.metadata)
+    return None

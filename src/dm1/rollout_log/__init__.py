@@ -3,6 +3,8 @@
 - :class:`EpisodeLogger` (:mod:`dm1.rollout_log.mcap_writer`): context manager writing camera frames, frame
   transforms, the planned chunk, the executed action, reward, success and NFE per control step.
 - :func:`read_mcap` / :func:`read_mcap_metadata` (:mod:`dm1.rollout_log.mcap_reader`): read a file back.
+- :func:`recover_mcap` (:mod:`dm1.rollout_log.mcap_recover`; ``python -m dm1.rollout_log recover``): a
+  killed logger's ``<stem>.partial.mcap`` as a complete, indexed file.
 - :func:`poses_from_robosuite_obs` / :func:`poses_from_mujoco_bodies`
   (:mod:`dm1.rollout_log.robosuite_poses`): world poses from a robosuite env, as ``log_step(poses=...)``
   takes them.
@@ -14,6 +16,7 @@ Needs the ``log`` extra (``foxglove-sdk``, ``mcap``, ``mcap-protobuf-support``) 
 
 from dm1.rollout_log.episodes import EpisodeRecorder
 from dm1.rollout_log.mcap_reader import JsonDecoderFactory, PartialMCAPWarning, read_mcap, read_mcap_metadata
+from dm1.rollout_log.mcap_recover import RecoveredLog, recover_mcap
 from dm1.rollout_log.mcap_writer import EpisodeLogger, Pose, partial_path
 from dm1.rollout_log.robosuite_poses import poses_from_mujoco_bodies, poses_from_robosuite_obs
 from dm1.rollout_log.topics import (
@@ -39,11 +42,13 @@ __all__ = [
     "JsonDecoderFactory",
     "PartialMCAPWarning",
     "Pose",
+    "RecoveredLog",
     "camera_topic",
     "partial_path",
     "poses_from_mujoco_bodies",
     "poses_from_robosuite_obs",
     "read_mcap",
     "read_mcap_metadata",
+    "recover_mcap",
     "transform_topic",
 ]

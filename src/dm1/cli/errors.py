@@ -36,6 +36,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from dm1.recipe.resume import RecipeError
     from dm1.train.checkpoint import CheckpointError
     from dm1.utils.atomic import UnwritableError
+    from dm1.utils.memory_budget import MemoryBudgetError
     from dm1.utils.output_lock import OutputInUseError
     from dm1.zoo import ZooError
 
@@ -43,6 +44,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return (
         CheckpointError,
         DatasetError,
+        MemoryBudgetError,
         OutputInUseError,
         RecipeError,
         ResultFileError,

@@ -139,3 +139,28 @@ def task_name(text: str) -> str:
     except KeyError as err:
         raise argparse.ArgumentTypeError(err.args[0]) from None
     return text
+
+
+def memory_size(text: str) -> int:
+    """argparse type: a memory size in bytes, ``8G``, ``512M``... (:func:`~dm1.utils.memory_budget.parse_size`)."""
+    from dm1.utils.memory_budget import parse_size
+
+    try:
+        return parse_size(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def add_memory_budget_flag(parser: argparse.ArgumentParser) -> None:
+    """``--memory-budget SIZE``: the most a file may make the command read (:mod:`dm1.utils.memory_budget`);
+    the command passes ``args.memory_budget`` to :func:`~dm1.utils.memory_budget.set_memory_budget`."""
+    from dm1.utils.memory_budget import ENV_VAR, memory_budget
+
+    parser.add_argument(
+        "--memory-budget",
+        type=memory_size,
+        default=None,
+        metavar="SIZE",
+        help=f"the most data a file may declare before it is refused, e.g. 8G (default: {ENV_VAR} if set, else "
+        f"half this machine's memory: here {memory_budget() / 2**30:.1f} GiB)",
+    )

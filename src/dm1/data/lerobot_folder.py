@@ -28,6 +28,7 @@ import numpy as np
 from dm1.data.errors import DatasetError
 from dm1.data.lerobot_layout import DM1_META, EPISODES_PATH, image_key_of, split_names
 from dm1.data.robomimic_file import Demo, check_same_shapes
+from dm1.utils.memory_budget import MemoryBudgetError, check_declared_size
 
 __all__ = ["LeRobotFolder", "is_lerobot_folder"]
 
@@ -52,6 +53,7 @@ class LeRobotFolder:
     def __init__(self, path: str | Path, allow_outside_links: bool = False) -> None:
         self.path = Path(path)
         self.allow_outside_links = allow_outside_links
+        self._declared_bytes = 0  # of the tables and frames read so far (the memory budget's count)
         info_path = self.path / "meta" / "info.json"
         if not info_path.is_file():
             raise DatasetError(f"{self.path}: not a LeRobotDataset folder (no meta/info.json)")
@@ -119,12 +121,25 @@ class LeRobotFolder:
             raise DatasetError(f"{path}: must hold a JSON object")
         return data
 
-    @staticmethod
-    def _parquet(path: Path):
+    def _take(self, nbytes: int, what: str) -> None:
+        """Count ``nbytes`` more declared bytes against the memory budget (everything read stays in memory)."""
+        self._declared_bytes += nbytes
+        try:
+            check_declared_size(self._declared_bytes, f"{what} brings what {self.path}")
+        except MemoryBudgetError as err:
+            raise DatasetError(str(err)) from None
+
+    def _parquet(self, path: Path):
         import pyarrow.parquet as pq
 
         try:
+            metadata = pq.ParquetFile(path).metadata  # the footer: sizes declared before any row is read
+            self._take(
+                sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups)), str(path)
+            )
             return pq.read_table(path)
+        except DatasetError:
+            raise
         except (OSError, ValueError) as err:
             raise DatasetError(f"{path}: not a readable parquet file ({err})") from None
 
@@ -310,9 +325,17 @@ class LeRobotFolder:
                 raise DatasetError(f"{path}: no such video file")
             try:
                 with av.open(str(path)) as container:
-                    self._videos[path] = np.stack(
-                        [frame.to_ndarray(format="rgb24") for frame in container.decode(video=0)]
-                    )
+                    stream = container.streams.video[0]
+                    frame_bytes = stream.codec_context.width * stream.codec_context.height * 3
+                    self._take(stream.frames * frame_bytes, str(path))  # what the container declares
+                    frames = []
+                    for frame in container.decode(video=0):  # and what it really holds, frame by frame
+                        if len(frames) >= stream.frames:
+                            self._take(frame_bytes, str(path))
+                        frames.append(frame.to_ndarray(format="rgb24"))
+                    self._videos[path] = np.stack(frames)
+            except DatasetError:
+                raise
             except (av.FFmpegError, ValueError) as err:
                 raise DatasetError(f"{path}: not a decodable video ({err})") from None
         return self._videos[path]

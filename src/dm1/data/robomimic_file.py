@@ -22,6 +22,7 @@ import numpy as np
 
 from dm1.data.bounded_read import read_attribute
 from dm1.data.errors import DatasetError
+from dm1.utils.memory_budget import MemoryBudgetError, check_declared_size
 
 __all__ = [
     "ROBOSUITE_TO_FILE_KEYS",
@@ -132,6 +133,7 @@ class RobomimicFile:
 
     def __init__(self, path: str | Path, allow_outside_links: bool = False) -> None:
         self.path = Path(path)
+        self._declared_bytes = 0  # of the arrays read so far (the memory budget's count)
         if not self.path.is_file():
             raise DatasetError(f"{self.path}: no such file")
         with self._errors("open the file as HDF5"):
@@ -189,7 +191,7 @@ class RobomimicFile:
         """Re-raises h5py/numpy errors (bad bytes, missing members...) as DatasetError naming the file."""
         try:
             yield
-        except DatasetError:
+        except (DatasetError, MemoryBudgetError):
             raise
         except (OSError, KeyError, ValueError, TypeError, RuntimeError, SystemError) as err:
             # SystemError: what h5py raises when a damaged name fails inside one of its visit callbacks
@@ -242,6 +244,10 @@ class RobomimicFile:
             if ds.dtype.kind not in "SUO" or ds.ndim != 1:
                 raise self._fail(
                     f"'mask/{split}' must be a 1-D array of demo names, got {ds.dtype} {ds.shape}"
+                )
+            if ds.size > len(self.demo_names):
+                raise self._fail(
+                    f"'mask/{split}' lists {ds.size} names, more than the {len(self.demo_names)} demos"
                 )
             names = [n.decode() if isinstance(n, bytes) else str(n) for n in ds[()]]
             repeated = sorted({n for n in names if names.count(n) > 1}, key=_demo_sort_key)
@@ -346,6 +352,8 @@ class RobomimicFile:
             raise self._fail(f"{where} must have {' or '.join(map(str, ndims))} dims, got shape {ds.shape}")
         if length is not None and ds.shape[0] != length:
             raise self._fail(f"{where} has {ds.shape[0]} steps but the demo has {length} actions")
+        self._declared_bytes += ds.size * ds.dtype.itemsize  # everything read stays in memory: the sum counts
+        check_declared_size(self._declared_bytes, f"{self.path}: reading {where} brings what the file")
         array = ds[()]
         if kind == "f":
             with np.errstate(over="ignore"):

@@ -35,10 +35,11 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from dm1.cli.types import at_least
+from dm1.cli.types import add_memory_budget_flag, at_least
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.nn import FlowPolicy, PolicySpec
 from dm1.utils.atomic import atomic_path, check_writable
+from dm1.utils.memory_budget import set_memory_budget
 
 __all__ = [
     "IO_ENTRY",
@@ -212,12 +213,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="also compile the program with AOTInductor into this .pt2 package (fast; needs a C++ compiler)",
     )
+    add_memory_budget_flag(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    set_memory_budget(args.memory_budget)
     if args.aoti is not None and not args.aoti.endswith(".pt2"):
         parser.error(f"--aoti: an AOTInductor package must end in .pt2, got {args.aoti}")
     from dm1.cli.errors import one_line_errors

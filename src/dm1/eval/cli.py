@@ -17,7 +17,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from dm1.cli.errors import one_line_errors
-from dm1.cli.types import at_least, task_name
+from dm1.cli.types import add_memory_budget_flag, at_least, task_name
 from dm1.envs.tasks import TASKS
 from dm1.eval.evaluate import evaluate
 from dm1.eval.policy_loading import load_factory
@@ -28,6 +28,7 @@ from dm1.train.inference_checkpoint import load_policy
 from dm1.utils.atomic import check_writable
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
 from dm1.utils.distributed import DistributedContext
+from dm1.utils.memory_budget import set_memory_budget
 from dm1.utils.output_lock import lock_output
 
 __all__ = ["DEFAULT_OUT_DIR", "default_out", "main", "parser"]
@@ -74,6 +75,7 @@ def parser() -> argparse.ArgumentParser:
         metavar="S",
         help="with --policy-command: the longest wait for one answer of the policy process (default 60 s)",
     )
+    add_memory_budget_flag(p)
     return p
 
 
@@ -115,6 +117,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     print a one-line summary naming the file. A bad checkpoint or a failed evaluation is one line on
     stderr (:mod:`dm1.cli.errors`)."""
     args = parser().parse_args(argv)
+    set_memory_budget(args.memory_budget)
     with one_line_errors("dm1-eval"):
         return _evaluate(args)
 

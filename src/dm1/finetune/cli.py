@@ -13,11 +13,12 @@ from pathlib import Path
 import torch
 
 from dm1.cli.errors import one_line_errors
-from dm1.cli.types import at_least, default_threads
+from dm1.cli.types import add_memory_budget_flag, at_least, default_threads
 from dm1.finetune.config import FinetuneConfig
 from dm1.finetune.ppo import CHECKPOINT_NAME, POLICY_NAME, Finetuner
 from dm1.utils.atomic import check_writable
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
+from dm1.utils.memory_budget import set_memory_budget
 from dm1.utils.output_lock import lock_output
 
 __all__ = ["main"]
@@ -37,6 +38,7 @@ def _parser(config: FinetuneConfig) -> argparse.ArgumentParser:
         default=None,
         help=f"torch threads of the learner (default: OMP_NUM_THREADS if set, else every core: here {default_threads()})",
     )
+    add_memory_budget_flag(p)
     add_field_flags(p.add_argument_group("fine-tuning"), config)
     return p
 
@@ -45,6 +47,7 @@ def main(config: FinetuneConfig, argv: Sequence[str] | None = None) -> list[dict
     """Parse ``argv`` over ``config``, fine-tune, evaluate; returns the iterations' log rows."""
     parser = _parser(config)
     args = parser.parse_args(argv)
+    set_memory_budget(args.memory_budget)
     if args.resume and args.overwrite:
         parser.error("--resume continues the run in --out, --overwrite replaces it: give one")
     given = given_fields(args, config)

@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 
 from dm1.cli.errors import one_line_errors
-from dm1.cli.types import weight
+from dm1.cli.types import add_memory_budget_flag, weight
 from dm1.envs.tasks import TASKS
 from dm1.eval import read_result
 from dm1.recipe import eval_paths, run_or_collect
@@ -32,6 +32,7 @@ from dm1.recipe.cli import add_recipe_flags, given_recipe_fields
 from dm1.recipe.config import Recipe
 from dm1.recipe.presets import PRESETS, preset
 from dm1.utils.atomic import atomic_path, check_writable
+from dm1.utils.memory_budget import set_memory_budget
 from dm1.utils.output_lock import lock_output
 
 
@@ -85,8 +86,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--collect", action="store_true", help="run nothing; tabulate what is finished")
     p.add_argument("--out", default="runs/sweep")
     p.add_argument("--data-dir", default="data")
+    add_memory_budget_flag(p)
     add_recipe_flags(p, Recipe("sweep"), exclude=("alpha",), default_text="each recipe's")  # alpha: --alphas
     args = p.parse_args(argv)
+    set_memory_budget(args.memory_budget)
     torch.set_num_threads(1)
     with (
         one_line_errors("dm1-sweep"),

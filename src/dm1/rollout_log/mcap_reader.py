@@ -17,10 +17,13 @@ from typing import Any
 import zstandard
 from google.protobuf.message import DecodeError
 from mcap.decoder import DecoderFactory
-from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import NonSeekingReader, make_reader
-from mcap.records import Schema
+from mcap.exceptions import DecoderNotFoundError, EndOfFile, McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+
+from dm1.rollout_log.mcap_records import iter_records
+from dm1.utils.memory_budget import MemoryBudgetError
 
 __all__ = ["JsonDecoderFactory", "PartialMCAPWarning", "read_mcap", "read_mcap_metadata"]
 
@@ -46,29 +49,39 @@ class JsonDecoderFactory(DecoderFactory):
 def read_mcap(path: str | os.PathLike[str]) -> dict[str, list[tuple[int, Any]]]:
     """All messages of an MCAP file, ``{topic: [(log_time_ns, decoded message), ...]}`` in log-time order.
 
-    Topics whose channel holds no message are absent. Chunk CRCs are checked. A file cut short (a writer
-    killed before closing it, e.g. a leftover ``<stem>.partial.mcap``) has no summary section, and a
-    damaged one has a chunk that fails its CRC, does not decompress or does not decode: it is then read
-    front to back up to the break, and a :class:`PartialMCAPWarning` says how many messages were
-    recovered (never a message of a damaged chunk).
+    Topics whose channel holds no message are absent. The file is read front to back
+    (:func:`~dm1.rollout_log.mcap_records.iter_records`: chunk CRCs checked, every record and chunk
+    bounded by the memory budget before it is read). A file cut short (a writer killed before closing
+    it, e.g. a leftover ``<stem>.partial.mcap``) ends without footer, and a damaged one has a chunk that
+    fails its CRC, does not decompress or does not decode: the messages before the break are returned,
+    and a :class:`PartialMCAPWarning` says how many (never a message of a damaged chunk).
+
+    Raises:
+        MemoryBudgetError: the file declares more data than the memory budget.
     """
     decoders = [ProtobufDecoderFactory(), JsonDecoderFactory()]
-    try:
-        with open(path, "rb") as stream:
-            reader = make_reader(stream, validate_crcs=True, decoder_factories=decoders)
-            messages: dict[str, list[tuple[int, Any]]] = {}
-            for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
-                messages.setdefault(channel.topic, []).append((message.log_time, decoded))
-        return messages
-    except _DAMAGED:
-        pass
-    messages = {}
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    decode_of: dict[int, Callable[[bytes], Any]] = {}
+    messages: dict[str, list[tuple[int, Any]]] = {}
     with open(path, "rb") as stream:
-        reader = NonSeekingReader(stream, validate_crcs=True, decoder_factories=decoders)
         try:
-            for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
-                messages.setdefault(channel.topic, []).append((message.log_time, decoded))
-        except _DAMAGED as err:
+            for record in iter_records(stream, path):
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    channel = channels[record.channel_id]
+                    if record.channel_id not in decode_of:
+                        decode_of[record.channel_id] = _decoder(
+                            decoders, channel, schemas.get(channel.schema_id)
+                        )
+                    decoded = decode_of[record.channel_id](record.data)
+                    messages.setdefault(channel.topic, []).append((record.log_time, decoded))
+        except MemoryBudgetError:
+            raise
+        except (*_DAMAGED, KeyError) as err:  # KeyError: a message of a channel never declared
             count = sum(len(m) for m in messages.values())
             warnings.warn(
                 f"{path}: MCAP file cut short or damaged ({type(err).__name__}); read the {count} messages "
@@ -77,6 +90,16 @@ def read_mcap(path: str | os.PathLike[str]) -> dict[str, list[tuple[int, Any]]]:
                 stacklevel=2,
             )
     return {topic: sorted(items, key=lambda item: item[0]) for topic, items in messages.items()}
+
+
+def _decoder(
+    factories: list[DecoderFactory], channel: Channel, schema: Schema | None
+) -> Callable[[bytes], Any]:
+    for factory in factories:
+        decoder = factory.decoder_for(channel.message_encoding, schema)
+        if decoder is not None:
+            return decoder
+    raise DecoderNotFoundError(f"no decoder for {channel.message_encoding!r} (topic {channel.topic!r})")
 
 
 def read_mcap_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:

@@ -17,19 +17,19 @@ import os
 from pathlib import Path
 from typing import NamedTuple
 
+import zstandard
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from dm1.rollout_log.mcap_records import iter_records
 from dm1.rollout_log.mcap_writer import CHUNK_BYTES
 from dm1.rollout_log.topics import ACTION_TOPIC
 from dm1.utils.atomic import atomic_path
+from dm1.utils.memory_budget import MemoryBudgetError
 
-__all__ = ["RECORD_SIZE_LIMIT", "RecoveredLog", "recover_mcap", "recovered_path"]
+__all__ = ["RecoveredLog", "recover_mcap", "recovered_path"]
 
-#: the longest record read (a dm1 chunk is ~64 KiB; a larger length is damage, not data)
-RECORD_SIZE_LIMIT = 256 * 2**20
 _PARTIAL_SUFFIX = ".partial.mcap"
 
 
@@ -50,13 +50,15 @@ def recovered_path(partial: str | os.PathLike[str]) -> Path:
     return partial.with_name(f"{partial.stem}.recovered.mcap")
 
 
-def _records(stream) -> tuple[list, str | None]:
+def _records(stream, name: Path) -> tuple[list, str | None]:
     """The records of ``stream`` up to the first damaged or missing one, and what stopped the read."""
     records = []
     try:
-        for record in StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records:
+        for record in iter_records(stream, name):
             records.append(record)
-    except (McapError, EndOfFile, ValueError) as err:
+    except MemoryBudgetError:
+        raise
+    except (McapError, EndOfFile, ValueError, zstandard.ZstdError) as err:
         return records, type(err).__name__
     return records, None
 
@@ -76,7 +78,7 @@ def recover_mcap(
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out}: exists (overwrite=True replaces it)")
     with open(partial, "rb") as stream:
-        records, stopped = _records(stream)
+        records, stopped = _records(stream, partial)
     header = next((r for r in records if isinstance(r, Header)), None)
     if header is None:
         raise ValueError(f"{partial}: not an MCAP file (no header record)")

@@ -9,12 +9,14 @@ before the hash) load without that check.
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
 
 import torch
 
 from dm1.utils.atomic import UnwritableError, atomic_path
 from dm1.utils.digest import tensor_digest
+from dm1.utils.memory_budget import MemoryBudgetError, check_declared_size
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -89,6 +91,20 @@ def _foreign_file(path: Path) -> str | None:
     return "a text file"
 
 
+def _check_stored_size(path: Path) -> None:
+    """The archive's entries (tensor storages, the pickle), as its directory declares them uncompressed,
+    against the memory budget, before ``torch.load`` allocates any of them."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            declared = sum(info.file_size for info in archive.infolist())
+    except (zipfile.BadZipFile, OSError):
+        return  # not a zip archive: torch.load names what it is
+    try:
+        check_declared_size(declared, f"{path}: the checkpoint")
+    except MemoryBudgetError as err:
+        raise CheckpointError(str(err)) from None
+
+
 def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ()) -> dict:
     """Read a checkpoint with ``torch.load(weights_only=True)``; ``required`` entries must be present."""
     path = Path(path)
@@ -97,6 +113,7 @@ def load_checkpoint(path: str | os.PathLike, required: tuple[str, ...] = ()) -> 
     foreign = _foreign_file(path)
     if foreign is not None:
         raise CheckpointError(f"{path}: {foreign}, not a checkpoint")
+    _check_stored_size(path)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:

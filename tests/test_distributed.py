@@ -4,8 +4,9 @@ and MeanFlow with dispersion (regularizer over the global batch)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
-import socket
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -17,19 +18,33 @@ from ddp_equivalence import METHODS, train
 from dm1.utils.distributed import DistributedContext
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def _torchrun(script: str, *args: object, timeout: int) -> subprocess.CompletedProcess:
-    """``torchrun --nproc-per-node 2 tests/<script> args...`` on a free local port, one thread per rank."""
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2"]
-    command += ["--master-addr", "127.0.0.1", "--master-port", str(_free_port())]
+    """``torchrun --standalone --nproc-per-node 2 tests/<script> args...``, one thread per rank.
+
+    ``--standalone``: torchrun's own rendezvous store binds a free port itself (a port probed here and
+    bound later by torchrun could be taken in between). A failed run fails the test with the ranks'
+    output; a run still going at ``timeout`` gets SIGABRT, so every rank prints its Python stacks
+    (``PYTHONFAULTHANDLER``) into the failure: a hang under load says where it hangs."""
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
     command += [str(Path(__file__).with_name(script)), *map(str, args)]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    return subprocess.run(command, check=True, env=env, timeout=timeout, capture_output=True, text=True)
+    env["PYTHONFAULTHANDLER"] = "1"
+    process = subprocess.Popen(
+        command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        out, err = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGABRT)
+        try:
+            out, err = process.communicate(timeout=60)
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)
+        pytest.fail(f"torchrun {script} still ran after {timeout} s; its processes' stacks:\n{err[-12000:]}")
+    if process.returncode != 0:
+        pytest.fail(f"torchrun {script} exited {process.returncode}:\n{out[-2000:]}\n{err[-6000:]}")
+    return subprocess.CompletedProcess(command, process.returncode, out, err)
 
 
 @pytest.fixture(scope="module")

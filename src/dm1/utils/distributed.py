@@ -19,6 +19,7 @@ global batch (``tests/test_distributed.py``).
 from __future__ import annotations
 
 import os
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -27,6 +28,23 @@ import torch
 from torch import nn
 
 __all__ = ["DistributedContext"]
+
+#: the DDP wrappers :meth:`DistributedContext.wrap` made, whose reducers :meth:`DistributedContext.close` releases
+_WRAPPED: weakref.WeakSet[nn.parallel.DistributedDataParallel] = weakref.WeakSet()
+
+
+def _release_reducers() -> None:
+    """Drop each DDP wrapper's C++ reducer (and the DDP logger that shares it) while the process group
+    is still registered. A reducer that outlives ``destroy_process_group`` drops the group's last
+    reference in its own destructor, which holds the GIL, and the gloo group's destructor then joins its
+    worker thread, which may still be freeing the last barrier's work and need the GIL: a deadlock
+    (caught in gdb here: one rank of ``tests/test_distributed.py`` hung in ``~Reducer`` ->
+    ``~ProcessGroupGloo`` -> ``thread::join`` while its ``pt_gloo_runloop`` thread waited for the GIL in
+    ``~AsyncBarrierWork``). Training is over when this runs; the wrappers cannot train after it."""
+    for wrapped in list(_WRAPPED):
+        wrapped.logger = None
+        wrapped.reducer = None
+    _WRAPPED.clear()
 
 
 @dataclass(frozen=True)
@@ -77,7 +95,9 @@ class DistributedContext:
             return objective
         device = next(objective.parameters()).device
         device_ids = [device.index] if device.type == "cuda" else None
-        return nn.parallel.DistributedDataParallel(objective, device_ids=device_ids)
+        wrapped = nn.parallel.DistributedDataParallel(objective, device_ids=device_ids)
+        _WRAPPED.add(wrapped)
+        return wrapped
 
     def barrier(self) -> None:
         """Wait for every rank (nothing with one process)."""
@@ -89,6 +109,7 @@ class DistributedContext:
         rendezvous store with it while another still needs it to shut down)."""
         if self.world_size > 1 and torch.distributed.is_initialized():
             torch.distributed.barrier()
+            _release_reducers()
             torch.distributed.destroy_process_group()
 
     def shard(self, batch_size: int) -> slice:

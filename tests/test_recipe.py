@@ -235,7 +235,7 @@ def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tm
         (lambda s: s["extra"]["normalizer"].update(eps=-1e-6), r"eps must be finite and > 0"),
         (
             lambda s: _cast_first(s["ema"], torch.float16),
-            r"weight '.*' is torch.float16, the policy's is torch.float32",
+            r"weight '.*' is torch.float16, the network's is torch.float32",
         ),
         (
             lambda s: s["extra"]["policy_spec"].update(sampler="euler"),

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
+
+from dm1.utils.checks import check_range
 
 __all__ = ["ObservationNoise"]
 
@@ -26,8 +26,7 @@ class ObservationNoise:
     """
 
     def __init__(self, std: float, generator: torch.Generator | None = None, key: NestedKey = "observation"):
-        if not (math.isfinite(std) and std >= 0):
-            raise ValueError(f"ObservationNoise std must be finite and >= 0, got {std}")
+        check_range("ObservationNoise std", std, low=0, finite=True)
         self.std = std
         self.generator = generator
         self.key = key

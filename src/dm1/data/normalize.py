@@ -19,6 +19,8 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor, nn
 
+from dm1.utils.checks import check_range, check_real
+
 __all__ = ["MinMaxNormalizer"]
 
 
@@ -45,10 +47,8 @@ class MinMaxNormalizer(nn.Module):
         super().__init__()
         if not stats:
             raise ValueError("MinMaxNormalizer needs statistics for at least one key")
-        if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not 0 < eps < float("inf"):
-            raise ValueError(f"MinMaxNormalizer eps must be finite and > 0, got {eps!r}")
+        self.eps = check_real("MinMaxNormalizer eps", eps, positive=True)
         self.keys = list(stats)
-        self.eps = eps
         for i, key in enumerate(self.keys):
             low, high = (torch.as_tensor(s, dtype=torch.float32) for s in stats[key])
             if low.shape != high.shape:
@@ -74,8 +74,7 @@ class MinMaxNormalizer(nn.Module):
         """Statistics over all leading dims of each tensor; ``feature_ndim[key]`` trailing dims are kept
         (default 1). ``quantile`` > 0 takes the ``quantile`` and ``1 - quantile`` quantiles as bounds
         instead of the minimum and maximum (robust to a few outliers)."""
-        if not 0.0 <= quantile < 0.5:
-            raise ValueError(f"quantile must be in [0, 0.5), got {quantile}")
+        check_range("quantile", quantile, low=0, high=0.5, high_inclusive=False)
         stats = {}
         for key, value in data.items():
             nd = (feature_ndim or {}).get(key, 1)

@@ -34,6 +34,7 @@ from dm1.envs.camera import CameraRenderer
 from dm1.envs.robosuite_gym import image_key
 from dm1.envs.robosuite_import import camera_kwargs
 from dm1.utils.atomic import atomic_path
+from dm1.utils.checks import check_range
 
 __all__ = ["RENDER_ATTR", "render_demo", "render_demos", "rendered_cameras"]
 
@@ -116,8 +117,7 @@ def render_demos(
         raise ValueError("render_demos needs at least one camera")
     if src.resolve() == out.resolve():
         raise ValueError(f"render_demos writes a new file: out must differ from src ({src})")
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    check_range("workers", workers, low=1)
     with atomic_path(out) as tmp:
         shutil.copyfile(src, tmp)
         with h5py.File(tmp, "r+") as file:

@@ -30,6 +30,8 @@ from torchrl.data import Unbounded
 from torchrl.envs import EnvBase, TensorDictPrimer, TransformedEnv
 from torchrl.modules import MultiStepActorWrapper
 
+from dm1.utils.checks import check_range
+
 __all__ = ["CHUNK_CACHE_KEY", "ChunkExecution", "execute_chunks", "probe_chunk_len"]
 
 CHUNK_CACHE_KEY = "action_orig"
@@ -100,10 +102,7 @@ def execute_chunks(
     if chunk_len is None:
         chunk_len = getattr(policy, "chunk_len", None) or probe_chunk_len(policy, env)
     act_steps = chunk_len if act_steps is None else act_steps
-    if not 1 <= act_steps <= chunk_len:
-        raise ValueError(
-            f"act_steps must be in [1, {chunk_len}] (the policy's chunk length), got {act_steps}"
-        )
+    check_range("act_steps", act_steps, low=1, high=chunk_len, suffix="(the policy's chunk length)")
     actor = MultiStepActorWrapper(
         policy, n_steps=chunk_len, action_keys=["action"], replan_interval=act_steps
     )

@@ -45,6 +45,7 @@ from dm1.envs.normalization import MinMaxTransform
 from dm1.envs.robosuite_gym import RobosuiteGymEnv, image_key
 from dm1.envs.robosuite_import import resolve_cameras
 from dm1.envs.tasks import TaskSpec, get_task
+from dm1.utils.checks import check_range
 
 __all__ = ["env_seeds", "make_env"]
 
@@ -52,12 +53,6 @@ __all__ = ["env_seeds", "make_env"]
 def env_seeds(seed: int, num_envs: int) -> list[int]:
     """The seed of each environment of a batch: env ``i`` gets ``seed + i``."""
     return [seed + i for i in range(num_envs)]
-
-
-def _check_positive(**values: int) -> None:
-    for name, value in values.items():
-        if value < 1:
-            raise ValueError(f"{name} must be >= 1, got {value}")
 
 
 def _single_env(
@@ -121,9 +116,10 @@ def make_env(
     spec = get_task(task)
     resolved = resolve_cameras(spec, obs, cameras)
     max_episode_steps = spec.max_episode_steps if max_episode_steps is None else max_episode_steps
-    _check_positive(
+    for name, value in dict(
         image_size=image_size, num_envs=num_envs, obs_horizon=obs_horizon, max_episode_steps=max_episode_steps
-    )
+    ).items():
+        check_range(name, value, low=1)
     build = functools.partial(
         _single_env,
         spec,

@@ -8,6 +8,7 @@ different ``s`` never share an env seed.
 
 from __future__ import annotations
 
+from dm1.utils.checks import check_range
 from dm1.utils.seeds import EVAL_SEED_OFFSET
 
 __all__ = ["DEFAULT_EVAL_SEED", "EVAL_SEED_OFFSET", "EVAL_SEED_STRIDE", "eval_base_seed"]
@@ -22,8 +23,6 @@ EVAL_SEED_STRIDE = 1_000
 
 def eval_base_seed(seed: int, num_envs: int) -> int:
     """The seed of env 0 of an evaluation with ``seed`` (env ``i`` gets this plus ``i``)."""
-    if seed < 0:
-        raise ValueError(f"evaluation seed must be >= 0, got {seed}")
-    if not 1 <= num_envs <= EVAL_SEED_STRIDE:
-        raise ValueError(f"num_envs must be in [1, {EVAL_SEED_STRIDE}], got {num_envs}")
+    check_range("evaluation seed", seed, low=0)
+    check_range("num_envs", num_envs, low=1, high=EVAL_SEED_STRIDE)
     return EVAL_SEED_OFFSET + seed * EVAL_SEED_STRIDE

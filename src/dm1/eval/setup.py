@@ -22,7 +22,7 @@ from dm1.eval.seeds import DEFAULT_EVAL_SEED
 from dm1.nn import PolicySpec
 from dm1.samplers import SAMPLERS
 from dm1.train.inference_checkpoint import LoadedPolicy
-from dm1.utils.checks import check_at_least
+from dm1.utils.checks import check_at_least, check_range
 from dm1.utils.dataclass_flags import flag_field
 
 __all__ = ["HEARTBEAT_TIMEOUT_S", "EvalSetup", "check_obs_keys"]
@@ -99,13 +99,10 @@ class EvalSetup:
         check_at_least(self, ("episodes", "num_envs", "obs_horizon"))
         check_at_least(self, ("seed",), 0)
         for name in ("nfe", "act_steps", "max_episode_steps", "chunk_len"):
-            value = getattr(self, name)
-            if value is not None and value < 1:
-                raise ValueError(f"{name} must be >= 1 or None, got {value}")
-        if self.act_steps is not None and self.chunk_len is not None and self.act_steps > self.chunk_len:
-            raise ValueError(f"act_steps must be in [1, chunk_len={self.chunk_len}], got {self.act_steps}")
-        if self.deadline_s is not None and not self.deadline_s > 0:
-            raise ValueError(f"deadline_s must be > 0 seconds or None, got {self.deadline_s}")
+            check_range(name, getattr(self, name), low=1, none_ok=True)
+        if self.act_steps is not None and self.chunk_len is not None:
+            check_range("act_steps", self.act_steps, low=1, high=self.chunk_len, high_name="chunk_len")
+        check_range("deadline_s", self.deadline_s, low=0, low_inclusive=False, none_ok=True, suffix="seconds")
         if self.sampler is not None and self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose from {sorted(SAMPLERS)}")
         if not (math.isfinite(self.heartbeat_timeout_s) and self.heartbeat_timeout_s > 0):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from dm1.utils.checks import check_range
+
 __all__ = ["wilson_interval"]
 
 
@@ -13,10 +15,8 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     ``z = 1.96`` gives the 95% interval. Unlike the normal approximation it stays inside ``[0, 1]`` and
     is not degenerate at ``k = 0`` or ``k = n``.
     """
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
-    if not 0 <= k <= n:
-        raise ValueError(f"k must be in [0, n={n}], got {k}")
+    check_range("n", n, low=1)
+    check_range("k", k, low=0, high=n, high_name="n")
     p = k / n
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom

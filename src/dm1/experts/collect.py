@@ -27,6 +27,7 @@ from dm1.experts.registry import make_expert
 from dm1.experts.rollout import ExpertEpisode, run_episode
 from dm1.experts.seeds import EPISODES_PER_BASE, demo_seed
 from dm1.experts.writer import RobomimicWriter
+from dm1.utils.checks import check_range
 
 __all__ = ["CollectResult", "CollectSpec", "collect", "iter_episodes"]
 
@@ -106,8 +107,7 @@ def iter_episodes(spec: CollectSpec, seeds: list[int], workers: int = 1) -> Iter
     ``workers == 1`` runs in this process; more start that many ``spawn`` processes, stopped when the
     iterator is closed or exhausted.
     """
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    check_range("workers", workers, low=1)
     if workers == 1:
         roller = _Roller(spec)
         yield from (roller(seed) for seed in seeds)
@@ -143,8 +143,7 @@ def collect(
         valid_fraction: share of demos in ``mask/valid``.
         progress: show a tqdm bar.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    check_range("episodes", episodes, low=1)
     if spec.obs == "image":
         rollouts = {"seed": seed, "max_attempts": max_attempts, "valid_fraction": valid_fraction}
         return _collect_then_render(spec, episodes, Path(out), workers, progress, **rollouts)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dm1.utils.checks import check_range
+
 __all__ = ["ExpertConfig"]
 
 
@@ -52,16 +54,11 @@ class ExpertConfig:
     action_noise: float = 0.0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.action_noise <= 0.5:
-            raise ValueError(f"action_noise must be in [0, 0.5], got {self.action_noise}")
-        if not 0.0 <= self.height_jitter <= 0.05:
-            raise ValueError(f"height_jitter must be in [0, 0.05] m, got {self.height_jitter}")
+        check_range("action_noise", self.action_noise, low=0, high=0.5)
+        check_range("height_jitter", self.height_jitter, low=0, high=0.05, suffix="m")
         low, high = self.speed_range
         if not 0.0 < low <= high <= 1.0:
             raise ValueError(f"speed_range must satisfy 0 < low <= high <= 1, got {self.speed_range}")
-        if not 0.0 <= self.detour <= 0.1:
-            raise ValueError(f"detour must be in [0, 0.1] m, got {self.detour}")
-        if not 0.0 <= self.goal_jitter <= 0.03:
-            raise ValueError(f"goal_jitter must be in [0, 0.03] m, got {self.goal_jitter}")
-        if self.steps_after_success < 0:
-            raise ValueError(f"steps_after_success must be >= 0, got {self.steps_after_success}")
+        check_range("detour", self.detour, low=0, high=0.1, suffix="m")
+        check_range("goal_jitter", self.goal_jitter, low=0, high=0.03, suffix="m")
+        check_range("steps_after_success", self.steps_after_success, low=0)

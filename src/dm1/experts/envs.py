@@ -17,6 +17,7 @@ from dm1.envs.robosuite_import import (
     robosuite_kwargs,
 )
 from dm1.envs.tasks import get_task
+from dm1.utils.checks import check_range
 
 __all__ = ["CONTROL_FREQ", "OBS_MODES", "env_args", "make_expert_env", "reset_with_seed"]
 
@@ -30,8 +31,7 @@ def env_args(
     ``hard_reset=True``, robosuite's default). ``obs="image"`` without cameras renders the task's first.
     """
     task = get_task(task_name)
-    if image_size < 8:
-        raise ValueError(f"image_size must be >= 8 pixels, got {image_size}")
+    check_range("image_size", image_size, low=8, suffix="pixels")
     cameras = resolve_cameras(task, obs, cameras)
     kwargs = robosuite_kwargs(task, cameras, image_size, task.max_episode_steps)
     return {"env_name": task.env_name, "type": 1, "env_kwargs": kwargs}

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dm1.utils.checks import check_range
 from dm1.utils.seeds import EVAL_SEED_OFFSET
 
 __all__ = ["EPISODES_PER_BASE", "demo_seed", "expert_rng"]
@@ -23,10 +24,8 @@ _NUM_BASES = EVAL_SEED_OFFSET // EPISODES_PER_BASE
 
 
 def _seed(base_seed: int, episode: int) -> int:
-    if not 0 <= base_seed < _NUM_BASES:
-        raise ValueError(f"base_seed must be in [0, {_NUM_BASES}), got {base_seed}")
-    if not 0 <= episode < EPISODES_PER_BASE:
-        raise ValueError(f"episode must be in [0, {EPISODES_PER_BASE}), got {episode}")
+    check_range("base_seed", base_seed, low=0, high=_NUM_BASES, high_inclusive=False)
+    check_range("episode", episode, low=0, high=EPISODES_PER_BASE, high_inclusive=False)
     return base_seed * EPISODES_PER_BASE + episode
 
 

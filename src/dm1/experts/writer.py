@@ -25,6 +25,7 @@ import numpy as np
 
 from dm1.experts.rollout import ExpertEpisode
 from dm1.utils.atomic import atomic_path
+from dm1.utils.checks import check_range
 
 __all__ = ["RobomimicWriter", "split_masks"]
 
@@ -32,8 +33,7 @@ __all__ = ["RobomimicWriter", "split_masks"]
 def split_masks(names: list[str], valid_fraction: float, seed: int) -> tuple[list[str], list[str]]:
     """A seeded ``(train, valid)`` split of ``names``; valid gets ``round(valid_fraction * n)`` names,
     at least one when ``valid_fraction > 0`` and there are two or more names."""
-    if not 0.0 <= valid_fraction < 1.0:
-        raise ValueError(f"valid_fraction must be in [0, 1), got {valid_fraction}")
+    check_range("valid_fraction", valid_fraction, low=0, high=1, high_inclusive=False)
     count = round(valid_fraction * len(names))
     if valid_fraction > 0 and len(names) >= 2:
         count = max(count, 1)

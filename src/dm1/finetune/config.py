@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from dm1.eval.seeds import DEFAULT_EVAL_SEED
-from dm1.utils.checks import check_at_least
+from dm1.utils.checks import check_at_least, check_range
 from dm1.utils.dataclass_flags import flag_field
 
 __all__ = ["FinetuneConfig"]
@@ -61,13 +61,10 @@ class FinetuneConfig:
                 f"{self.min_std}, {self.init_std}, {self.max_std}"
             )
         for key in ("gamma", "gae_lambda"):
-            if not 0 <= getattr(self, key) <= 1:
-                raise ValueError(f"{key} must be in [0, 1], got {getattr(self, key)}")
+            check_range(key, getattr(self, key), low=0, high=1)
         for key in ("actor_lr", "std_lr", "critic_lr", "clip_epsilon", "max_grad_norm"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key} must be > 0, got {getattr(self, key)}")
-        if self.bc_weight < 0:
-            raise ValueError(f"bc_weight must be >= 0, got {self.bc_weight}")
+            check_range(key, getattr(self, key), low=0, low_inclusive=False)
+        check_range("bc_weight", self.bc_weight, low=0)
 
     def to_dict(self) -> dict:
         return asdict(self)

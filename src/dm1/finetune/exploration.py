@@ -34,6 +34,7 @@ from torch import Tensor, distributions, nn
 from torchrl.modules import ProbabilisticActor
 
 from dm1.nn import FlowPolicy
+from dm1.utils.checks import check_range
 
 __all__ = ["ChunkNoise", "ChunkNormal", "ExplorationHead", "collection_policy", "exploration_actor"]
 
@@ -116,10 +117,7 @@ class ExplorationHead(TensorDictModuleBase):
             )
         horizon, action_dim = policy.action_shape
         self.act_steps = horizon if act_steps is None else act_steps
-        if not 1 <= self.act_steps <= horizon:
-            raise ValueError(
-                f"act_steps must be in [1, {horizon}] (the policy's chunk length), got {act_steps}"
-            )
+        check_range("act_steps", self.act_steps, low=1, high=horizon, suffix="(the policy's chunk length)")
         self.policy, self.min_std, self.max_std = policy, min_std, max_std
         fraction = (init_std - min_std) / (max_std - min_std)
         logit = math.log(fraction / (1 - fraction))

@@ -20,8 +20,8 @@ import torch
 from tensordict import TensorDict
 from torch import Tensor, nn
 
-from dm1.losses.checks import check_real
 from dm1.losses.dispersive_regularizers import DispersiveLoss, InfoNCEL2
+from dm1.utils.checks import check_real
 
 __all__ = ["Dispersion", "FeatureStore", "gather_batch"]
 

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from dm1.losses.checks import check_real
+from dm1.utils.checks import check_real
 
 __all__ = ["Covariance", "DispersiveLoss", "Hinge", "InfoNCECosine", "InfoNCEL2"]
 

@@ -12,11 +12,11 @@ from torch import Tensor
 from torch.func import jvp
 from torch.nn.attention import SDPBackend, sdpa_kernel
 
-from dm1.losses.checks import check_real
 from dm1.losses.dispersion_hooks import Dispersion, FeatureStore
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.time_sampling import LogitNormal, TimeSampler, as_time_sampler, sample_interval
 from dm1.paths import conditional_velocity, interpolate
+from dm1.utils.checks import check_range, check_real
 
 __all__ = ["MeanFlowLoss", "meanflow_target"]
 
@@ -139,8 +139,7 @@ class MeanFlowLoss(FlowLoss):
         super().__init__(
             mean_velocity_net, dispersion=dispersion, action_bounds=action_bounds, reduction=reduction
         )
-        if not 0.0 <= flow_ratio <= 1.0:
-            raise ValueError(f"flow_ratio must be in [0, 1], got {flow_ratio}")
+        check_range("flow_ratio", flow_ratio, low=0, high=1)
         if jvp not in _JVP_MODES:
             raise ValueError(f"jvp must be one of {_JVP_MODES}, got {jvp!r}")
         self.flow_ratio = flow_ratio

@@ -14,6 +14,7 @@ from dm1.losses.dispersion_hooks import Dispersion
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.time_sampling import TimeSampler, Uniform, as_time_sampler
 from dm1.paths import conditional_velocity, interpolate
+from dm1.utils.checks import check_range
 
 __all__ = ["ShortCutLoss", "shortcut_target"]
 
@@ -73,8 +74,7 @@ class ShortCutLoss(FlowLoss):
         super().__init__(
             velocity_net, dispersion=dispersion, action_bounds=action_bounds, reduction=reduction
         )
-        if not 0.0 <= bootstrap_fraction <= 1.0:
-            raise ValueError(f"bootstrap_fraction must be in [0, 1], got {bootstrap_fraction}")
+        check_range("bootstrap_fraction", bootstrap_fraction, low=0, high=1)
         if max_steps < 2 or max_steps & (max_steps - 1):
             raise ValueError(f"max_steps must be a power of two >= 2, got {max_steps}")
         self.bootstrap_fraction = bootstrap_fraction

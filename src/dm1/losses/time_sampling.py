@@ -9,7 +9,7 @@ import numbers
 import torch
 from torch import Tensor
 
-from dm1.losses.checks import check_real
+from dm1.utils.checks import check_range, check_real
 
 __all__ = ["LogitNormal", "TimeSampler", "Uniform", "as_time_sampler", "sample_interval"]
 
@@ -59,8 +59,7 @@ def sample_interval(
     ``r < t`` rows as one contiguous block, which MeanFlow's target reads as a view (no gather, no
     scatter).
     """
-    if not 0.0 <= flow_ratio <= 1.0:
-        raise ValueError(f"flow_ratio must be in [0, 1], got {flow_ratio}")
+    check_range("flow_ratio", flow_ratio, low=0, high=1)
     pair = torch.stack([sampler(n, device=device, generator=generator) for _ in range(2)])
     t, r = pair.max(0).values, pair.min(0).values
     n_equal = round(flow_ratio * n)

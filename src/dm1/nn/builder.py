@@ -18,6 +18,7 @@ from dm1.nn.policy import FlowPolicy
 from dm1.nn.unet import ConditionalUnet1D
 from dm1.nn.velocity import FlowVelocityNet
 from dm1.samplers import SAMPLERS
+from dm1.utils.checks import check_range
 
 __all__ = ["PolicySpec", "build_policy", "build_velocity_net"]
 
@@ -72,11 +73,10 @@ class PolicySpec:
         if self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose from {sorted(SAMPLERS)}")
         for name in ("chunk_len", "action_dim", "obs_dim", "obs_horizon", "nfe", "image_size"):
-            value, least = getattr(self, name), 0 if name == "obs_dim" and self.cameras else 1
-            if not isinstance(value, int) or isinstance(value, bool) or value < least:
-                raise ValueError(f"PolicySpec.{name} must be an integer >= {least}, got {value!r}")
-        if self.act_steps is not None and not 1 <= self.act_steps <= self.chunk_len:
-            raise ValueError(f"act_steps must be in [1, chunk_len={self.chunk_len}], got {self.act_steps}")
+            least = 0 if name == "obs_dim" and self.cameras else 1
+            check_range(f"PolicySpec.{name}", getattr(self, name), low=least, integer=True)
+        if self.act_steps is not None:
+            check_range("act_steps", self.act_steps, low=1, high=self.chunk_len, high_name="chunk_len")
         object.__setattr__(self, "obs_keys", tuple(self.obs_keys))
         object.__setattr__(self, "cameras", tuple(self.cameras))
         object.__setattr__(self, "sampler_options", dict(self.sampler_options))

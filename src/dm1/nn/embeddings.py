@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from dm1.nn.mlp import make_activation
+from dm1.utils.checks import check_range
 
 __all__ = ["SinusoidalEmbedding", "TimeEmbedding"]
 
@@ -54,8 +55,7 @@ class TimeEmbedding(nn.Sequential):
     def __init__(
         self, dim: int = 64, hidden: int | None = None, activation: str = "mish", scale: float = 1.0
     ) -> None:
-        if hidden is not None and hidden < 1:
-            raise ValueError(f"hidden must be >= 1 or None, got {hidden}")
+        check_range("hidden", hidden, low=1, none_ok=True)
         act = make_activation(activation)
         mlp = () if hidden is None else (nn.Linear(dim, hidden), act, nn.Linear(hidden, dim))
         super().__init__(SinusoidalEmbedding(dim, scale), *mlp)

@@ -6,12 +6,12 @@ It is the recipe's ``policy`` part (each field a command-line flag) and the ``ne
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from dm1.nn.conditioned import INTERVALS
 from dm1.nn.image_encoder import IMAGE_BACKBONES
 from dm1.nn.mlp import ACTIVATIONS
+from dm1.utils.checks import check_range
 from dm1.utils.dataclass_flags import flag_field
 
 __all__ = ["ARCHITECTURES", "VelocityNetConfig"]
@@ -101,8 +101,8 @@ class VelocityNetConfig:
             raise ValueError(f"interval must be one of {list(INTERVALS)}, got {self.interval!r}")
         for name in _POSITIVE:
             value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            if value is not None:
+                check_range(name, value, low=1, integer=True)
         if self.architecture not in ARCHITECTURES:
             raise ValueError(f"architecture must be one of {list(ARCHITECTURES)}, got {self.architecture!r}")
         object.__setattr__(self, "unet_dims", tuple(self.unet_dims))
@@ -116,7 +116,5 @@ class VelocityNetConfig:
             )
         if self.unet_kernel % 2 == 0:
             raise ValueError(f"unet_kernel must be odd, got {self.unet_kernel}")
-        if not (math.isfinite(self.time_scale) and self.time_scale > 0):
-            raise ValueError(f"time_scale must be finite and > 0, got {self.time_scale}")
-        if not isinstance(self.shift_pad, int) or self.shift_pad < 0:
-            raise ValueError(f"shift_pad must be an integer >= 0, got {self.shift_pad!r}")
+        check_range("time_scale", self.time_scale, low=0, low_inclusive=False, finite=True)
+        check_range("shift_pad", self.shift_pad, low=0, integer=True)

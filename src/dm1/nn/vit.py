@@ -6,6 +6,8 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from dm1.utils.checks import check_range
+
 __all__ = ["RandomShift", "ViTEncoder"]
 
 
@@ -17,8 +19,7 @@ class RandomShift(nn.Module):
 
     def __init__(self, pad: int = 4) -> None:
         super().__init__()
-        if pad < 0:
-            raise ValueError(f"pad must be >= 0, got {pad}")
+        check_range("pad", pad, low=0)
         self.pad = pad
 
     def forward(self, images: Tensor) -> Tensor:
@@ -91,10 +92,8 @@ class ViTEncoder(nn.Module):
         patch_stride: int = 2,
     ) -> None:
         super().__init__()
-        if image_size < 16:
-            raise ValueError(f"image_size must be >= 16, got {image_size}")
-        if patch_stride < 1:
-            raise ValueError(f"patch_stride must be >= 1, got {patch_stride}")
+        check_range("image_size", image_size, low=16)
+        check_range("patch_stride", patch_stride, low=1)
         stem = embed_dim if stem_channels is None else stem_channels
         self.image_size = image_size
         self.patchify = nn.Sequential(

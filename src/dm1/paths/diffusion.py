@@ -18,6 +18,8 @@ import math
 import torch
 from torch import Tensor, nn
 
+from dm1.utils.checks import check_range
+
 __all__ = ["BETA_SCHEDULES", "DiffusionSchedule"]
 
 
@@ -51,8 +53,7 @@ class DiffusionSchedule(nn.Module):
 
     def __init__(self, diffusion_steps: int = 100, beta_schedule: str = "squaredcos_cap_v2") -> None:
         super().__init__()
-        if not isinstance(diffusion_steps, int) or isinstance(diffusion_steps, bool) or diffusion_steps < 1:
-            raise ValueError(f"diffusion_steps must be an integer >= 1, got {diffusion_steps!r}")
+        check_range("diffusion_steps", diffusion_steps, low=1, integer=True)
         if beta_schedule not in BETA_SCHEDULES:
             raise ValueError(f"beta_schedule must be one of {sorted(BETA_SCHEDULES)}, got {beta_schedule!r}")
         self.diffusion_steps = diffusion_steps
@@ -78,8 +79,7 @@ class DiffusionSchedule(nn.Module):
     def sampling_levels(self, nfe: int) -> list[int]:
         """The ``nfe`` levels a sampler visits, from the noisiest: ``T - 1`` first, then evenly spaced
         ("trailing" spacing, so that one step starts from pure noise); ``nfe = T`` is the whole chain."""
-        if not 1 <= nfe <= self.diffusion_steps:
-            raise ValueError(f"nfe must be in [1, diffusion_steps={self.diffusion_steps}], got {nfe}")
+        check_range("nfe", nfe, low=1, high=self.diffusion_steps, high_name="diffusion_steps")
         stride = self.diffusion_steps / nfe
         return [round(self.diffusion_steps - i * stride) - 1 for i in range(nfe)]
 

@@ -16,7 +16,6 @@ goes through the part: ``recipe.training.train_steps``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import MISSING, Field, asdict, dataclass, field, fields, replace
 
 from dm1.envs.robosuite_import import OBS_MODES
@@ -28,7 +27,7 @@ from dm1.nn import EMBEDDING_LAYERS, VelocityNetConfig
 from dm1.samplers import SAMPLERS
 from dm1.train.config import TrainConfig
 from dm1.train.inference_checkpoint import LoadedPolicy
-from dm1.utils.checks import check_at_least
+from dm1.utils.checks import check_at_least, check_range
 from dm1.utils.dataclass_flags import flag_field
 
 __all__ = [
@@ -86,10 +85,8 @@ class DataConfig:
     )
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.demo_action_noise <= 0.5:
-            raise ValueError(f"demo_action_noise must be in [0, 0.5], got {self.demo_action_noise}")
-        if not (math.isfinite(self.obs_noise) and self.obs_noise >= 0):
-            raise ValueError(f"obs_noise must be finite and >= 0, got {self.obs_noise}")
+        check_range("demo_action_noise", self.demo_action_noise, low=0, high=0.5)
+        check_range("obs_noise", self.obs_noise, low=0, finite=True)
         if self.obs not in OBS_MODES:
             raise ValueError(f"obs must be one of {list(OBS_MODES)}, got {self.obs!r}")
         if self.split not in (None, "train", "valid"):
@@ -135,8 +132,7 @@ class ObjectiveConfig:
                 )
         if self.dispersion is not None and self.dispersion not in REGULARIZERS:
             raise ValueError(f"unknown dispersion {self.dispersion!r}; choose from {sorted(REGULARIZERS)}")
-        if not (math.isfinite(self.alpha) and self.alpha >= 0):
-            raise ValueError(f"alpha must be finite and >= 0, got {self.alpha}")
+        check_range("alpha", self.alpha, low=0, finite=True)
 
 
 @dataclass(frozen=True)
@@ -187,8 +183,9 @@ class EvalConfig:
             raise ValueError(f"the evaluation rows (sampler, nfe) repeat: {rows}")
         check_at_least(self, ("eval_episodes", "max_episode_steps", "num_envs", "act_steps"))
         check_at_least(self, ("eval_seed", "mcap_episodes"), 0)
-        if not self.heartbeat_timeout_s > 0:
-            raise ValueError(f"heartbeat_timeout_s must be > 0 seconds, got {self.heartbeat_timeout_s}")
+        check_range(
+            "heartbeat_timeout_s", self.heartbeat_timeout_s, low=0, low_inclusive=False, suffix="seconds"
+        )
 
     def setup(self, loaded: LoadedPolicy) -> EvalSetup:
         """The :class:`~dm1.eval.EvalSetup` of ``loaded`` (its spec's task and observations) with these
@@ -264,8 +261,8 @@ class Recipe:
             raise ValueError("ema_decay must be a number: a recipe evaluates the EMA policy")
         self._check_samplers()
         act_steps, chunk_len = self.evaluation.act_steps, self.data.chunk_len
-        if act_steps is not None and act_steps > chunk_len:
-            raise ValueError(f"act_steps must be in [1, chunk_len={chunk_len}], got {act_steps}")
+        if act_steps is not None:
+            check_range("act_steps", act_steps, low=1, high=chunk_len, high_name="chunk_len")
 
     def _check_samplers(self) -> None:
         """Every evaluated sampler integrates the kind of network the objective trains."""

@@ -32,6 +32,7 @@ import numpy as np
 from dm1.envs.tasks import get_task
 from dm1.rollout_log.image_encoding import IMAGE_FORMATS
 from dm1.rollout_log.mcap_writer import EpisodeLogger, Pose
+from dm1.utils.checks import check_range
 
 if TYPE_CHECKING:
     from tensordict import TensorDictBase
@@ -198,8 +199,7 @@ class EpisodeRecorder:
         from dm1.envs import CONTROL_FREQ
         from dm1.envs.chunking import CHUNK_CACHE_KEY
 
-        if isinstance(max_episodes, bool) or not isinstance(max_episodes, int) or max_episodes < 1:
-            raise ValueError(f"max_episodes must be an int >= 1, got {max_episodes!r}")
+        check_range("max_episodes", max_episodes, low=1, integer=True)
         if nfe is not None and (isinstance(nfe, bool) or not isinstance(nfe, int) or nfe < 0):
             raise ValueError(f"nfe must be a non-negative int or None, got {nfe!r}")
         if image_format not in IMAGE_FORMATS:

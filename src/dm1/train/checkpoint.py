@@ -97,8 +97,8 @@ def _check_stored_size(path: Path) -> None:
     try:
         with zipfile.ZipFile(path) as archive:
             declared = sum(info.file_size for info in archive.infolist())
-    except (zipfile.BadZipFile, OSError):
-        return  # not a zip archive: torch.load names what it is
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError):
+        return  # not a readable zip archive (ValueError: a damaged name, too): torch.load names what it is
     try:
         check_declared_size(declared, f"{path}: the checkpoint")
     except MemoryBudgetError as err:

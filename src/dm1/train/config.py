@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from dm1.utils.checks import check_at_least
+from dm1.utils.checks import check_at_least, check_range
 from dm1.utils.dataclass_flags import flag_field
 
 __all__ = ["PRECISIONS", "LogConfig", "TrainConfig"]
@@ -63,14 +63,10 @@ class TrainConfig:
             raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
         check_at_least(self, ("train_steps", "batch_size", "ema_every", "keep_every"))
         check_at_least(self, ("seed", "warmup_steps"), 0)
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-        if not 0.0 <= self.adam_beta1 < 1.0:
-            raise ValueError(f"adam_beta1 must be in [0, 1), got {self.adam_beta1}")
-        if self.ema_power is not None and not self.ema_power > 0:
-            raise ValueError(f"ema_power must be > 0 or None, got {self.ema_power}")
-        if self.ema_decay is not None and not 0.0 <= self.ema_decay < 1.0:
-            raise ValueError(f"ema_decay must be in [0, 1) or None, got {self.ema_decay}")
+        check_range("lr", self.lr, low=0, low_inclusive=False)
+        check_range("adam_beta1", self.adam_beta1, low=0, high=1, high_inclusive=False)
+        check_range("ema_power", self.ema_power, low=0, low_inclusive=False, none_ok=True)
+        check_range("ema_decay", self.ema_decay, low=0, high=1, high_inclusive=False, none_ok=True)
 
 
 @dataclass(frozen=True)
@@ -87,6 +83,4 @@ class LogConfig:
     tensorboard: bool | None = None
 
     def __post_init__(self) -> None:
-        for name in ("log_every", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        check_at_least(self, ("log_every", "checkpoint_every"))

@@ -6,6 +6,8 @@ import torch
 from torch import Tensor, nn
 from torch.optim.swa_utils import AveragedModel
 
+from dm1.utils.checks import check_range
+
 __all__ = ["EMA"]
 
 
@@ -34,10 +36,8 @@ class EMA(nn.Module):
         self, module: nn.Module, decay: float = 0.999, warmup: bool = True, power: float | None = None
     ) -> None:
         super().__init__()
-        if not 0.0 <= decay < 1.0:
-            raise ValueError(f"decay must be in [0, 1), got {decay}")
-        if power is not None and not power > 0:
-            raise ValueError(f"power must be > 0 or None, got {power}")
+        check_range("decay", decay, low=0, high=1, high_inclusive=False)
+        check_range("power", power, low=0, low_inclusive=False, none_ok=True)
         self.decay = decay
         self.warmup = warmup
         self.power = power
@@ -56,8 +56,7 @@ class EMA(nn.Module):
 
     @updates.setter
     def updates(self, value: int) -> None:
-        if value < 0:
-            raise ValueError(f"updates must be >= 0, got {value}")
+        check_range("updates", value, low=0)
         self.averaged.n_averaged.fill_(value)
 
     def decay_at(self, n: int) -> float:

@@ -23,11 +23,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import dm1  # noqa: F401  (before torch, as in dm1's commands: its OpenMP wait policy must come first)
 
 HERE = Path(__file__).resolve()
 
@@ -101,22 +102,18 @@ def _launch(kind: str, cores: int, steps: int) -> float:
 
 def test_train_cores(benchmark):
     from dm1.cli.types import available_cores
-    from timing import write_result
+    from timing import interleaved_rates, write_result
 
     cores = available_cores()
     steps = int(os.environ.get("DM1_BENCH_CORES_STEPS", "150"))
     rounds = int(os.environ.get("DM1_BENCH_CORES_ROUNDS", "3"))
     kinds = ["threads_1", f"threads_{cores}", f"ddp_{cores}"]
-
-    def measure():
-        samples = {kind: [] for kind in kinds}
-        for _ in range(rounds):
-            for kind in kinds:
-                samples[kind].append(_launch(kind, cores, steps))
-        return samples
-
-    samples = benchmark.pedantic(measure, rounds=1, iterations=1)
-    medians = {kind: statistics.median(values) for kind, values in samples.items()}
+    samples, medians = benchmark.pedantic(
+        interleaved_rates,
+        args=(lambda kind: _launch(kind, cores, steps), kinds, rounds),
+        rounds=1,
+        iterations=1,
+    )
     payload = {
         "machine": f"{cores} cores",
         "recipe": "mf_disp square, defaults, batch 256",
@@ -132,7 +129,13 @@ def test_train_cores(benchmark):
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description="worker: time the recipe's training loop")
-    parser.add_argument("--threads", type=int, required=True)
+    parser.add_argument(
+        "--threads", type=int, default=None, help="default: dm1's (dm1.cli.types.default_threads)"
+    )
     parser.add_argument("--steps", type=int, default=150)
     args = parser.parse_args()
+    if args.threads is None:
+        from dm1.cli.types import default_threads
+
+        args.threads = default_threads()
     _worker(args.threads, args.steps)

@@ -29,6 +29,18 @@ def interleaved_medians(
     return {name: statistics.median(values) for name, values in samples.items()}
 
 
+def interleaved_rates(
+    launch: Callable[[str], float], kinds: list[str], rounds: int
+) -> tuple[dict[str, list[float]], dict[str, float]]:
+    """``launch(kind)`` (a rate, e.g. steps/s of a fresh process) for each kind in turn, ``rounds`` times:
+    the samples of each kind and their medians."""
+    samples: dict[str, list[float]] = {kind: [] for kind in kinds}
+    for _ in range(rounds):
+        for kind in kinds:
+            samples[kind].append(launch(kind))
+    return samples, {kind: statistics.median(values) for kind, values in samples.items()}
+
+
 def write_result(name: str, payload: dict) -> Path:
     """Atomically write ``benchmarks/out/<name>.json`` and echo it."""
     path = OUT_DIR / f"{name}.json"

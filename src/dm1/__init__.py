@@ -22,4 +22,14 @@ See ``docs/conventions.md`` for the time convention, shapes and key names.
 
 from __future__ import annotations
 
+import os
+
+#: OpenMP's threads wait for work by spinning, and beside another busy process a spinning thread takes the
+#: core that its team's other thread needs: a 2-thread training kept 0.28 of its alone step rate beside
+#: one busy loop here, and keeps 0.80 with sleeping waits (docs/results.md, "Training beside another
+#: process"). dm1 asks for sleeping waits unless the user chose (this must run before torch loads
+#: OpenMP: import dm1 first, as its commands and recipes do).
+if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+
 __version__ = "0.2.0"

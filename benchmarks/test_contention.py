@@ -1,0 +1,97 @@
+"""Training beside another CPU-bound process (issue 42, item 1): how much of its alone step rate a recipe's
+training loop keeps when one busy process shares the machine.
+
+The loop is ``benchmarks/test_train_cores.py``'s worker (the ``mf_disp`` Square recipe's objective and
+network at their defaults, synthetic batches of Square's shapes, batch 256), timed in fresh processes,
+interleaved over rounds, under these conditions:
+
+- ``alone_dm1`` / ``busy_dm1``: alone / beside one busy loop (a Python process spinning on one core), at
+  dm1's defaults: every core's threads, OpenMP's sleeping waits (``dm1/__init__.py``);
+- ``alone_spin`` / ``busy_spin``: the same with libgomp's own spin-then-sleep waits
+  (``GOMP_SPINCOUNT=300000``, its default: what dm1 ran before it chose);
+- ``alone_t1`` / ``busy_t1``: one thread (no OpenMP team, nothing to wait for).
+
+Reported: median steps/s of each, each policy's busy / alone ratio (the target: ``busy_dm1`` keeps >= 0.40
+of ``alone_dm1``), and every condition over ``alone_spin`` (what dm1 gave up alone for it).
+Command (nothing else running; the busy loop is the benchmark's own)::
+
+    .venv/bin/python -m pytest benchmarks/test_contention.py --benchmark-enable -s
+
+``DM1_BENCH_CONTENTION_STEPS`` / ``_ROUNDS`` set the timed steps (default 100) and rounds (default 3);
+the result goes to ``benchmarks/out/contention.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+WORKER = Path(__file__).resolve().with_name("test_train_cores.py")
+BUSY_LOOP = "while True: pass"
+
+#: condition -> (busy loop beside it, environment changes, --threads or None for dm1's default)
+CONDITIONS = {
+    f"{where}_{policy}": (where == "busy", env, threads)
+    for policy, env, threads in (
+        ("dm1", {}, None),
+        ("spin", {"GOMP_SPINCOUNT": "300000"}, None),
+        ("t1", {}, 1),
+    )
+    for where in ("alone", "busy")
+}
+
+
+@contextmanager
+def _busy(enabled: bool):
+    process = subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) if enabled else None
+    try:
+        yield
+    finally:
+        if process is not None:
+            process.kill()
+            process.wait()
+
+
+def _launch(condition: str, steps: int) -> float:
+    busy, changes, threads = CONDITIONS[condition]
+    unset = ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
+    env = {k: v for k, v in os.environ.items() if k not in unset} | changes
+    cmd = [sys.executable, str(WORKER), "--steps", str(steps)]
+    if threads is not None:
+        cmd += ["--threads", str(threads)]
+    with _busy(busy):
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])["steps_per_s"]
+
+
+def test_contention(benchmark):
+    from dm1.cli.types import available_cores
+    from timing import interleaved_rates, write_result
+
+    steps = int(os.environ.get("DM1_BENCH_CONTENTION_STEPS", "100"))
+    rounds = int(os.environ.get("DM1_BENCH_CONTENTION_ROUNDS", "3"))
+
+    samples, medians = benchmark.pedantic(
+        interleaved_rates,
+        args=(lambda c: _launch(c, steps), list(CONDITIONS), rounds),
+        rounds=1,
+        iterations=1,
+    )
+    payload = {
+        "machine": f"{available_cores()} cores; the benchmark's own busy loop is the only other process",
+        "recipe": "mf_disp square, defaults, batch 256",
+        "timed_steps": steps,
+        "rounds": rounds,
+        "steps_per_s": samples,
+        "median_steps_per_s": medians,
+        "busy_over_alone": {p: medians[f"busy_{p}"] / medians[f"alone_{p}"] for p in ("dm1", "spin", "t1")},
+        "over_alone_spin": {
+            condition: medians[condition] / medians["alone_spin"] for condition in CONDITIONS
+        },
+    }
+    write_result("contention", payload)
+    benchmark.extra_info.update(payload["busy_over_alone"])

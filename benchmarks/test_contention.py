@@ -70,24 +70,22 @@ def _launch(condition: str, steps: int) -> float:
 
 def test_contention(benchmark):
     from dm1.cli.types import available_cores
-    from timing import interleaved_rates, write_result
+    from timing import benchmark_rates, write_result
 
     steps = int(os.environ.get("DM1_BENCH_CONTENTION_STEPS", "100"))
     rounds = int(os.environ.get("DM1_BENCH_CONTENTION_ROUNDS", "3"))
 
-    samples, medians = benchmark.pedantic(
-        interleaved_rates,
-        args=(lambda c: _launch(c, steps), list(CONDITIONS), rounds),
-        rounds=1,
-        iterations=1,
+    payload = benchmark_rates(
+        benchmark,
+        lambda condition: _launch(condition, steps),
+        list(CONDITIONS),
+        rounds,
+        machine=f"{available_cores()} cores; the benchmark's own busy loop is the only other process",
+        recipe="mf_disp square, defaults, batch 256",
+        timed_steps=steps,
     )
-    payload = {
-        "machine": f"{available_cores()} cores; the benchmark's own busy loop is the only other process",
-        "recipe": "mf_disp square, defaults, batch 256",
-        "timed_steps": steps,
-        "rounds": rounds,
-        "steps_per_s": samples,
-        "median_steps_per_s": medians,
+    medians = payload["median_steps_per_s"]
+    payload |= {
         "busy_over_alone": {p: medians[f"busy_{p}"] / medians[f"alone_{p}"] for p in ("dm1", "spin", "t1")},
         "over_alone_spin": {
             condition: medians[condition] / medians["alone_spin"] for condition in CONDITIONS

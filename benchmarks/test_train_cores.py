@@ -102,25 +102,23 @@ def _launch(kind: str, cores: int, steps: int) -> float:
 
 def test_train_cores(benchmark):
     from dm1.cli.types import available_cores
-    from timing import interleaved_rates, write_result
+    from timing import benchmark_rates, write_result
 
     cores = available_cores()
     steps = int(os.environ.get("DM1_BENCH_CORES_STEPS", "150"))
     rounds = int(os.environ.get("DM1_BENCH_CORES_ROUNDS", "3"))
     kinds = ["threads_1", f"threads_{cores}", f"ddp_{cores}"]
-    samples, medians = benchmark.pedantic(
-        interleaved_rates,
-        args=(lambda kind: _launch(kind, cores, steps), kinds, rounds),
-        rounds=1,
-        iterations=1,
+    payload = benchmark_rates(
+        benchmark,
+        lambda kind: _launch(kind, cores, steps),
+        kinds,
+        rounds,
+        machine=f"{cores} cores",
+        recipe="mf_disp square, defaults, batch 256",
+        timed_steps=steps,
     )
-    payload = {
-        "machine": f"{cores} cores",
-        "recipe": "mf_disp square, defaults, batch 256",
-        "timed_steps": steps,
-        "rounds": rounds,
-        "steps_per_s": samples,
-        "median_steps_per_s": medians,
+    medians = payload["median_steps_per_s"]
+    payload |= {
         "over_threads_1": {kind: medians[kind] / medians["threads_1"] for kind in kinds},
     }
     write_result("train_cores", payload)

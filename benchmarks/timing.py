@@ -41,6 +41,17 @@ def interleaved_rates(
     return samples, {kind: statistics.median(values) for kind, values in samples.items()}
 
 
+def benchmark_rates(
+    benchmark, launch: Callable[[str], float], kinds: list[str], rounds: int, **context
+) -> dict:
+    """:func:`interleaved_rates` once under pytest-benchmark's ``benchmark.pedantic``; the result's
+    payload: ``context`` (machine, what was timed...), the rounds, every sample and the medians."""
+    samples, medians = benchmark.pedantic(
+        interleaved_rates, args=(launch, kinds, rounds), rounds=1, iterations=1
+    )
+    return context | {"rounds": rounds, "steps_per_s": samples, "median_steps_per_s": medians}
+
+
 def write_result(name: str, payload: dict) -> Path:
     """Atomically write ``benchmarks/out/<name>.json`` and echo it."""
     path = OUT_DIR / f"{name}.json"

@@ -151,14 +151,26 @@ def memory_size(text: str) -> int:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
+class _SetMemoryBudget(argparse.Action):
+    """Sets the process's memory budget when the flag is parsed (and its child processes', through the
+    environment), so a command needs nothing more than the flag."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from dm1.utils.memory_budget import set_memory_budget
+
+        set_memory_budget(values)
+        setattr(namespace, self.dest, values)
+
+
 def add_memory_budget_flag(parser: argparse.ArgumentParser) -> None:
-    """``--memory-budget SIZE``: the most a file may make the command read (:mod:`dm1.utils.memory_budget`);
-    the command passes ``args.memory_budget`` to :func:`~dm1.utils.memory_budget.set_memory_budget`."""
+    """``--memory-budget SIZE``: the most a file may make the command read (:mod:`dm1.utils.memory_budget`),
+    applied as it is parsed."""
     from dm1.utils.memory_budget import ENV_VAR, memory_budget
 
     parser.add_argument(
         "--memory-budget",
         type=memory_size,
+        action=_SetMemoryBudget,
         default=None,
         metavar="SIZE",
         help=f"the most data a file may declare before it is refused, e.g. 8G (default: {ENV_VAR} if set, else "

@@ -22,7 +22,7 @@ import numpy as np
 
 from dm1.data.bounded_read import read_attribute
 from dm1.data.errors import DatasetError
-from dm1.utils.memory_budget import MemoryBudgetError, check_declared_size
+from dm1.utils.memory_budget import check_declared_size
 
 __all__ = [
     "ROBOSUITE_TO_FILE_KEYS",
@@ -191,7 +191,7 @@ class RobomimicFile:
         """Re-raises h5py/numpy errors (bad bytes, missing members...) as DatasetError naming the file."""
         try:
             yield
-        except (DatasetError, MemoryBudgetError):
+        except DatasetError:
             raise
         except (OSError, KeyError, ValueError, TypeError, RuntimeError, SystemError) as err:
             # SystemError: what h5py raises when a damaged name fails inside one of its visit callbacks

@@ -39,7 +39,6 @@ from dm1.cli.types import add_memory_budget_flag, at_least
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.nn import FlowPolicy, PolicySpec
 from dm1.utils.atomic import atomic_path, check_writable
-from dm1.utils.memory_budget import set_memory_budget
 
 __all__ = [
     "IO_ENTRY",
@@ -220,7 +219,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    set_memory_budget(args.memory_budget)
     if args.aoti is not None and not args.aoti.endswith(".pt2"):
         parser.error(f"--aoti: an AOTInductor package must end in .pt2, got {args.aoti}")
     from dm1.cli.errors import one_line_errors

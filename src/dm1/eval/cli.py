@@ -28,7 +28,6 @@ from dm1.train.inference_checkpoint import load_policy
 from dm1.utils.atomic import check_writable
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
 from dm1.utils.distributed import DistributedContext
-from dm1.utils.memory_budget import set_memory_budget
 from dm1.utils.output_lock import lock_output
 
 __all__ = ["DEFAULT_OUT_DIR", "default_out", "main", "parser"]
@@ -117,7 +116,6 @@ def main(argv: Sequence[str] | None = None) -> dict:
     print a one-line summary naming the file. A bad checkpoint or a failed evaluation is one line on
     stderr (:mod:`dm1.cli.errors`)."""
     args = parser().parse_args(argv)
-    set_memory_budget(args.memory_budget)
     with one_line_errors("dm1-eval"):
         return _evaluate(args)
 

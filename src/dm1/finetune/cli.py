@@ -18,7 +18,6 @@ from dm1.finetune.config import FinetuneConfig
 from dm1.finetune.ppo import CHECKPOINT_NAME, POLICY_NAME, Finetuner
 from dm1.utils.atomic import check_writable
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
-from dm1.utils.memory_budget import set_memory_budget
 from dm1.utils.output_lock import lock_output
 
 __all__ = ["main"]
@@ -47,7 +46,6 @@ def main(config: FinetuneConfig, argv: Sequence[str] | None = None) -> list[dict
     """Parse ``argv`` over ``config``, fine-tune, evaluate; returns the iterations' log rows."""
     parser = _parser(config)
     args = parser.parse_args(argv)
-    set_memory_budget(args.memory_budget)
     if args.resume and args.overwrite:
         parser.error("--resume continues the run in --out, --overwrite replaces it: give one")
     given = given_fields(args, config)

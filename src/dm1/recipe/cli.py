@@ -22,7 +22,6 @@ from dm1.data.errors import DatasetError
 from dm1.recipe import runner
 from dm1.recipe.config import PARTS, Recipe, field_named
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
-from dm1.utils.memory_budget import set_memory_budget
 
 __all__ = ["add_recipe_flags", "configure", "given_recipe_fields", "main"]
 
@@ -120,7 +119,6 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
     """``recipe`` with the command-line overrides of ``argv`` applied, and the parsed arguments."""
     parser = _parser(recipe)
     args = parser.parse_args(argv)
-    set_memory_budget(args.memory_budget)
     if args.resume and args.init_from:
         parser.error("--resume continues a run, --init-from starts one from other weights: give one")
     if args.resume and args.overwrite:

@@ -32,7 +32,6 @@ from dm1.recipe.cli import add_recipe_flags, given_recipe_fields
 from dm1.recipe.config import Recipe
 from dm1.recipe.presets import PRESETS, preset
 from dm1.utils.atomic import atomic_path, check_writable
-from dm1.utils.memory_budget import set_memory_budget
 from dm1.utils.output_lock import lock_output
 
 
@@ -89,7 +88,6 @@ def main(argv: list[str] | None = None) -> None:
     add_memory_budget_flag(p)
     add_recipe_flags(p, Recipe("sweep"), exclude=("alpha",), default_text="each recipe's")  # alpha: --alphas
     args = p.parse_args(argv)
-    set_memory_budget(args.memory_budget)
     torch.set_num_threads(1)
     with (
         one_line_errors("dm1-sweep"),

@@ -23,7 +23,6 @@ from mcap.records import Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 from dm1.rollout_log.mcap_records import iter_records
-from dm1.utils.memory_budget import MemoryBudgetError
 
 __all__ = ["JsonDecoderFactory", "PartialMCAPWarning", "read_mcap", "read_mcap_metadata"]
 
@@ -79,8 +78,6 @@ def read_mcap(path: str | os.PathLike[str]) -> dict[str, list[tuple[int, Any]]]:
                         )
                     decoded = decode_of[record.channel_id](record.data)
                     messages.setdefault(channel.topic, []).append((record.log_time, decoded))
-        except MemoryBudgetError:
-            raise
         except (*_DAMAGED, KeyError) as err:  # KeyError: a message of a channel never declared
             count = sum(len(m) for m in messages.values())
             warnings.warn(

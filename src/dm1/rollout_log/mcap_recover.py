@@ -26,7 +26,6 @@ from dm1.rollout_log.mcap_records import iter_records
 from dm1.rollout_log.mcap_writer import CHUNK_BYTES
 from dm1.rollout_log.topics import ACTION_TOPIC
 from dm1.utils.atomic import atomic_path
-from dm1.utils.memory_budget import MemoryBudgetError
 
 __all__ = ["RecoveredLog", "recover_mcap", "recovered_path"]
 
@@ -56,8 +55,6 @@ def _records(stream, name: Path) -> tuple[list, str | None]:
     try:
         for record in iter_records(stream, name):
             records.append(record)
-    except MemoryBudgetError:
-        raise
     except (McapError, EndOfFile, ValueError, zstandard.ZstdError) as err:
         return records, type(err).__name__
     return records, None

@@ -8,6 +8,7 @@ before the hash) load without that check.
 
 from __future__ import annotations
 
+import math
 import os
 import zipfile
 from pathlib import Path
@@ -167,9 +168,9 @@ def check_weights(
             )
         if not value.is_floating_point() or not value.numel():
             continue
-        if not torch.isfinite(value).all():
+        largest = float(value.abs().max())  # NaN or inf when any entry is
+        if not math.isfinite(largest):
             raise CheckpointError(f"{path}: {name} weight {key!r} has non-finite values (NaN or inf)")
-        largest = float(value.abs().max())
         if largest > MAX_ABS_WEIGHT:
             raise CheckpointError(
                 f"{path}: {name} weight {key!r} holds values up to {largest:.3g}, beyond any trained "

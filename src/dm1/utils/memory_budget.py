@@ -28,8 +28,9 @@ _SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]?)i?B?\s*$", re.IGNORECASE)
 _UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
 
 
-class MemoryBudgetError(ValueError):
-    """A file declares more data than the memory budget allows; nothing of it was read."""
+class MemoryBudgetError(Exception):
+    """A file declares more data than the memory budget allows; nothing of it was read. Not a
+    ``ValueError``: the readers' handlers of damaged bytes let it through unchanged."""
 
 
 def parse_size(text: str) -> int:

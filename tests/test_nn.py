@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch import nn
 from tensordict import TensorDict
 
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss
@@ -13,6 +14,7 @@ from dm1.nn import (
     FlowVelocityNet,
     ImageObsEncoder,
     MLPObsEncoder,
+    PixelConv2d,
     RandomShift,
     SinusoidalEmbedding,
     ViTEncoder,
@@ -87,6 +89,42 @@ def test_random_shift_only_in_training():
     assert all(found)
 
 
+
+@pytest.mark.parametrize("dtype", [torch.uint8, torch.float32])
+def test_random_shift_is_a_clamped_translation_by_its_drawn_offsets(dtype):
+    """Output pixel (y, x) of image i is input pixel (clamp(y + dy_i - pad), clamp(x + dx_i - pad)), with
+    (dy_i, dx_i) the i-th row of one ``randint(0, 2 pad + 1, [N, 2])`` draw; uint8 in, uint8 out."""
+    pad, n, h, w = 3, 5, 11, 13
+    images = torch.randint(0, 256, (n, 2, h, w), dtype=torch.uint8).to(dtype)
+    torch.manual_seed(4)
+    shifted = RandomShift(pad).train()(images)
+    torch.manual_seed(4)
+    offsets = torch.randint(0, 2 * pad + 1, (n, 2))
+    rows = (torch.arange(h)[None] + offsets[:, :1] - pad).clamp(0, h - 1)  # [N, H]
+    cols = (torch.arange(w)[None] + offsets[:, 1:] - pad).clamp(0, w - 1)  # [N, W]
+    expected = torch.stack([images[i][:, rows[i]][:, :, cols[i]] for i in range(n)])
+    assert shifted.dtype == dtype and torch.equal(shifted, expected)
+
+
+@pytest.mark.parametrize("dtype", [torch.uint8, torch.float32])
+def test_pixel_conv_is_the_conv_of_centred_pixels(dtype):
+    """PixelConv2d(frames) == Conv2d(frames in [0, 1] - 0.5) with the same parameters, values and
+    gradients; its state dict is a Conv2d's."""
+    torch.manual_seed(0)
+    frames = torch.randint(0, 256, (3, 3, 20, 20), dtype=torch.uint8)
+    pixels = frames.float() / 255.0
+    folded = PixelConv2d(3, 5, 8, stride=4)
+    plain = nn.Conv2d(3, 5, 8, stride=4)
+    plain.load_state_dict(folded.state_dict())
+    out = folded(frames if dtype == torch.uint8 else pixels)
+    expected = plain(pixels - 0.5)
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+    weights = torch.randn_like(out)
+    (out * weights).sum().backward()
+    (expected * weights).sum().backward()
+    torch.testing.assert_close(folded.weight.grad, plain.weight.grad, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(folded.bias.grad, plain.bias.grad, rtol=1e-4, atol=1e-4)
+
 def image_net(cameras=("agentview",), size=36, backbone="vit"):
     enc = ImageObsEncoder(
         cameras,
@@ -134,20 +172,29 @@ def test_image_encoder_names_an_unknown_backbone():
         ImageObsEncoder(["agentview"], 5, backbone="resnet")
 
 
-def test_image_net_with_random_shift_trains_in_split_mode_as_in_fused_mode():
-    """The hand-written JVP reuses the one forward pass, so the random shift is drawn once, as in fused."""
-    net, td = image_net(), image_batch()
+@pytest.mark.parametrize("backbone", ["vit", "cnn"])
+def test_image_net_with_random_shift_trains_in_split_mode_as_in_fused_mode(backbone):
+    """The hand-written JVP reuses the one forward pass, so the random shift is drawn once, as in fused:
+    the same losses (the dispersion's on the condition included) and the same gradient on every
+    parameter (what lets the image presets take the cheaper split path)."""
+    net, td = image_net(backbone=backbone), image_batch()
     results = []
     for mode in ("split", "fused"):
         net.zero_grad()
         torch.manual_seed(5)
-        out = MeanFlowLoss(net, jvp=mode)(td)
-        out["loss_meanflow"].backward()
-        vit_grad = net.cond_embed.vit["agentview"].patchify[0].weight.grad
-        assert vit_grad is not None and vit_grad.abs().sum() > 0
-        results.append((out["mse"].detach(), vit_grad.clone()))
-    torch.testing.assert_close(results[0][0], results[1][0], rtol=1e-4, atol=1e-6)
-    torch.testing.assert_close(results[0][1], results[1][1], rtol=1e-3, atol=1e-6)
+        disp = Dispersion(net, ["cond_embed"], InfoNCEL2(0.5), 0.5)
+        out = MeanFlowLoss(net, jvp=mode, dispersion=disp)(td)
+        (out["loss_meanflow"] + out["loss_dispersive"]).backward()
+        first = next(net.cond_embed.backbones["agentview"].parameters()).grad
+        assert first is not None and first.abs().sum() > 0
+        grads = {name: p.grad.clone() for name, p in net.named_parameters() if p.grad is not None}
+        results.append((out["mse"].detach(), out["loss_dispersive"].detach(), grads))
+    (mse, disp_loss, grads), (mse_f, disp_f, grads_f) = results
+    torch.testing.assert_close(mse, mse_f, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(disp_loss, disp_f, rtol=1e-4, atol=1e-6)
+    assert grads.keys() == grads_f.keys()
+    for name in grads:
+        torch.testing.assert_close(grads[name], grads_f[name], rtol=1e-3, atol=1e-6, msg=name)
 
 
 @pytest.mark.parametrize("batch_shape", [(), (3,), (2, 3)])

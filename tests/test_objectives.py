@@ -27,6 +27,7 @@ OBJECTIVES = {
     "shortcut": ShortCutLoss,
     "meanflow": MeanFlowLoss,
     "meanflow_fused": lambda net, **kw: MeanFlowLoss(net, jvp="fused", **kw),
+    "meanflow_autograd": lambda net, **kw: MeanFlowLoss(net, jvp="autograd", **kw),
 }
 
 
@@ -99,6 +100,40 @@ class TestObjectiveContract:
         td["action_mask"] = torch.ones(32, 3, dtype=torch.bool)
         with pytest.raises(ValueError, match="action_mask"):
             loss(td)
+
+    def test_observation_draws_equal_repeated_observations_with_one_encoder_pass(self, name):
+        """K draws per observation: the same losses and gradients as the batch with every observation
+        repeated K times (the same random draws), the encoder run on the B observations only, and a
+        dispersion on the condition that sees each observation once and reaches the encoder."""
+        net, td, draws = small_net(), batch(b=8), 3
+        main = f"loss_{name.split('_')[0]}"
+        rows = []
+        net.cond_embed.register_forward_hook(  # the passes that carry gradient (not the targets' no-grad ones)
+            lambda module, args, out: rows.append(out.shape[0]) if torch.is_grad_enabled() else None
+        )
+        results, encoded = [], []
+        for k, data in ((draws, td), (1, td.repeat_interleave(draws, 0))):
+            net.zero_grad()
+            rows.clear()
+            torch.manual_seed(2)
+            out = OBJECTIVES[name](net, observation_draws=k)(data)
+            out[main].backward()
+            results.append((out[main].detach(), [p.grad.clone() for p in net.parameters()]))
+            encoded.append(list(rows))
+        assert encoded == [[8], [24]]
+        torch.testing.assert_close(results[0][0], results[1][0])
+        for grad, expected in zip(results[0][1], results[1][1], strict=True):
+            torch.testing.assert_close(grad, expected, rtol=1e-4, atol=1e-6)
+        net.zero_grad()
+        rows.clear()
+        disp = Dispersion(net, ["cond_embed"], InfoNCEL2(0.5), weight=1.0)
+        OBJECTIVES[name](net, dispersion=disp, observation_draws=draws)(td)["loss_dispersive"].backward()
+        assert rows == [8] and net.cond_embed.mlp[0].weight.grad.abs().sum() > 0
+        td["given_noise"] = torch.randn(8, 4, 2)
+        with pytest.raises(ValueError, match="given draws"):
+            OBJECTIVES[name](net, observation_draws=2)(td)
+        with pytest.raises(ValueError, match="observation_draws"):
+            OBJECTIVES[name](net, observation_draws=0)
 
     def test_dispersion_terms(self, name):
         net = small_net()

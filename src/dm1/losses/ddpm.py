@@ -36,7 +36,7 @@ class DDPMLoss(FlowLoss):
         diffusion_steps: ``T``, the chain's levels. Defaults to ``100`` (Diffusion Policy's).
         beta_schedule: a key of :data:`~dm1.paths.BETA_SCHEDULES`. Defaults to ``"squaredcos_cap_v2"``
             (Diffusion Policy's).
-        dispersion, action_bounds, reduction: see :class:`~dm1.losses.flow_base.FlowLoss`.
+        dispersion, action_bounds, reduction, observation_draws: see :class:`~dm1.losses.flow_base.FlowLoss`.
 
     The input key ``given_t`` (optional) gives the levels as their times ``t_k``.
 
@@ -63,9 +63,14 @@ class DDPMLoss(FlowLoss):
         dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
+        observation_draws: int = 1,
     ) -> None:
         super().__init__(
-            velocity_net, dispersion=dispersion, action_bounds=action_bounds, reduction=reduction
+            velocity_net,
+            dispersion=dispersion,
+            action_bounds=action_bounds,
+            reduction=reduction,
+            observation_draws=observation_draws,
         )
         self.schedule = DiffusionSchedule(diffusion_steps, beta_schedule)
 

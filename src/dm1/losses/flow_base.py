@@ -23,6 +23,7 @@ from torch import Tensor, nn
 from torchrl.objectives import LossModule
 
 from dm1.losses.dispersion_hooks import Dispersion, FeatureStore
+from dm1.utils.checks import check_range
 
 __all__ = ["FlowLoss"]
 
@@ -46,8 +47,16 @@ class FlowLoss(LossModule):
             to the output. They are kept in ``self.dispersions``. Defaults to ``None``.
         action_bounds: data actions are clamped to ``[low, high]`` before the loss (normalised actions
             live in ``[-1, 1]``); ``None`` disables it. Defaults to ``(-1.0, 1.0)``.
-        reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample losses ``[B]``) over the batch.
-            Defaults to ``"mean"``.
+        reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample losses ``[B * observation_draws]``)
+            over the batch. Defaults to ``"mean"``.
+        observation_draws: ``K``, the (noise, time) draws per observation. With ``K > 1`` each of the
+            batch's ``B`` observations is encoded once (``velocity_net.encode``: a network with
+            ``encode`` and ``condition_key``, as :class:`~dm1.nn.FlowVelocityNet`), its condition
+            repeated for ``K`` flow rows (observation ``i`` serves rows ``i K ... i K + K - 1``), so a
+            step of ``B K`` flow rows pays the encoder for ``B`` observations: what an image encoder
+            costs, halved at ``K = 2`` for the same flow rows. Dispersion hooks on ``cond_embed`` and
+            inside it see the ``B`` observations once each; the time embeddings see all ``B K`` rows.
+            Given draws (``given_noise``...) need ``K = 1``. Defaults to ``1``.
     """
 
     @dataclass
@@ -97,8 +106,17 @@ class FlowLoss(LossModule):
         dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
+        observation_draws: int = 1,
     ) -> None:
         super().__init__()
+        check_range("observation_draws", observation_draws, low=1, integer=True)
+        if observation_draws > 1 and not (
+            hasattr(velocity_net, "encode") and hasattr(velocity_net, "condition_key")
+        ):
+            raise ValueError(
+                f"observation_draws={observation_draws} needs a velocity_net with encode() and condition_key "
+                f"(as dm1.nn.FlowVelocityNet) to encode each observation once; {type(velocity_net).__name__} has not"
+            )
         if reduction not in _REDUCTIONS:
             raise ValueError(f"reduction must be one of {_REDUCTIONS}, got {reduction!r}")
         if action_bounds is not None and not action_bounds[0] < action_bounds[1]:
@@ -107,6 +125,7 @@ class FlowLoss(LossModule):
         self.dispersions = nn.ModuleList(_dispersion_list(dispersion))
         self.action_bounds = action_bounds
         self.reduction = reduction
+        self.observation_draws = observation_draws
         self._check_net_keys()
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -145,7 +164,8 @@ class FlowLoss(LossModule):
     # -- pieces used by the subclasses -------------------------------------------------------------
 
     def _read_batch(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor | None]:
-        """The clean action chunk ``[B, H, A]`` (clamped to ``action_bounds``) and the mask ``[B, H]``."""
+        """The clean action chunk ``[B K, H, A]`` (clamped to ``action_bounds``; each of the ``B`` rows
+        repeated ``K = observation_draws`` times) and the mask ``[B K, H]``."""
         keys = self.tensor_keys
         action = tensordict.get(keys.action, None)
         if action is None:
@@ -169,6 +189,18 @@ class FlowLoss(LossModule):
                 f"{type(self).__name__}: action_mask {keys.action_mask!r} of shape {tuple(mask.shape)} "
                 f"does not match action {keys.action!r} of shape {tuple(action.shape)}"
             )
+        if self.observation_draws > 1:
+            given = [
+                k
+                for k in (keys.given_noise, keys.given_time, keys.given_interval_start)
+                if k in tensordict.keys()
+            ]
+            if given:
+                raise ValueError(
+                    f"{type(self).__name__}: given draws {given} need observation_draws=1, got {self.observation_draws}"
+                )
+            action = action.repeat_interleave(self.observation_draws, 0)
+            mask = mask.repeat_interleave(self.observation_draws, 0) if mask is not None else None
         return action, mask
 
     def _check_dtypes(self, tensordict: TensorDictBase) -> None:
@@ -199,9 +231,22 @@ class FlowLoss(LossModule):
         given = tensordict.get(getattr(self.tensor_keys, name), None)
         return draw() if given is None else given
 
+    def _observations(self, tensordict: TensorDictBase, rows: slice | Tensor) -> TensorDictBase:
+        """The observations of the flow rows ``rows`` (a slice or indices of the ``B K`` rows), one per row."""
+        if self.observation_draws == 1:
+            return tensordict[rows]
+        flow_rows = torch.arange(tensordict.batch_size[0] * self.observation_draws, device=tensordict.device)
+        return tensordict[flow_rows[rows] // self.observation_draws]
+
     def _velocity(self, tensordict: TensorDictBase, x_t: Tensor, r: Tensor, t: Tensor) -> Tensor:
-        """``u(x_t, r, t, obs)`` from the network, on a shallow copy of ``tensordict``."""
+        """``u(x_t, r, t, obs)`` from the network, on a shallow copy of ``tensordict``; when ``x_t`` has
+        ``K`` rows per observation of ``tensordict``, each observation is encoded once (``observation_draws``)."""
         keys = self.tensor_keys
+        draws = x_t.shape[0] // max(tensordict.batch_size[0], 1)
+        if draws > 1:
+            key = self.velocity_net.condition_key
+            condition = self.velocity_net.encode(tensordict.copy()).get(key)
+            tensordict = TensorDict({key: condition.repeat_interleave(draws, 0)}, [x_t.shape[0]])
         u = self.velocity_net(self._with_inputs(tensordict, x_t, r, t)).get(keys.velocity)
         if u.shape != x_t.shape:
             raise ValueError(

@@ -103,7 +103,7 @@ class MeanFlowLoss(FlowLoss):
         adaptive_p: power of the adaptive weight; 0 disables it. Defaults to ``0.0``.
         adaptive_c: its offset ``c``. Defaults to ``1e-3``.
         jvp: ``"split"``, ``"autograd"`` or ``"fused"``. Defaults to ``"split"``.
-        dispersion, action_bounds, reduction: see :class:`~dm1.losses.flow_base.FlowLoss`.
+        dispersion, action_bounds, reduction, observation_draws: see :class:`~dm1.losses.flow_base.FlowLoss`.
 
     Output keys: ``loss_meanflow``, optional dispersion terms, ``mse`` (unweighted), ``frac_r_eq_t``.
 
@@ -135,9 +135,14 @@ class MeanFlowLoss(FlowLoss):
         dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
+        observation_draws: int = 1,
     ) -> None:
         super().__init__(
-            mean_velocity_net, dispersion=dispersion, action_bounds=action_bounds, reduction=reduction
+            mean_velocity_net,
+            dispersion=dispersion,
+            action_bounds=action_bounds,
+            reduction=reduction,
+            observation_draws=observation_draws,
         )
         check_range("flow_ratio", flow_ratio, low=0, high=1)
         if jvp not in _JVP_MODES:
@@ -171,7 +176,7 @@ class MeanFlowLoss(FlowLoss):
                 dudt = net.time_derivative(primal, v[idx], idx)
                 target[idx] = target_from_derivative(v[idx], r[idx], t[idx], dudt)
                 return u, target, features
-            sub = td[idx]
+            sub = self._observations(td, idx)
             u_sub, target[idx] = meanflow_target(
                 lambda x, r_, t_: self._velocity(sub, x, r_, t_), x_t[idx], r[idx], t[idx], v[idx]
             )

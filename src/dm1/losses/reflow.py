@@ -31,7 +31,7 @@ class ReFlowLoss(FlowLoss):
     Keyword Args:
         time_sampler: distribution of ``t`` (or its name, :func:`~dm1.losses.time_sampling.as_time_sampler`).
             Defaults to ``Uniform()``.
-        dispersion, action_bounds, reduction: see :class:`~dm1.losses.flow_base.FlowLoss`.
+        dispersion, action_bounds, reduction, observation_draws: see :class:`~dm1.losses.flow_base.FlowLoss`.
 
     Output keys: ``loss_reflow``, ``loss_dispersive`` (with dispersion), ``dispersive_<layer>``, ``mse``.
 
@@ -56,9 +56,14 @@ class ReFlowLoss(FlowLoss):
         dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
+        observation_draws: int = 1,
     ) -> None:
         super().__init__(
-            velocity_net, dispersion=dispersion, action_bounds=action_bounds, reduction=reduction
+            velocity_net,
+            dispersion=dispersion,
+            action_bounds=action_bounds,
+            reduction=reduction,
+            observation_draws=observation_draws,
         )
         self.time_sampler = as_time_sampler(time_sampler, Uniform())
 

@@ -52,7 +52,7 @@ class ShortCutLoss(FlowLoss):
         max_steps: finest step count (a power of two). Defaults to ``128``.
         time_sampler: distribution of ``t`` for the flow-matching part (or its name,
             :func:`~dm1.losses.time_sampling.as_time_sampler`). Defaults to ``Uniform()``.
-        dispersion, action_bounds, reduction: see :class:`~dm1.losses.flow_base.FlowLoss`.
+        dispersion, action_bounds, reduction, observation_draws: see :class:`~dm1.losses.flow_base.FlowLoss`.
 
     Output keys: ``loss_shortcut``, optional dispersion terms, ``mse_flow``, ``mse_bootstrap``.
     """
@@ -70,9 +70,14 @@ class ShortCutLoss(FlowLoss):
         dispersion: Dispersion | Sequence[Dispersion] | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         reduction: str = "mean",
+        observation_draws: int = 1,
     ) -> None:
         super().__init__(
-            velocity_net, dispersion=dispersion, action_bounds=action_bounds, reduction=reduction
+            velocity_net,
+            dispersion=dispersion,
+            action_bounds=action_bounds,
+            reduction=reduction,
+            observation_draws=observation_draws,
         )
         check_range("bootstrap_fraction", bootstrap_fraction, low=0, high=1)
         if max_steps < 2 or max_steps & (max_steps - 1):
@@ -101,7 +106,7 @@ class ShortCutLoss(FlowLoss):
 
         target_flow = conditional_velocity(action, noise)[n_boot:]
         if n_boot:
-            boot_td = tensordict[:n_boot]
+            boot_td = self._observations(tensordict, slice(0, n_boot))
             target_boot = shortcut_target(
                 lambda x, r_, t_: self._velocity(boot_td, x, r_, t_), x_t[:n_boot], t_boot, d_boot
             )

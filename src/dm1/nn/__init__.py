@@ -13,6 +13,7 @@ from dm1.nn.image_encoder import ImageObsEncoder
 from dm1.nn.mlp import ResidualMLP
 from dm1.nn.net_config import VelocityNetConfig
 from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
+from dm1.nn.pixel_conv import PixelConv2d
 from dm1.nn.policy import FlowPolicy
 from dm1.nn.unet import ConditionalUnet1D
 from dm1.nn.velocity import EMBEDDING_LAYERS, FlowVelocityNet
@@ -28,6 +29,7 @@ __all__ = [
     "FlowVelocityNet",
     "ImageObsEncoder",
     "MLPObsEncoder",
+    "PixelConv2d",
     "PolicySpec",
     "RandomShift",
     "ResidualMLP",

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor, nn
+
+from dm1.nn.pixel_conv import PixelConv2d
 
 __all__ = ["ConvEncoder"]
 
@@ -14,7 +15,7 @@ class ConvEncoder(nn.Module):
 
     ``[N, 3, S, S]`` images (uint8 in ``[0, 255]`` or float in ``[0, 1]``) -> tokens ``[N, P, embed_dim]``,
     one per cell of the last feature map, row-major: ``P = (((S - 8) // 4 + 1 - 4) // 2 + 1 - 2)^2``, 49 at
-    84x84. Pixels are mapped to ``[-0.5, 0.5]``. The same interface as :class:`~dm1.nn.ViTEncoder`
+    84x84. Pixels are mapped to ``[-0.5, 0.5]`` inside the first convolution (:class:`~dm1.nn.PixelConv2d`). The same interface as :class:`~dm1.nn.ViTEncoder`
     (``num_patches``, ``embed_dim``), so that :class:`~dm1.nn.ImageObsEncoder`'s readout serves both.
 
     Args:
@@ -29,7 +30,7 @@ class ConvEncoder(nn.Module):
         self.image_size = image_size
         self.embed_dim = embed_dim
         self.conv = nn.Sequential(
-            nn.Conv2d(3, 32, 8, stride=4),
+            PixelConv2d(3, 32, 8, stride=4),
             nn.ReLU(),
             nn.Conv2d(32, 64, 4, stride=2),
             nn.ReLU(),
@@ -44,5 +45,4 @@ class ConvEncoder(nn.Module):
             raise ValueError(
                 f"ConvEncoder expects images [N, 3, {self.image_size}, {self.image_size}], got {tuple(images.shape)}"
             )
-        pixels = images.float() / 255.0 if images.dtype == torch.uint8 else images
-        return self.conv(pixels - 0.5).flatten(2).transpose(1, 2)
+        return self.conv(images).flatten(2).transpose(1, 2)

@@ -1,4 +1,4 @@
-"""``ImageObsEncoder``: cameras (ViT) + proprioception fused into one condition vector."""
+"""``ImageObsEncoder``: cameras (a ViT or CNN each) + proprioception fused into one condition vector."""
 
 from __future__ import annotations
 
@@ -23,8 +23,11 @@ class ImageObsEncoder(nn.Module):
     (``"cnn"``), registered as ``vit.<camera>`` / ``cnn.<camera>``; its tokens are projected to ``spatial_dim`` per patch,
     flattened and mapped to ``camera_dim`` (a learned spatial readout). Camera features of all history
     steps are concatenated with the flattened proprioception and fused by an MLP. Random-shift
-    augmentation (``shift_pad`` pixels) is applied in training mode only; because it makes the network
-    stochastic, train MeanFlow with ``MeanFlowLoss(..., jvp="fused")``.
+    augmentation (``shift_pad`` pixels, :class:`RandomShift`, on the frames as they come: uint8 stays
+    uint8 until the backbone's first convolution) is applied in training mode only. It makes the encoder
+    stochastic, which MeanFlow's default ``jvp="split"`` handles inside a :class:`~dm1.nn.FlowVelocityNet`
+    (the condition has zero tangent and ``du/dt`` comes from the one forward pass); a velocity net of
+    your own that runs the encoder inside its JVP needs ``jvp="fused"``.
 
     Args:
         cameras: camera names; keys are ``<camera>_image``.
@@ -115,7 +118,6 @@ class ImageObsEncoder(nn.Module):
                     f"{camera}_image must be [B, {self.obs_horizon}, 3, S, S], got {tuple(frames.shape)}"
                 )
             b = frames.shape[0]
-            flat = frames.flatten(0, 1)
-            flat = self.augment(flat.float() / 255.0 if flat.dtype == torch.uint8 else flat)
+            flat = self.augment(frames.flatten(0, 1))  # uint8 frames are converted by the backbone
             parts.append(self.readout[camera](self.backbones[camera](flat)).reshape(b, -1))
         return self.fuse(torch.cat(parts, dim=-1))

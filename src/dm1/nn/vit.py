@@ -6,6 +6,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from dm1.nn.pixel_conv import PixelConv2d
 from dm1.utils.checks import check_range
 
 __all__ = ["RandomShift", "ViTEncoder"]
@@ -14,7 +15,10 @@ __all__ = ["RandomShift", "ViTEncoder"]
 class RandomShift(nn.Module):
     """Random translation by up to ``pad`` pixels (replicate padding, then a random crop), per image.
 
-    Active only in training mode; the identity in eval mode. Input/output ``[N, C, H, W]`` float.
+    Active only in training mode; the identity in eval mode. Input/output ``[N, C, H, W]`` of any dtype:
+    shift uint8 frames before converting them (a quarter of the bytes to move). Each image's offsets
+    ``[N, 2]`` (row, column, each in ``[0, 2 * pad]``) are one draw of torch's generator on the images'
+    device; the crops are views of the padded batch stacked in one copy.
     """
 
     def __init__(self, pad: int = 4) -> None:
@@ -27,11 +31,10 @@ class RandomShift(nn.Module):
             return images
         n, _, h, w = images.shape
         padded = F.pad(images, (self.pad,) * 4, mode="replicate")
-        offsets = torch.randint(0, 2 * self.pad + 1, (n, 2), device=images.device)
-        rows = (torch.arange(h, device=images.device) + offsets[:, :1])[:, :, None]  # [N, H, 1]
-        cols = (torch.arange(w, device=images.device) + offsets[:, 1:])[:, None, :]  # [N, 1, W]
-        batch = torch.arange(n, device=images.device)[:, None, None]
-        return padded.permute(0, 2, 3, 1)[batch, rows, cols].permute(0, 3, 1, 2)
+        offsets = torch.randint(0, 2 * self.pad + 1, (n, 2), device=images.device).tolist()
+        return torch.stack(
+            [padded[i, :, row : row + h, col : col + w] for i, (row, col) in enumerate(offsets)]
+        )
 
 
 class _Attention(nn.Module):
@@ -69,7 +72,8 @@ class ViTEncoder(nn.Module):
 
     ``[N, 3, S, S]`` images (uint8 in ``[0, 255]`` or float in ``[0, 1]``) -> tokens ``[N, P, embed_dim]``
     with ``P = (((S - 8) // 4 + 1 - 3) // patch_stride + 1)^2``: at 84x84, 81 patches with
-    ``patch_stride=2``, 36 with 3 (121 / 49 at 96x96). Pixels are mapped to ``[-0.5, 0.5]``.
+    ``patch_stride=2``, 36 with 3 (121 / 49 at 96x96). Pixels are mapped to ``[-0.5, 0.5]`` inside the first convolution
+    (:class:`~dm1.nn.PixelConv2d`).
 
     Args:
         image_size: side ``S`` of the square input (>= 16). Defaults to ``84``.
@@ -97,7 +101,7 @@ class ViTEncoder(nn.Module):
         stem = embed_dim if stem_channels is None else stem_channels
         self.image_size = image_size
         self.patchify = nn.Sequential(
-            nn.Conv2d(3, stem, 8, stride=4), nn.GELU(), nn.Conv2d(stem, embed_dim, 3, stride=patch_stride)
+            PixelConv2d(3, stem, 8, stride=4), nn.GELU(), nn.Conv2d(stem, embed_dim, 3, stride=patch_stride)
         )
         side = ((image_size - 8) // 4 + 1 - 3) // patch_stride + 1
         self.num_patches = side * side
@@ -111,6 +115,5 @@ class ViTEncoder(nn.Module):
             raise ValueError(
                 f"ViTEncoder expects images [N, 3, {self.image_size}, {self.image_size}], got {tuple(images.shape)}"
             )
-        pixels = images.float() / 255.0 if images.dtype == torch.uint8 else images
-        tokens = self.patchify(pixels - 0.5).flatten(2).transpose(1, 2)
+        tokens = self.patchify(images).flatten(2).transpose(1, 2)
         return self.norm(self.blocks(tokens + self.position))

@@ -240,9 +240,9 @@ PRESETS: dict[str, Recipe] = {
         ),
         _preset("sc_cov", "sc", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
         _preset("dp", "dp", nfe=_DP_NFE, samplers=_DP_SAMPLERS, quick=_DP_QUICK),
-        _image_preset("mf_disp_image", "mf", **_L2_DISPERSION, options={"jvp": "fused"}),
-        _image_preset("mf_cos_image", "mf", **_COS_DISPERSION, options={"jvp": "fused"}),
-        _image_preset("mf_image", "mf", options={"jvp": "fused"}),
+        _image_preset("mf_disp_image", "mf", **_L2_DISPERSION),
+        _image_preset("mf_cos_image", "mf", **_COS_DISPERSION),
+        _image_preset("mf_image", "mf"),
         _image_preset("rf_image", "rf", nfe=_RF_NFE),
         _image_preset("dp_image", "dp", nfe=_DP_NFE, samplers=_DP_SAMPLERS),
     )

@@ -357,6 +357,27 @@ class Trainer:
                 log.close()
         return result
 
+    def train_step(self) -> TensorDictBase:
+        """One optimisation step, what :meth:`run` repeats: the next batch, the objective's losses (under
+        autocast at ``config.precision``), the finite check, backward, gradient clipping, AdamW, the
+        schedule, ``step + 1`` and the EMA (every ``config.ema_every`` steps). Returns the losses."""
+        config = self.config
+        with torch.autocast(
+            self.device.type, PRECISIONS[config.precision], enabled=config.precision != "fp32"
+        ):
+            losses = self.model(self.next_batch().to(self.device))
+        self.finite_guard.check(losses, self.step)
+        self.optimizer.zero_grad(set_to_none=True)
+        total_loss(losses).backward()
+        if config.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.params, config.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.step += 1
+        if self.ema is not None and self.step % config.ema_every == 0:
+            self.ema.update(self.net)
+        return losses
+
     def _loop(
         self,
         result: TrainResult,
@@ -367,20 +388,7 @@ class Trainer:
         config, every = self.config, self.log_config
         start, tic, before = self.step, time.perf_counter(), self.train_seconds
         while self.step < config.train_steps:
-            with torch.autocast(
-                self.device.type, PRECISIONS[config.precision], enabled=config.precision != "fp32"
-            ):
-                losses = self.model(self.next_batch().to(self.device))
-            self.finite_guard.check(losses, self.step)
-            self.optimizer.zero_grad(set_to_none=True)
-            total_loss(losses).backward()
-            if config.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(self.params, config.grad_clip)
-            self.optimizer.step()
-            self.scheduler.step()
-            self.step += 1
-            if self.ema is not None and self.step % config.ema_every == 0:
-                self.ema.update(self.net)
+            losses = self.train_step()
             bar.update(1)
             self.train_seconds = before + time.perf_counter() - tic
             keep = config.keep_every is not None and self.step % config.keep_every == 0

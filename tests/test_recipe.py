@@ -522,3 +522,38 @@ def test_an_unwritable_out_is_refused_before_any_work(tmp_path, monkeypatch, cap
         dm1.recipe.main(TINY, ["--out", str(blocker / "run")])
     err = capsys.readouterr().err
     assert stop.value.code == 2 and "cannot write the run there" in err and str(blocker / "run") in err
+
+
+def test_camera_frames_the_policy_cannot_take_are_refused_by_the_parser(tmp_path, capsys):
+    """Image recipe, ``--data``: frames of another size, channels first, float frames or a missing camera
+    are each one line naming the member and the shape the policy takes, before any work."""
+    import h5py
+
+    from dm1.recipe.presets import preset
+    from robomimic_fixture import write_robomimic
+
+    recipe = preset("mf_disp_image", "lift")  # the eye-in-hand camera at 84x84
+    key = "robot0_eye_in_hand_image"
+    cases = {
+        "small": ("frames [N, 32, 32, 3], but the policy takes [N, 84, 84, 3]", None),
+        "channels_first": ("must be uint8 [N, H, W, 3]", lambda f: f.transpose(0, 3, 1, 2)),
+        "float": (key, lambda f: f.astype(np.float32) / 255),
+        "missing": (key, "drop"),
+    }
+    for name, (message, change) in cases.items():
+        path = tmp_path / f"{name}.hdf5"
+        write_robomimic(path, (3, 2), image_keys=[key], image_hw=(32, 32) if name == "small" else (84, 84))
+        if change is not None:
+            with h5py.File(path, "r+") as file:
+                for demo in file["data"].values():
+                    for group in ("obs", "next_obs"):
+                        frames = demo[group][key][()]
+                        del demo[group][key]
+                        if change != "drop":
+                            demo[group][key] = change(frames)
+        with pytest.raises(SystemExit) as exit_info:
+            configure(recipe, ["--data", str(path), "--out", str(tmp_path / name)])
+        assert exit_info.value.code == 2, name
+        err = capsys.readouterr().err
+        assert f"--data: {path}" in err and message in err and len(err.strip().splitlines()[-1]) > 0, (name, err)
+        assert not (tmp_path / name).exists()

@@ -138,8 +138,14 @@ def configure(recipe: Recipe, argv: Sequence[str] | None = None) -> tuple[Recipe
         parser.error(f"--alpha: recipe {recipe.name!r} has no dispersion to weigh (--dispersion names one)")
     if args.data is not None:
         try:
+            image = recipe.data.obs == "image"
             runner.check_demonstrations(
-                Path(args.data), recipe.task, allow_outside_links=args.allow_outside_links
+                Path(args.data),
+                recipe.task,
+                recipe.data.obs,
+                allow_outside_links=args.allow_outside_links,
+                cameras=recipe.data.cameras if image else (),
+                image_size=recipe.data.image_size,
             )
         except DatasetError as err:
             parser.error(f"--data: {err}")

@@ -96,17 +96,24 @@ def objective(recipe: Recipe, net):
 
 
 def check_demonstrations(
-    path: Path, task: str, obs: str = "low_dim", allow_outside_links: bool = False
+    path: Path,
+    task: str,
+    obs: str = "low_dim",
+    allow_outside_links: bool = False,
+    cameras: Sequence[str] = (),
+    image_size: int | None = None,
 ) -> None:
     """:class:`~dm1.data.DatasetError` naming ``path`` unless it holds demonstrations of ``task`` (its
     ``env_args`` name the task's env) whose low-dim observations in mode ``obs`` have the task env's size
-    (:meth:`~dm1.envs.tasks.TaskSpec.observation_dim`), and that nothing it holds points outside it
+    (:meth:`~dm1.envs.tasks.TaskSpec.observation_dim`), whose ``cameras`` are uint8 ``[N, S, S, 3]``
+    frames of side ``image_size`` (the policy's input), and that nothing it holds points outside it
     (unless ``allow_outside_links``). Reads the header and the first demo only."""
     from dm1.data import DatasetError
     from dm1.data.dataset import task_for_env
     from dm1.data.robomimic_file import file_obs_key, open_demonstrations
 
     spec = get_task(task)
+    image_keys = [f"{camera}_image" for camera in cameras]
     with open_demonstrations(path, allow_outside_links) as file:
         found = task_for_env(file.env_name)
         if found != task:
@@ -114,7 +121,8 @@ def check_demonstrations(
                 f"{path}: demonstrations of env {file.env_name!r} (task {found!r}), but the recipe's "
                 f"task is {task!r}" + (f" (to train on them: --task {found})" if found else "")
             )
-        demo = file.read_demo(file.demo_names[0], [file_obs_key(k) for k in spec.observation_keys(obs)])
+        first = file.demo_names[0]
+        demo = file.read_demo(first, [file_obs_key(k) for k in spec.observation_keys(obs)], image_keys)
     if demo.actions.shape[1] != spec.action_dim:
         raise DatasetError(
             f"{path}: actions of {demo.actions.shape[1]} values, but the {task} env takes {spec.action_dim} "
@@ -126,6 +134,13 @@ def check_demonstrations(
             f"{path}: low-dim observations of {sum(sizes.values())} features ({sizes}), but the {task} "
             f"env observes {spec.observation_dim(obs)}: a policy trained on them could not be evaluated"
         )
+    for key, frames in demo.images.items():
+        if image_size is not None and frames.shape[1:] != (image_size, image_size, 3):
+            raise DatasetError(
+                f"{path}: 'data/{first}/obs/{key}' holds frames [N, {', '.join(map(str, frames.shape[1:]))}], but "
+                f"the policy takes [N, {image_size}, {image_size}, 3] (--image-size {frames.shape[1]} trains "
+                "on them as they are)"
+            )
 
 
 def load_dataset(recipe: Recipe, path: Path, allow_outside_links: bool = False):
@@ -134,8 +149,9 @@ def load_dataset(recipe: Recipe, path: Path, allow_outside_links: bool = False):
     from dm1.data import RobomimicDataset
 
     obs = recipe.data.obs
-    check_demonstrations(path, recipe.task, obs, allow_outside_links)
-    image_keys = [f"{c}_image" for c in recipe.data.cameras] if obs == "image" else []
+    cameras = recipe.data.cameras if obs == "image" else ()
+    check_demonstrations(path, recipe.task, obs, allow_outside_links, cameras, recipe.data.image_size)
+    image_keys = [f"{c}_image" for c in cameras]
     return RobomimicDataset(
         path,
         obs_keys=get_task(recipe.task).observation_keys(obs),

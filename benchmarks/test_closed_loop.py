@@ -78,7 +78,7 @@ def _compiled(task: str, config: str, tmp_path: Path):
     which, sampler, nfe = CONFIGS[config]
     loaded = load_policy(ZOO / POLICIES[task][which])
     loaded.policy.use_sampler(sampler, nfe)
-    program = export_policy(loaded.policy, loaded.normalizer, loaded.spec, batch=1)
+    program = export_policy(loaded.policy, loaded.normalizer, loaded.spec)
     path = compile_program(program, tmp_path / f"{task}_{config.replace('(', '').replace(')', '')}.pt2")
     return torch._inductor.aoti_load_package(str(path)), loaded.spec
 

@@ -91,7 +91,7 @@ def _run_loop(program, spec, task: str, steps: int) -> dict:
     rendering = _TimedRendering(env)
     obs, _ = env.reset()
     history: list[dict[str, np.ndarray]] = [obs] * spec.obs_horizon
-    policy_s, step_s, loop_s, done_steps, episodes, successes = [], [], 0.0, 0, 0, 0
+    policy_s, step_s, loop_s, render_s, done_steps, episodes, successes = [], [], 0.0, 0.0, 0, 0, 0
     while done_steps < steps:
         tic = time.perf_counter()
         observation = {
@@ -109,6 +109,7 @@ def _run_loop(program, spec, task: str, steps: int) -> dict:
             render = sum(rendering.seconds[rendered:])
             step_s.append(seconds - render)
             loop_s += seconds - render
+            render_s += render
             done_steps += 1
             if terminated or truncated:
                 episodes, successes = episodes + 1, successes + bool(terminated)
@@ -116,7 +117,6 @@ def _run_loop(program, spec, task: str, steps: int) -> dict:
                 history = [obs] * spec.obs_horizon
                 break
     env.close()
-    render_s = statistics.median(rendering.seconds)
     return {
         "control_steps": done_steps,
         "decisions": len(policy_s),
@@ -125,9 +125,9 @@ def _run_loop(program, spec, task: str, steps: int) -> dict:
         "successes": successes,
         "policy_ms_per_decision": 1e3 * statistics.median(policy_s),
         "sim_ms_per_step": 1e3 * statistics.median(step_s),
-        "render_ms_per_step": 1e3 * render_s,
+        "render_ms_per_step": 1e3 * statistics.median(rendering.seconds),
         "loop_hz": done_steps / loop_s,
-        "loop_hz_with_rendering": done_steps / (loop_s + render_s * done_steps),
+        "loop_hz_with_rendering": done_steps / (loop_s + render_s),
     }
 
 

@@ -34,6 +34,21 @@ DEADLINE_S = 60
 RECIPE = Recipe(name="mf", task="lift").with_(
     train_steps=4, batch_size=8, width=16, depth=1, time_dim=8, time_hidden=8, cond_hidden=8, nfe=(1,)
 )
+#: the checkpoints on trial: a MeanFlow policy, and a Diffusion Policy one (DDPM on the temporal U-Net,
+#: a diffusion sampler's schedule in its spec)
+RECIPES = {
+    "mf": RECIPE,
+    "dp": RECIPE.with_(
+        name="dp",
+        method="dp",
+        options={"diffusion_steps": 8},
+        architecture="unet",
+        unet_dims=(8, 16),
+        unet_groups=4,
+        nfe=(2,),
+        samplers=("ddim",),
+    ),
+}
 
 
 class _Reached(Exception):
@@ -63,11 +78,12 @@ class _Payload:
         return (print, ("this pickle ran code",))
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    root = tmp_path_factory.mktemp("trial")
+@pytest.fixture(scope="module", params=list(RECIPES))
+def trained(request, tmp_path_factory):
+    recipe = RECIPES[request.param]
+    root = tmp_path_factory.mktemp(f"trial_{request.param}")
     write_robomimic(root / "lift.hdf5", lengths=(6, 5, 7))
-    train_policy(RECIPE, load_dataset(RECIPE, root / "lift.hdf5"), root / "run", progress=False)
+    train_policy(recipe, load_dataset(recipe, root / "lift.hdf5"), root / "run", progress=False)
     result = root / "eval_nfe1.json"
     result.write_text(
         json.dumps(
@@ -82,7 +98,7 @@ def trained(tmp_path_factory):
             }
         )
     )
-    return root, root / "run" / "checkpoint.pt", root / "lift.hdf5", result
+    return root, root / "run" / "checkpoint.pt", root / "lift.hdf5", result, recipe
 
 
 def _mutants(checkpoint, data, tmp_path):
@@ -121,7 +137,7 @@ def _mutants(checkpoint, data, tmp_path):
         yield kind, path
 
 
-def _commands(root, data, result):
+def _commands(root, data, result, recipe):
     """command name -> argv builder for a checkpoint path and a fresh output folder."""
     return {
         "dm1.eval": lambda ckpt, out: (
@@ -150,11 +166,11 @@ def _commands(root, data, result):
             ],
         ),
         "recipe --resume": lambda ckpt, out: (
-            lambda argv: dm1.recipe.main(RECIPE, argv),
+            lambda argv: dm1.recipe.main(recipe, argv),
             ["--resume", "--out", str(_run_folder(ckpt, out)), "--data", str(data), "--threads", "1"],
         ),
         "recipe --init-from": lambda ckpt, out: (
-            lambda argv: dm1.recipe.main(RECIPE.with_(train_steps=1), argv),
+            lambda argv: dm1.recipe.main(recipe.with_(train_steps=1), argv),
             ["--init-from", str(ckpt), "--out", str(out / "run"), "--data", str(data), "--threads", "1"],
         ),
     }
@@ -196,7 +212,7 @@ def _outcome(main, argv, capsys) -> str:
 
 
 def test_every_command_reports_every_damaged_checkpoint_in_one_line(trained, tmp_path, monkeypatch, capsys):
-    root, checkpoint, data, result = trained
+    root, checkpoint, data, result, recipe = trained
     reference = load_policy(checkpoint).policy.state_dict()
 
     def reached(*args, **kwargs):
@@ -208,7 +224,7 @@ def test_every_command_reports_every_damaged_checkpoint_in_one_line(trained, tmp
     mutants = list(_mutants(checkpoint, data, tmp_path / "mutants"))
     counts = collections.defaultdict(collections.Counter)
     bad = []
-    for command, build in _commands(root, data, result).items():
+    for command, build in _commands(root, data, result, recipe).items():
         for i, (kind, path) in enumerate(mutants):
             out = tmp_path / "out" / f"{command.replace(' ', '_')}_{i}"
             out.mkdir(parents=True)
@@ -221,7 +237,7 @@ def test_every_command_reports_every_damaged_checkpoint_in_one_line(trained, tmp
             if outcome not in ("clear error", "harmless"):
                 bad.append((command, kind, path.name, outcome))
     for command, counter in counts.items():
-        print(f"fault trial, {command}: {dict(counter)}")
+        print(f"fault trial, {recipe.name} checkpoint, {command}: {dict(counter)}")
     assert not bad, bad
     assert all(counter["clear error"] >= len(mutants) // 2 for counter in counts.values())
 
@@ -311,4 +327,94 @@ def test_damaged_mcap_logs_read_to_the_break_with_a_warning(tmp_path, capsys):
         if outcome not in ("clear error", "harmless"):
             bad.append((kind, at, outcome))
     print(f"fault trial, MCAP logs: {dict(counts)}")
+    assert not bad, bad
+
+
+#: what a damaged LeRobotDataset folder file becomes (structural damage; see the test's docstring)
+FOLDER_DAMAGE = {
+    "deleted": None,
+    "emptied": lambda data: b"",
+    "truncated": lambda data: data[: len(data) // 2],
+    "garbage": lambda data: random.Random(len(data)).randbytes(len(data)),
+    "json of a list": lambda data: b"[1, 2, 3]",
+}
+
+
+@pytest.fixture(scope="module")
+def lerobot_folder(tmp_path_factory):
+    from dm1.data.lerobot_export import export_lerobot
+
+    root = tmp_path_factory.mktemp("trial_lerobot")
+    write_robomimic(root / "lift.hdf5", (5, 3, 4), image_keys=["agentview_image"], image_hw=(32, 32))
+    export_lerobot(root / "lift.hdf5", root / "lift_lerobot")
+    return root / "lift_lerobot"
+
+
+def _folder_frames(folder, cameras=("agentview_image",)):
+    """The training frames the folder gives (low-dim, actions and ``cameras``), or ``None`` if refused."""
+    from dm1.data import DatasetError, RobomimicDataset
+
+    try:
+        return RobomimicDataset(folder, image_keys=list(cameras)).frames
+    except DatasetError:
+        return None
+
+
+def _same_frames(frames, reference) -> bool:
+    return frames.keys() == reference.keys() and all(
+        torch.equal(frames[k], reference[k]) for k in reference.keys()
+    )
+
+
+def test_every_damaged_lerobot_folder_file_is_refused_in_one_line_or_harmless(
+    lerobot_folder, tmp_path, monkeypatch, capsys
+):
+    """Each file of a LeRobotDataset folder (metadata JSON and parquet, data parquet, the camera video)
+    deleted, emptied, cut in half, overwritten with noise or replaced by JSON of another type, then
+    given to a recipe (``--data``, up to training) and to the dataset loader with the camera: each is a
+    one-line error naming the folder's file, or harmless (the same training frames as the intact
+    folder). Bit flips inside parquet pages or video frames are not tried: the format carries no
+    checksums, so a flipped value reads as another value (``docs/data.md``)."""
+    import shutil
+
+    def reached(*args, **kwargs):
+        raise _Reached
+
+    monkeypatch.setattr("dm1.recipe.runner.Trainer.run", reached)
+    reference, low_dim = _folder_frames(lerobot_folder), _folder_frames(lerobot_folder, ())
+    files = sorted(p.relative_to(lerobot_folder) for p in lerobot_folder.rglob("*") if p.is_file())
+    counts, bad = collections.Counter(), []
+    for i, (name, damage) in enumerate((f, d) for f in files for d in FOLDER_DAMAGE):
+        folder = shutil.copytree(lerobot_folder, tmp_path / f"folder_{i}")
+        target = folder / name
+        if FOLDER_DAMAGE[damage] is None:
+            target.unlink()
+        else:
+            target.write_bytes(FOLDER_DAMAGE[damage](target.read_bytes()))
+        argv = ["--data", str(folder), "--out", str(tmp_path / f"run_{i}"), "--threads", "1"]
+        outcomes = [_outcome(lambda a: dm1.recipe.main(RECIPE, a), argv, capsys)]
+        if outcomes[0] == "accepted":  # the low-dim recipe trains on these frames: the intact folder's?
+            frames = _folder_frames(folder, ())
+            outcomes[0] = (
+                "harmless" if frames is not None and _same_frames(frames, low_dim) else "silently accepted"
+            )
+        try:
+            with _deadline(DEADLINE_S):
+                frames = _folder_frames(folder)
+            outcomes.append(
+                "clear error"
+                if frames is None
+                else "harmless"
+                if _same_frames(frames, reference)
+                else "silently accepted"
+            )
+        except _Hang:
+            outcomes.append("hang")
+        except Exception as err:  # anything but a DatasetError is what the trial looks for
+            outcomes.append(f"traceback ({type(err).__name__}: {str(err)[:120]})")
+        for command, outcome in zip(("recipe --data", "loader"), outcomes, strict=True):
+            counts[(command, outcome)] += 1
+            if outcome not in ("clear error", "harmless"):
+                bad.append((command, str(name), damage, outcome))
+    print(f"fault trial, LeRobot folder files: {dict(counts)}")
     assert not bad, bad

@@ -325,6 +325,8 @@ class LeRobotFolder:
                 raise DatasetError(f"{path}: no such video file")
             try:
                 with av.open(str(path)) as container:
+                    if not container.streams.video:
+                        raise DatasetError(f"{path}: not a decodable video (no video stream)")
                     stream = container.streams.video[0]
                     frame_bytes = stream.codec_context.width * stream.codec_context.height * 3
                     self._take(stream.frames * frame_bytes, str(path))  # what the container declares

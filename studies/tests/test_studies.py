@@ -1,5 +1,5 @@
 """The study programs under studies/ run on a tiny trained policy; the plain-torch DDPM page samples
-exactly and serves over dm1's policy-process protocol."""
+exactly and serves over dm1's policy-process protocol; the plain-torch PPO page scores what it collected."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 import loss_curves
 import numpy as np
 import plain_ddpm
+import plain_ppo
 import pytest
 import torch
 from action_fit import action_fit
@@ -113,3 +114,40 @@ def test_loss_curves_reads_the_three_logs_and_averages_per_window(tmp_path):
     rows = loss_curves.windows(curves, 100)
     assert rows[0] == {"step": 100, "dm1": 0.75, "plain": 0.8, "lerobot": 1.145}
     assert rows[1] == {"step": 200, "dm1": 0.2, "plain": None, "lerobot": 0.3}
+
+
+def test_the_plain_ppo_page_scores_its_collected_actions_exactly_and_writes_a_dm1_policy(tmp_path):
+    """Before the first update the ratio is 1 (the recomputed chunk equals the collected one: no clip,
+    no KL), GAE cuts its traces at episode ends, and the result evaluates as a dm1 policy."""
+    import csv
+
+    from dm1.eval import load_policy
+
+    batch = {
+        "reward": torch.tensor([0.0, 1.0, 0.0]),
+        "terminal": torch.tensor([False, True, False]),
+        "end": torch.tensor([False, True, True]),
+        "obs": torch.zeros(3, 2),
+        "next_obs": torch.zeros(3, 2),
+    }
+    adv, _ = plain_ppo.advantages(batch, lambda obs: torch.zeros(obs.shape[0]), 0.5, 1.0)
+    torch.testing.assert_close(adv, torch.tensor([0.5, 1.0, 0.0]))  # 0 + 0.5 * 1; 1; the next trace: 0
+    out = tmp_path / "ppo"
+    zoo = Path(__file__).resolve().parents[2] / "zoo" / "square_mf_disp.pt"
+    argv = [
+        "--init",
+        str(zoo),
+        "--iterations",
+        "1",
+        "--decisions",
+        "8",
+        "--minibatch",
+        "4",
+        "--critic-warmup",
+        "1",
+    ]
+    plain_ppo.main(["train", *argv, "--out", str(out)])
+    with (out / "log.csv").open() as f:
+        row = next(csv.DictReader(f))
+    assert float(row["clip_fraction"]) == 0 and abs(float(row["approx_kl"])) < 1e-6
+    assert load_policy(out / "policy.pt").spec.task == "square"

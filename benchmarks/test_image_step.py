@@ -14,12 +14,14 @@ show. Variants, each with its own network (same initial weights), timed in turn 
 - ``split``: today's JVP path instead (``jvp="split"``: one ordinary forward pass; ``du/dt`` from the
   trunk's hand-written JVP rules over the ``r < t`` rows, :meth:`~dm1.nn.FlowVelocityNet.time_derivative`);
 - ``split_shift``: and today's :class:`~dm1.nn.RandomShift` (uint8 frames, stacked crops);
-- ``today``: and today's :class:`~dm1.nn.PixelConv2d` (the centring folded into the first
-  convolution's weights);
+- ``split_shift_pixelconv``: and today's :class:`~dm1.nn.PixelConv2d` (the centring folded into the
+  first convolution's weights);
+- ``today``: and the CNN's convolutions on channels-last frames (:class:`~dm1.nn.ConvEncoder`): the
+  recipe's step;
 - ``today_draws2``: and half the observations per batch, each with 2 (noise, time) draws
   (``observation_draws=2``): the same 128 flow rows for half the encoder's work.
 
-The first four changes keep the function: the same losses and gradients to float rounding
+The first five changes keep the function: the same losses and gradients to float rounding
 (``tests/test_nn.py``), so success per step is the former one's and the step rate is the whole
 difference. The last one changes what a step learns from; its success per step is measured by training
 (``docs/results.md``, "A faster image step").
@@ -92,15 +94,22 @@ def _former_first_conv(conv: nn.Conv2d) -> FormerFirstConv:
     return former
 
 
-#: variant -> (the MeanFlow JVP path, today's random shift, today's first convolution, observation draws),
-#: one change at a time; the last changes the training (B / 2 observations, 2 draws each: the same flow rows)
+#: variant -> (the MeanFlow JVP path, today's random shift, today's first convolution, channels-last
+#: convolutions, observation draws), one change at a time; the last changes the training (B / 2
+#: observations, 2 draws each: the same flow rows)
 VARIANTS = {
-    "former": ("fused", False, False, 1),
-    "split": ("split", False, False, 1),
-    "split_shift": ("split", True, False, 1),
-    "today": ("split", True, True, 1),
-    "today_draws2": ("split", True, True, 2),
+    "former": ("fused", False, False, False, 1),
+    "split": ("split", False, False, False, 1),
+    "split_shift": ("split", True, False, False, 1),
+    "split_shift_pixelconv": ("split", True, True, False, 1),
+    "today": ("split", True, True, True, 1),
+    "today_draws2": ("split", True, True, True, 2),
 }
+
+
+def _contiguous_forward(backbone: nn.Module):
+    """The CNN's forward as it was: its convolutions on contiguous (channels-first) frames."""
+    return lambda images: backbone.conv(images).flatten(2).transpose(1, 2)
 
 
 def _replay_buffer(spec, batch_size: int) -> TensorDictReplayBuffer:
@@ -134,14 +143,16 @@ def _replay_buffer(spec, batch_size: int) -> TensorDictReplayBuffer:
 def _trainer(recipe, spec, net: nn.Module, variant: str, batch_size: int) -> Trainer:
     """The recipe's trainer (AdamW, schedule, EMA) over a copy of ``net`` for ``variant``, on a replay
     buffer of ``batch_size / draws`` observations per batch."""
-    jvp, shift, first_conv, draws = VARIANTS[variant]
+    jvp, shift, first_conv, channels_last, draws = VARIANTS[variant]
     net = copy.deepcopy(net)
     encoder = net.cond_embed
     if not shift:
         encoder.augment = FormerRandomShift(encoder.augment.pad)
-    if not first_conv:
-        for backbone in encoder.backbones.values():
+    for backbone in encoder.backbones.values():
+        if not first_conv:
             backbone.conv[0] = _former_first_conv(backbone.conv[0])
+        if not channels_last:
+            backbone.forward = _contiguous_forward(backbone)
     loss = objective(recipe.with_(options={"jvp": jvp, "observation_draws": draws}), net)
     buffer = _replay_buffer(spec, batch_size // draws)
     return Trainer(loss, buffer.sample, recipe.training, log=LogConfig(progress=False))

@@ -242,11 +242,16 @@ class FlowLoss(LossModule):
         """``u(x_t, r, t, obs)`` from the network, on a shallow copy of ``tensordict``; when ``x_t`` has
         ``K`` rows per observation of ``tensordict``, each observation is encoded once (``observation_draws``)."""
         keys = self.tensor_keys
-        draws = x_t.shape[0] // max(tensordict.batch_size[0], 1)
-        if draws > 1:
+        rows, observations = x_t.shape[0], tensordict.batch_size[0]
+        if rows != observations:
+            if rows != observations * self.observation_draws:
+                raise ValueError(
+                    f"{type(self).__name__}: {rows} flow rows for {observations} observations "
+                    f"(observation_draws={self.observation_draws})"
+                )
             key = self.velocity_net.condition_key
             condition = self.velocity_net.encode(tensordict.copy()).get(key)
-            tensordict = TensorDict({key: condition.repeat_interleave(draws, 0)}, [x_t.shape[0]])
+            tensordict = TensorDict({key: condition.repeat_interleave(self.observation_draws, 0)}, [rows])
         u = self.velocity_net(self._with_inputs(tensordict, x_t, r, t)).get(keys.velocity)
         if u.shape != x_t.shape:
             raise ValueError(

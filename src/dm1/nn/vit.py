@@ -17,8 +17,8 @@ class RandomShift(nn.Module):
 
     Active only in training mode; the identity in eval mode. Input/output ``[N, C, H, W]`` of any dtype:
     shift uint8 frames before converting them (a quarter of the bytes to move). Each image's offsets
-    ``[N, 2]`` (row, column, each in ``[0, 2 * pad]``) are one draw of torch's generator on the images'
-    device; the crops are views of the padded batch stacked in one copy.
+    ``[N, 2]`` (row, column, each in ``[0, 2 * pad]``) are one draw of torch's CPU generator (whatever
+    the images' device); the crops are views of the padded batch stacked in one copy.
     """
 
     def __init__(self, pad: int = 4) -> None:
@@ -31,7 +31,7 @@ class RandomShift(nn.Module):
             return images
         n, _, h, w = images.shape
         padded = F.pad(images, (self.pad,) * 4, mode="replicate")
-        offsets = torch.randint(0, 2 * self.pad + 1, (n, 2), device=images.device).tolist()
+        offsets = torch.randint(0, 2 * self.pad + 1, (n, 2)).tolist()  # on the CPU: no device sync
         return torch.stack(
             [padded[i, :, row : row + h, col : col + w] for i, (row, col) in enumerate(offsets)]
         )

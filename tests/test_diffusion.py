@@ -375,3 +375,35 @@ def test_the_image_dp_network_trains_on_two_frames_of_each_camera():
     out["loss_ddpm"].backward()
     assert isinstance(loss.velocity_net, ConditionalUnet1D) and torch.isfinite(out["loss_ddpm"])
     assert loss.velocity_net.cond_embed.cnn["agentview"].parameters().__next__().grad is not None
+
+
+def test_meanflow_trains_an_image_unet_with_random_shift_in_split_mode():
+    """A U-Net has no hand-written JVP, so split mode takes a second (torch.func.jvp) pass over the
+    r < t rows; that pass reuses the first pass's condition, so the camera's random shift (drawn once)
+    does not make the two passes differ; with 2 draws per observation too."""
+    from dm1.envs.tasks import get_task
+    from dm1.losses import MeanFlowLoss
+    from dm1.nn import build_velocity_net
+    from dm1.recipe.presets import preset
+    from dm1.recipe.runner import policy_spec
+
+    recipe = preset("dp_image", "can").with_(image_size=36, unet_dims=(8, 16), time_hidden=16, vit_embed=8)
+    spec = policy_spec(recipe, {"obs_dim": get_task("can").observation_dim("image"), "action_dim": 7})
+    net = build_velocity_net(spec).train()
+    assert not getattr(net, "has_time_derivative", False)
+    b = 6
+    td = TensorDict(
+        {
+            "observation": torch.randn(b, spec.obs_horizon, spec.obs_dim),
+            "action": torch.rand(b, spec.chunk_len, 7) * 2 - 1,
+            **{
+                f"{c}_image": torch.randint(0, 256, (b, spec.obs_horizon, 3, 36, 36), dtype=torch.uint8)
+                for c in spec.cameras
+            },
+        },
+        [b],
+    )
+    for draws in (1, 2):
+        out = MeanFlowLoss(net, observation_draws=draws)(td)
+        out["loss_meanflow"].backward()
+        assert torch.isfinite(out["loss_meanflow"])

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torch import nn
 from tensordict import TensorDict
+from torch import nn
 
 from dm1.losses import Dispersion, InfoNCEL2, MeanFlowLoss
 from dm1.nn import (
@@ -89,7 +89,6 @@ def test_random_shift_only_in_training():
     assert all(found)
 
 
-
 @pytest.mark.parametrize("dtype", [torch.uint8, torch.float32])
 def test_random_shift_is_a_clamped_translation_by_its_drawn_offsets(dtype):
     """Output pixel (y, x) of image i is input pixel (clamp(y + dy_i - pad), clamp(x + dx_i - pad)), with
@@ -106,24 +105,26 @@ def test_random_shift_is_a_clamped_translation_by_its_drawn_offsets(dtype):
     assert shifted.dtype == dtype and torch.equal(shifted, expected)
 
 
-@pytest.mark.parametrize("dtype", [torch.uint8, torch.float32])
-def test_pixel_conv_is_the_conv_of_centred_pixels(dtype):
+@pytest.mark.parametrize(("dtype", "net_dtype"), [(torch.uint8, torch.float32), (torch.float32, torch.float32), (torch.uint8, torch.float64), (torch.float64, torch.float64)])  # fmt: skip
+def test_pixel_conv_is_the_conv_of_centred_pixels(dtype, net_dtype):
     """PixelConv2d(frames) == Conv2d(frames in [0, 1] - 0.5) with the same parameters, values and
-    gradients; its state dict is a Conv2d's."""
+    gradients, in the network's dtype; its state dict is a Conv2d's."""
     torch.manual_seed(0)
     frames = torch.randint(0, 256, (3, 3, 20, 20), dtype=torch.uint8)
-    pixels = frames.float() / 255.0
-    folded = PixelConv2d(3, 5, 8, stride=4)
-    plain = nn.Conv2d(3, 5, 8, stride=4)
+    pixels = frames.to(net_dtype) / 255.0
+    folded = PixelConv2d(3, 5, 8, stride=4).to(net_dtype)
+    plain = nn.Conv2d(3, 5, 8, stride=4).to(net_dtype)
     plain.load_state_dict(folded.state_dict())
     out = folded(frames if dtype == torch.uint8 else pixels)
     expected = plain(pixels - 0.5)
+    assert out.dtype == net_dtype
     torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
     weights = torch.randn_like(out)
     (out * weights).sum().backward()
     (expected * weights).sum().backward()
     torch.testing.assert_close(folded.weight.grad, plain.weight.grad, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(folded.bias.grad, plain.bias.grad, rtol=1e-4, atol=1e-4)
+
 
 def image_net(cameras=("agentview",), size=36, backbone="vit"):
     enc = ImageObsEncoder(

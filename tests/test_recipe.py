@@ -537,8 +537,11 @@ def test_camera_frames_the_policy_cannot_take_are_refused_by_the_parser(tmp_path
     cases = {
         "small": ("frames [N, 32, 32, 3], but the policy takes [N, 84, 84, 3]", None),
         "channels_first": ("must be uint8 [N, H, W, 3]", lambda f: f.transpose(0, 3, 1, 2)),
-        "float": (key, lambda f: f.astype(np.float32) / 255),
-        "missing": (key, "drop"),
+        "float": (
+            f"'data/demo_0/obs/{key}' must be unsigned integer, got dtype float32",
+            lambda f: (f / 255).astype(np.float32),
+        ),
+        "missing": (f"observation key(s) ['{key}'] absent from 'data/demo_0/obs'", "drop"),
     }
     for name, (message, change) in cases.items():
         path = tmp_path / f"{name}.hdf5"
@@ -554,6 +557,6 @@ def test_camera_frames_the_policy_cannot_take_are_refused_by_the_parser(tmp_path
         with pytest.raises(SystemExit) as exit_info:
             configure(recipe, ["--data", str(path), "--out", str(tmp_path / name)])
         assert exit_info.value.code == 2, name
-        err = capsys.readouterr().err
-        assert f"--data: {path}" in err and message in err and len(err.strip().splitlines()[-1]) > 0, (name, err)
+        last = capsys.readouterr().err.strip().splitlines()[-1]  # the error: the last line, one line
+        assert f"--data: {path}" in last and message in last, (name, last)
         assert not (tmp_path / name).exists()

@@ -193,7 +193,7 @@ class FlowLoss(LossModule):
             given = [
                 k
                 for k in (keys.given_noise, keys.given_time, keys.given_interval_start)
-                if k in tensordict.keys()
+                if tensordict.get(k, None) is not None
             ]
             if given:
                 raise ValueError(
@@ -242,15 +242,17 @@ class FlowLoss(LossModule):
         """``u(x_t, r, t, obs)`` from the network, on a shallow copy of ``tensordict``; when ``x_t`` has
         ``K`` rows per observation of ``tensordict``, each observation is encoded once (``observation_draws``)."""
         keys = self.tensor_keys
-        rows, observations = x_t.shape[0], tensordict.batch_size[0]
-        if rows != observations:
+        if self.observation_draws > 1 and x_t.shape[0] != tensordict.batch_size[0]:
+            rows, observations = x_t.shape[0], tensordict.batch_size[0]
             if rows != observations * self.observation_draws:
                 raise ValueError(
                     f"{type(self).__name__}: {rows} flow rows for {observations} observations "
                     f"(observation_draws={self.observation_draws})"
                 )
             key = self.velocity_net.condition_key
-            condition = self.velocity_net.encode(tensordict.copy()).get(key)
+            condition = tensordict.get(key, None)  # already encoded (MeanFlow's two-pass target)
+            if condition is None:
+                condition = self.velocity_net.encode(tensordict.copy()).get(key)
             tensordict = TensorDict({key: condition.repeat_interleave(self.observation_draws, 0)}, [rows])
         u = self.velocity_net(self._with_inputs(tensordict, x_t, r, t)).get(keys.velocity)
         if u.shape != x_t.shape:

@@ -167,6 +167,9 @@ class MeanFlowLoss(FlowLoss):
         net = self.velocity_net
         hand_written = self.jvp == "split" and getattr(net, "has_time_derivative", False)
         with self._capture() as features, net.record_primal() if hand_written else nullcontext() as primal:
+            if not hand_written and hasattr(net, "encode") and hasattr(net, "condition_key"):
+                # the second pass reuses this condition: a random shift in the encoder is drawn once
+                td = td.copy().set(net.condition_key, net.encode(td.copy()).get(net.condition_key))
             u = self._velocity(td, x_t, r, t)
         target = v.clone()
         if not (idx.stop > idx.start if isinstance(idx, slice) else idx.numel()):

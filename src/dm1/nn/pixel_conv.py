@@ -28,4 +28,4 @@ class PixelConv2d(nn.Conv2d):
         scale = 1.0 / 255.0 if images.dtype == torch.uint8 else 1.0
         weight = self.weight * scale
         bias = self.bias - 0.5 * self.weight.sum(dim=(1, 2, 3))
-        return self._conv_forward(images.float(), weight, bias)
+        return self._conv_forward(images.to(weight.dtype), weight, bias)

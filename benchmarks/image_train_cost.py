@@ -22,10 +22,10 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from dm1.envs.tasks import get_task
 from dm1.nn import build_velocity_net
 from dm1.recipe.presets import preset
 from dm1.recipe.runner import objective, policy_spec
+from dm1.tasks import get_task
 from dm1.train import total_loss
 
 #: what ``--backbones`` sets on the preset ("recipe": nothing)

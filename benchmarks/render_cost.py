@@ -54,7 +54,7 @@ def main() -> None:
 
     from dm1.envs.camera import RENDER_QUALITIES, CameraRenderer
     from dm1.envs.robosuite_import import make_robosuite
-    from dm1.envs.tasks import get_task
+    from dm1.tasks import get_task
 
     task = get_task(args.task)
     rng = np.random.default_rng(0)

@@ -45,8 +45,8 @@ import torch
 from dm1.cli.types import torch_threads
 from dm1.deploy import compile_program, export_policy
 from dm1.envs import RobosuiteGymEnv
-from dm1.envs.tasks import get_task
 from dm1.eval import load_policy
+from dm1.tasks import get_task
 
 ZOO = Path(__file__).resolve().parents[1] / "zoo"
 #: task -> (the 1-NFE policy, the ReFlow policy run at 128 Euler steps)

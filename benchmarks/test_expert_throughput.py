@@ -28,8 +28,8 @@ def _rollout_rate(worker: int) -> tuple[int, float]:
     import torch
 
     torch.set_num_threads(1)
-    from dm1.envs.tasks import get_task
     from dm1.experts import demo_seed, make_expert, make_expert_env, run_episode
+    from dm1.tasks import get_task
 
     env = make_expert_env(TASK)
     expert = make_expert(TASK, env)

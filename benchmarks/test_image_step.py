@@ -50,10 +50,10 @@ from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorStorage
 
 from dm1.cli.types import torch_threads
 from dm1.data.chunks import GatherChunks, chunk_indices
-from dm1.envs.tasks import get_task
 from dm1.nn import build_velocity_net
 from dm1.recipe.presets import preset
 from dm1.recipe.runner import objective, policy_spec
+from dm1.tasks import get_task
 from dm1.train import LogConfig, Trainer
 
 DEMOS, DEMO_STEPS = 40, 250

@@ -30,8 +30,8 @@ import torch
 from torch import nn
 
 from dm1.envs import RobosuiteGymEnv
-from dm1.envs.tasks import get_task
 from dm1.eval import load_policy
+from dm1.tasks import get_task
 from dm1.train.checkpoint import load_checkpoint, save_checkpoint
 
 

@@ -35,7 +35,8 @@ import torch
 
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.eval import EvalSetup, evaluate, load_policy
-from dm1.rollout_log.episodes import OBJECT_STATE_LAYOUTS, observation_pose_slices
+from dm1.rollout_log.episodes import observation_pose_slices
+from dm1.tasks import get_task
 from dm1.utils.atomic import atomic_path
 
 _IN_TARGET_BIN, _IN_TRASH_BIN = 27, 28  # offsets of robosuite's in-bin flags inside Transport's object-state
@@ -82,7 +83,7 @@ def transport_milestones(observation: torch.Tensor, success: bool) -> dict[str, 
     """Transport's milestones in an episode's de-normalised observations ``[T, 59]`` (module docstring)."""
     frames = observation_pose_slices("transport").frames
     lid, hammer, trash = (observation[:, frames[name][0]] for name in ("lid_handle", "payload", "trash"))
-    object_state = observation.shape[-1] - OBJECT_STATE_LAYOUTS["transport"].size
+    object_state = observation.shape[-1] - get_task("transport").object_state.size
     out_of_bin = hammer[:, 2] > 0.95
     return {
         "lid_lifted": bool((lid[:, 2] > lid[0, 2] + 0.05).any()),

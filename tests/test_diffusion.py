@@ -381,11 +381,11 @@ def test_meanflow_trains_an_image_unet_with_random_shift_in_split_mode():
     """A U-Net has no hand-written JVP, so split mode takes a second (torch.func.jvp) pass over the
     r < t rows; that pass reuses the first pass's condition, so the camera's random shift (drawn once)
     does not make the two passes differ; with 2 draws per observation too."""
-    from dm1.envs.tasks import get_task
     from dm1.losses import MeanFlowLoss
     from dm1.nn import build_velocity_net
     from dm1.recipe.presets import preset
     from dm1.recipe.runner import policy_spec
+    from dm1.tasks import get_task
 
     recipe = preset("dp_image", "can").with_(image_size=36, unet_dims=(8, 16), time_hidden=16, vit_embed=8)
     spec = policy_spec(recipe, {"obs_dim": get_task("can").observation_dim("image"), "action_dim": 7})

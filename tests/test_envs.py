@@ -13,7 +13,9 @@ from torchrl.envs.utils import check_env_specs
 from dm1.data import file_obs_key
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.envs import env_seeds, execute_chunks, make_env
-from dm1.envs.tasks import get_task
+from dm1.tasks import TASKS, get_task
+
+ONE_ARM_TASKS = sorted(t for t, spec in TASKS.items() if len(spec.robots) == 1)
 
 LIFT_OBS_DIM = 3 + 4 + 2 + 10  # eef pos, eef quat, gripper qpos, object-state (cube pos, quat, rel pos)
 ACTION_DIM = 7
@@ -220,7 +222,7 @@ def test_parallel_env_two_workers_matches_single_envs():
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"task": "stack"}, KeyError, "valid tasks: \\['can', 'lift', 'square', 'transport'\\]"),
+        ({"task": "door"}, KeyError, "valid tasks: \\['can', 'lift', 'square', 'stack', 'transport'\\]"),
         ({"task": "lift", "obs": "rgb"}, ValueError, "valid: \\['low_dim', 'image'\\]"),
         (
             {"task": "lift", "obs": "image", "cameras": ["wrist"]},
@@ -242,7 +244,7 @@ def test_normalizer_needs_both_keys():
         make_env("lift", normalizer=norm)
 
 
-@pytest.mark.parametrize("task", ["lift", "can", "square"])
+@pytest.mark.parametrize("task", ONE_ARM_TASKS)
 def test_demonstration_and_evaluation_envs_agree_on_a_seed(task):
     """The experts' env (dm1.experts.envs) and the evaluation env give the same first observation and
     MuJoCo state for the same scene seed (both reload the model at every reset, so model-level randomness
@@ -290,7 +292,7 @@ def test_expert_demonstration_replays_through_the_evaluation_env(task, seed):
     eval_env.close()
 
 
-@pytest.mark.parametrize("task", ["lift", "can", "square", "transport"])
+@pytest.mark.parametrize("task", sorted(TASKS))
 def test_task_obs_dim_is_what_the_env_observes(task):
     from dm1.envs.robosuite_gym import RobosuiteGymEnv
 
@@ -298,3 +300,22 @@ def test_task_obs_dim_is_what_the_env_observes(task):
     assert env.observation_space["observation"].shape == (get_task(task).obs_dim,)
     assert env.action_space.shape == (get_task(task).action_dim,)
     env.close()
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_object_state_layout_is_where_the_env_puts_each_pose(task):
+    """The spec's object-state layout (what the MCAP logs draw) against robosuite's own observables: its
+    size, and each logged frame's ``<frame>_pos`` and ``<frame>_quat`` at the layout's offsets."""
+    from dm1.experts.envs import make_expert_env, reset_with_seed
+
+    layout = get_task(task).object_state
+    env = make_expert_env(task)
+    obs = reset_with_seed(env, 3)
+    env.close()
+    object_state = obs["object-state"]
+    assert object_state.shape == (layout.size,)
+    for frame, start in layout.poses.items():
+        np.testing.assert_array_equal(object_state[start : start + 3], obs[f"{frame}_pos"], err_msg=frame)
+        np.testing.assert_array_equal(
+            object_state[start + 3 : start + 7], obs[f"{frame}_quat"], err_msg=frame
+        )

@@ -9,7 +9,6 @@ import h5py
 import numpy as np
 import pytest
 
-from dm1.envs.tasks import get_task
 from dm1.experts import (
     CollectSpec,
     ExpertConfig,
@@ -23,6 +22,7 @@ from dm1.experts import (
 from dm1.experts.__main__ import main
 from dm1.experts.geometry import finger_angle, quat_to_mat, yaw_of_quat
 from dm1.experts.seeds import expert_rng
+from dm1.tasks import TASKS, get_task
 from dm1.utils.seeds import EVAL_SEED_OFFSET
 
 
@@ -48,7 +48,7 @@ def _roll(envs, task: str, seed: int, config: ExpertConfig | None = None):
     return run_episode(env, expert, seed, get_task(task).low_dim_keys, steps_after_success=2)
 
 
-@pytest.mark.parametrize("task", ["lift", "can", "square"])
+@pytest.mark.parametrize("task", sorted(t for t, spec in TASKS.items() if len(spec.robots) == 1))
 @pytest.mark.parametrize("episode", [0, 1])
 def test_expert_succeeds(envs, task, episode):
     result = _roll(envs, task, demo_seed(7, episode))
@@ -216,7 +216,7 @@ def test_interrupted_run_leaves_no_file(tmp_path, monkeypatch, error):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--task", "stack"], "valid tasks"),
+        (["--task", "door"], "valid tasks"),
         (["--task", "lift", "--obs", "image", "--cameras", "nope"], "valid:"),
         (["--task", "lift", "--episodes", "0"], "positive integer"),
     ],

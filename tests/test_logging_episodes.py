@@ -12,10 +12,10 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 
 from dm1.data.normalize import MinMaxNormalizer
-from dm1.envs.tasks import get_task
 from dm1.eval import Episode, EvalSetup, evaluate
 from dm1.rollout_log import EpisodeRecorder, read_mcap, read_mcap_metadata
 from dm1.rollout_log.episodes import observation_pose_slices
+from dm1.tasks import TASKS, get_task
 
 CHUNK, ACTION_DIM, OBS_DIM, HORIZON, NFE = 4, 7, 19, 12, 3
 STEP_NS = 50_000_000  # 1 / 20 Hz
@@ -175,9 +175,10 @@ def test_camera_frames(tmp_path):
     np.testing.assert_allclose(translations, obs[:, :3], rtol=1e-6)
 
 
-@pytest.mark.parametrize(("task", "obs_dim"), [("lift", 19), ("can", 23), ("square", 23), ("transport", 59)])
-def test_pose_slices_cover_the_observation(task, obs_dim):
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_pose_slices_cover_the_observation(task):
     layout = observation_pose_slices(task)
+    obs_dim = get_task(task).obs_dim
     assert layout.obs_dim == obs_dim
     for position, quaternion in layout.frames.values():
         assert position.stop - position.start == 3 and quaternion.start == position.stop
@@ -185,7 +186,7 @@ def test_pose_slices_cover_the_observation(task, obs_dim):
     assert layout.frames["robot0_eef"] == (slice(0, 3), slice(3, 7))
 
 
-@pytest.mark.parametrize("task", ["lift", "can", "transport"])
+@pytest.mark.parametrize("task", sorted(TASKS))
 def test_pose_slices_of_the_image_observation_are_the_arms_only(task):
     layout = observation_pose_slices(task, "image")
     arms = len(get_task(task).robots)
@@ -233,7 +234,7 @@ def test_recorder_validation(tmp_path):
     with pytest.raises(ValueError, match="image_format"):
         EpisodeRecorder(tmp_path, "lift", image_format="bmp")
     with pytest.raises(KeyError, match="unknown task"):
-        EpisodeRecorder(tmp_path, "stack")
+        EpisodeRecorder(tmp_path, "door")
     recorder = EpisodeRecorder(tmp_path, "lift")
     with pytest.raises(ValueError, match="no trajectory"):
         recorder(Episode(env_index=0, index=0, success=False, return_=0.0, length=2))

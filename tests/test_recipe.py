@@ -252,10 +252,10 @@ def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tm
         ),
         (
             lambda s: (
-                s["extra"]["policy_spec"].update(task="stack"),
-                s["extra"]["recipe"].update(task="stack"),
+                s["extra"]["policy_spec"].update(task="door"),
+                s["extra"]["recipe"].update(task="door"),
             ),
-            r"unknown task 'stack'",
+            r"unknown task 'door'",
         ),
     ]
     for change, message in cases:

@@ -12,8 +12,8 @@ from dm1.data import DatasetError
 from dm1.data.render_demos import RENDER_ATTR, render_demos, rendered_cameras
 from dm1.envs.camera import CameraRenderer, mujoco_state
 from dm1.envs.robosuite_gym import RobosuiteGymEnv
-from dm1.envs.tasks import TASKS, get_task
 from dm1.experts import CollectSpec, collect
+from dm1.tasks import TASKS, get_task
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 

@@ -12,13 +12,14 @@ import pytest
 import dm1.recipe
 from dm1.recipe import sweep
 from dm1.recipe.presets import PRESETS, on_task, preset
+from dm1.tasks import TASKS
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
 
 def test_every_recipe_file_runs_its_preset():
     assert {"rf", "sc", "mf", "mf_disp", "sc_l2", "sc_cos", "sc_hinge", "sc_cov"} <= set(PRESETS)
-    tasks = ("lift", "can", "square", "transport")
+    tasks = tuple(TASKS)
     # ft_<...>_<task>.py fine-tune a pretrained policy instead (tests/test_finetune_ppo.py)
     recipe_files = [
         p for p in RECIPES.glob("*.py") if p.stem.endswith(tasks) and not p.stem.startswith("ft_")
@@ -58,13 +59,12 @@ def test_a_preset_moves_to_another_task():
 
 def test_a_low_dim_preset_takes_its_tasks_defaults_and_leaves_them_on_another_task():
     from dm1.recipe import Recipe
-    from dm1.recipe.presets import TASK_DEFAULTS
 
     defaults, lift = Recipe("x").flat(), preset("mf_disp", "lift").flat()
-    for task in ("square", "can", "transport"):
-        assert TASK_DEFAULTS[task]
+    assert not TASKS["lift"].recipes.low_dim  # the reference task: the parts' defaults
+    for task, spec in TASKS.items():
         recipe = preset("mf_disp", task).flat()
-        for name, value in TASK_DEFAULTS[task].items():
+        for name, value in spec.recipes.low_dim.items():
             assert recipe[name] == value != defaults[name], (task, name)
             assert lift[name] == defaults[name], name  # the preset's own value is Square's default task's
     assert preset("mf_disp", "can").flat()["act_steps"] is None  # Square's act_steps stays on Square
@@ -74,12 +74,11 @@ def test_a_low_dim_preset_takes_its_tasks_defaults_and_leaves_them_on_another_ta
 
 
 def test_an_image_preset_takes_its_tasks_image_defaults_and_leaves_them_on_another_task():
-    from dm1.recipe.presets import IMAGE_TASK_DEFAULTS
-
     lift = preset("mf_disp_image").flat()
-    assert set(IMAGE_TASK_DEFAULTS) == {"can", "square"}
+    image_defaults = {task: spec.recipes.image for task, spec in TASKS.items() if spec.recipes.image}
+    assert {"can", "square"} <= set(image_defaults) and "lift" not in image_defaults
     for name in ("mf_disp_image", "mf_cos_image", "mf_image", "rf_image"):
-        for task, defaults in IMAGE_TASK_DEFAULTS.items():
+        for task, defaults in image_defaults.items():
             on = preset(name, task).flat()
             for field_name, value in defaults.items():
                 assert on[field_name] == value != lift[field_name], (name, task, field_name)

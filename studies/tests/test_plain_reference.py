@@ -9,7 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from dm1.envs.tasks import get_task
+from dm1.tasks import get_task
 from robomimic_fixture import write_robomimic
 
 ARM = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2}
@@ -89,7 +89,7 @@ def test_the_image_policy_reads_the_env_keys_with_any_batch_shape():
 @pytest.mark.parametrize("task", ["can", "transport"])
 def test_plain_reference_concatenates_the_observation_in_the_env_order(task, tmp_path):
     """The page reads each arm's keys, then the objects, in the order of the env's
-    ``observation`` (dm1.envs.tasks), and normalises every value into [-1, 1]."""
+    ``observation`` (dm1.tasks), and normalises every value into [-1, 1]."""
     spec = get_task(task)
     widths = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2}
     dims = {f"robot{i}_{k}": w for i in range(len(spec.robots)) for k, w in widths.items()}

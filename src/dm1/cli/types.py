@@ -9,7 +9,7 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from dm1.envs.tasks import get_task
+from dm1.tasks import get_task
 
 __all__ = [
     "at_least",

@@ -28,7 +28,7 @@ from dm1.data.chunks import GatherChunks, chunk_indices
 from dm1.data.errors import DatasetError
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.data.robomimic_file import Demo, RobomimicFile, file_obs_key, open_demonstrations
-from dm1.envs.tasks import TASKS
+from dm1.tasks import TASKS
 from dm1.utils.digest import tensor_digest
 
 __all__ = ["RobomimicDataset", "task_for_env"]
@@ -54,7 +54,7 @@ QUAT_NORM_TOL = 1e-3
 
 
 def task_for_env(env_name: str | None) -> str | None:
-    """dm1's task name (key of :data:`dm1.envs.tasks.TASKS`) for robosuite environment ``env_name``, or None."""
+    """dm1's task name (key of :data:`dm1.tasks.TASKS`) for robosuite environment ``env_name``, or None."""
     return next((name for name, spec in TASKS.items() if spec.env_name == env_name), None)
 
 
@@ -69,7 +69,7 @@ class RobomimicDataset:
             ``<camera>_image``).
         obs_keys: low-dim observation keys concatenated, in this order, into ``observation``. robosuite's
             ``object-state`` may be given for the file's ``object``. Default: the task's
-            :attr:`~dm1.envs.tasks.TaskSpec.low_dim_keys` when ``env_args.env_name`` names a dm1 task; a file
+            :attr:`~dm1.tasks.TaskSpec.low_dim_keys` when ``env_args.env_name`` names a dm1 task; a file
             without ``env_args``, or of another environment, needs them named (the order decides what
             the policy sees, so it is never guessed).
         image_keys: image observation keys (``"agentview_image"``...) to return as uint8 ``[3, H, W]``.

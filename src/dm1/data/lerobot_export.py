@@ -33,7 +33,7 @@ from dm1.data.lerobot_layout import (
     video_key_of,
 )
 from dm1.data.robomimic_file import Demo, RobomimicFile, file_obs_key
-from dm1.envs.tasks import TASKS
+from dm1.tasks import TASKS
 
 __all__ = ["export_lerobot", "main"]
 

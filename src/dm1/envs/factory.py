@@ -44,7 +44,7 @@ from dm1.data.normalize import MinMaxNormalizer
 from dm1.envs.normalization import MinMaxTransform
 from dm1.envs.robosuite_gym import RobosuiteGymEnv, image_key
 from dm1.envs.robosuite_import import resolve_cameras
-from dm1.envs.tasks import TaskSpec, get_task
+from dm1.tasks import TaskSpec, get_task
 from dm1.utils.checks import check_range
 
 __all__ = ["env_seeds", "make_env"]
@@ -99,7 +99,7 @@ def make_env(
     """A dm1 task as a torchrl environment (pipeline and keys: module docstring).
 
     Args:
-        task: a name from :data:`dm1.envs.tasks.TASKS`.
+        task: a name from :data:`dm1.tasks.TASKS`.
         obs: one of :data:`~dm1.envs.robosuite_import.OBS_MODES` (``"image"`` adds camera images).
         cameras: cameras for ``obs="image"`` (default: the task's first camera).
         image_size: image height and width.

@@ -5,7 +5,7 @@ robosuite's own ``GymWrapper`` cannot seed resets (its ``reset(seed=...)`` only 
 down, and reports neither success nor truncation. :class:`RobosuiteGymEnv` fixes all of that:
 
 - observation ``"observation"``: float32 ``[obs_dim]``, the keys of the observation mode concatenated in
-  order (:meth:`~dm1.envs.tasks.TaskSpec.observation_keys`: with cameras, the arms' proprioception only);
+  order (:meth:`~dm1.tasks.TaskSpec.observation_keys`: with cameras, the arms' proprioception only);
 - observation ``"<camera>_image"``: uint8 ``[3, H, W]`` (channels first), upright, drawn by
   :class:`~dm1.envs.camera.CameraRenderer` (the renderer the demonstrations' images come from, not
   robosuite's own camera observations);
@@ -24,7 +24,7 @@ import numpy as np
 
 from dm1.envs.camera import CameraRenderer
 from dm1.envs.robosuite_import import CONTROL_FREQ, make_robosuite, reseed
-from dm1.envs.tasks import TaskSpec
+from dm1.tasks import TaskSpec
 
 __all__ = ["CONTROL_FREQ", "RobosuiteGymEnv", "image_key"]
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from dm1.envs.tasks import TaskSpec
+from dm1.tasks import TaskSpec
 
 __all__ = [
     "CONTROL_FREQ",
@@ -34,7 +34,7 @@ __all__ = [
 
 OBS_MODES = ("low_dim", "image")
 """``"low_dim"``: the task's ``low_dim_keys``; ``"image"``: ``<camera>_image`` per camera plus the arms'
-proprioception (:meth:`~dm1.envs.tasks.TaskSpec.observation_keys`)."""
+proprioception (:meth:`~dm1.tasks.TaskSpec.observation_keys`)."""
 
 CONTROL_FREQ = 20
 """Control steps per second (robomimic's setting)."""

@@ -18,12 +18,12 @@ from pathlib import Path
 
 from dm1.cli.errors import one_line_errors
 from dm1.cli.types import add_memory_budget_flag, at_least, task_name
-from dm1.envs.tasks import TASKS
 from dm1.eval.evaluate import evaluate
 from dm1.eval.policy_loading import load_factory
 from dm1.eval.remote import load_command
 from dm1.eval.setup import EvalSetup
 from dm1.samplers import replace_sampler, sampler_name
+from dm1.tasks import TASKS
 from dm1.train.inference_checkpoint import load_policy
 from dm1.utils.atomic import check_writable
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields

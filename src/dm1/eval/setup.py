@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.data.robomimic_file import file_obs_key
 from dm1.envs.robosuite_import import OBS_MODES
-from dm1.envs.tasks import get_task
 from dm1.eval.seeds import DEFAULT_EVAL_SEED
 from dm1.nn import PolicySpec
 from dm1.samplers import SAMPLERS
+from dm1.tasks import get_task
 from dm1.train.inference_checkpoint import LoadedPolicy
 from dm1.utils.checks import check_at_least, check_range
 from dm1.utils.dataclass_flags import flag_field
@@ -36,7 +36,7 @@ class EvalSetup:
     """One evaluation.
 
     Where:
-        task: a name from :data:`dm1.envs.tasks.TASKS`.
+        task: a name from :data:`dm1.tasks.TASKS`.
         max_episode_steps: control steps before an episode is cut (``None``: the task's robomimic horizon).
     What the policy sees and does (its contract; :meth:`for_policy` takes it from the spec):
         obs, cameras, image_size, obs_horizon, normalizer: the env's observations
@@ -142,7 +142,7 @@ class EvalSetup:
 def check_obs_keys(spec: PolicySpec, task: str) -> None:
     """``ValueError`` naming both when the policy was trained on other low-dim observation keys (or
     another order) than the env of ``task`` concatenates into ``"observation"`` in the policy's
-    observation mode (:meth:`~dm1.envs.tasks.TaskSpec.observation_keys`); a spec without ``obs_keys`` is
+    observation mode (:meth:`~dm1.tasks.TaskSpec.observation_keys`); a spec without ``obs_keys`` is
     not checked."""
     env_keys = tuple(file_obs_key(key) for key in get_task(task).observation_keys(spec.obs))
     if spec.obs_keys and tuple(spec.obs_keys) != env_keys:

@@ -10,12 +10,11 @@ from dm1.experts.base import Expert
 from dm1.experts.collect import CollectResult, CollectSpec, collect
 from dm1.experts.config import ExpertConfig
 from dm1.experts.envs import env_args, make_expert_env, reset_with_seed
-from dm1.experts.registry import EXPERTS, make_expert
+from dm1.experts.registry import make_expert
 from dm1.experts.rollout import ExpertEpisode, run_episode
 from dm1.experts.seeds import demo_seed
 
 __all__ = [
-    "EXPERTS",
     "CollectResult",
     "CollectSpec",
     "Expert",

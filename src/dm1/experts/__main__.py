@@ -15,9 +15,9 @@ import tempfile
 from pathlib import Path
 
 from dm1.cli.errors import one_line_errors
-from dm1.envs.tasks import TASKS, get_task
 from dm1.experts.collect import CollectSpec, collect
 from dm1.experts.config import ExpertConfig
+from dm1.tasks import TASKS, get_task
 from dm1.utils.atomic import check_writable
 from dm1.utils.output_lock import lock_output
 

@@ -20,13 +20,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dm1.envs.tasks import get_task
 from dm1.experts.config import ExpertConfig
 from dm1.experts.envs import env_args, make_expert_env
 from dm1.experts.registry import make_expert
 from dm1.experts.rollout import ExpertEpisode, run_episode
 from dm1.experts.seeds import EPISODES_PER_BASE, demo_seed
 from dm1.experts.writer import RobomimicWriter
+from dm1.tasks import get_task
 from dm1.utils.checks import check_range
 
 __all__ = ["CollectResult", "CollectSpec", "collect", "iter_episodes"]

@@ -16,7 +16,7 @@ from dm1.envs.robosuite_import import (
     resolve_cameras,
     robosuite_kwargs,
 )
-from dm1.envs.tasks import get_task
+from dm1.tasks import get_task
 from dm1.utils.checks import check_range
 
 __all__ = ["CONTROL_FREQ", "OBS_MODES", "env_args", "make_expert_env", "reset_with_seed"]

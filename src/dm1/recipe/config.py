@@ -19,12 +19,12 @@ from __future__ import annotations
 from dataclasses import MISSING, Field, asdict, dataclass, field, fields, replace
 
 from dm1.envs.robosuite_import import OBS_MODES
-from dm1.envs.tasks import get_task
 from dm1.eval.seeds import DEFAULT_EVAL_SEED
 from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, VelocityNetConfig
 from dm1.samplers import SAMPLERS
+from dm1.tasks import get_task
 from dm1.train.config import TrainConfig
 from dm1.train.inference_checkpoint import LoadedPolicy
 from dm1.utils.checks import check_at_least, check_range

@@ -20,11 +20,11 @@ preset runs on every task). Why the weights are what they are is in ``docs/resul
   Can, CNN, 3 training seeds at 1 NFE: 0.99 pooled, against 0.97 without dispersion and 0.72 for
   InfoNCE-cosine at 0.5, ``docs/results.md``); the ViT patchifies to 36 patches through a 32-channel
   stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal success);
-  on Can and Square a CNN per camera instead (:data:`IMAGE_TASK_DEFAULTS`); it trains with the constant
+  on Can and Square a CNN per camera instead (their ``TaskSpec.recipes.image``, :mod:`dm1.tasks`); it trains with the constant
   lr 3e-4 image Lift was measured with. ``mf_cos_image``: InfoNCE-cosine at the paper's 0.5 (the former
   ``mf_disp_image``), the third arm of the dispersion question (``studies/dispersion_seeds.py --obs
   image``). ``mf_image`` and ``rf_image``: the same network without dispersion, and rectified flow. The
-  cameras and budget per task are :data:`IMAGE_TASK_DEFAULTS`.
+  cameras and budget per task are in each task's module (:mod:`dm1.tasks`).
 """
 
 from __future__ import annotations
@@ -43,14 +43,11 @@ from dm1.recipe.config import (
     Recipe,
     TrainConfig,
 )
+from dm1.tasks import TASKS, get_task
 
 __all__ = [
     "DP_DEFAULTS",
-    "DP_IMAGE_TASK_DEFAULTS",
-    "DP_TASK_DEFAULTS",
-    "IMAGE_TASK_DEFAULTS",
     "PRESETS",
-    "TASK_DEFAULTS",
     "describe",
     "on_task",
     "preset",
@@ -67,55 +64,6 @@ _DP_NFE, _DP_SAMPLERS = (100, 10, 1), ("ddpm", "ddim", "ddim")
 #: ``--quick`` for a DP recipe: the low-dim demonstrations, a tenth of the steps (a U-Net step costs ~10x
 #: a MeanFlow step), DDIM at 10 steps
 _DP_QUICK = QUICK_LOW_DIM | {"train_steps": 300, "nfe": (10,), "samplers": ("ddim",)}
-
-
-#: what a low-dim preset changes on a task (fields of :class:`~dm1.recipe.Recipe`; no entry: the parts'
-#: defaults). Square (``docs/results.md``, "Square in 30 minutes"): 34 000 steps, at most 30 minutes of
-#: training on the project's 2-core CPU at MeanFlow's step rate, on demonstrations whose expert executes its
-#: actions with DART-style noise (std 0.1; the demos record the clean actions): 0.70 against 0.45 on
-#: clean demos at equal training time; and 2 of the 4 actions of a chunk executed before re-planning
-#: (evaluation only: 0.94 against 0.80 at 1 NFE on the same checkpoint). Can: the same DART-style
-#: demonstrations (1.00 against 0.88 at 1 NFE on held-out evaluation seed 7, 30 000 steps each). Transport:
-#: Square's lessons (DART-style demonstrations, 2 executed actions) on 100 demonstrations (the scripted
-#: two-arm expert succeeds in 66% of its noisy attempts, ~25 s each) and 40 000 steps, with a condition MLP
-#: twice as wide (59 -> 256 -> 128 instead of -> 128 -> 64): the default one cost MF 0.58 against the
-#: plain-torch page's 0.72, and at this width MF + Disp reaches 0.70 against 0.38 (1 NFE, held-out seed 7).
-TASK_DEFAULTS: dict[str, dict] = {
-    "square": {"train_steps": 34_000, "demo_action_noise": 0.1, "act_steps": 2},
-    "can": {"demo_action_noise": 0.1},
-    "transport": {
-        "demos": 100,
-        "train_steps": 40_000,
-        "demo_action_noise": 0.1,
-        "act_steps": 2,
-        "cond_hidden": 256,
-        "cond_dim": 128,
-    },
-}
-#: what image Can and Square share: the two cameras, DART-style demonstrations, the CNN and its batch
-_TWO_CAMERAS_CNN = {
-    "cameras": ("agentview", "robot0_eye_in_hand"),
-    "demo_action_noise": 0.1,
-    "image_backbone": "cnn",
-    "vit_embed": 64,
-    "batch_size": 128,
-}
-#: what an image preset changes on a task (no entry: the Lift setting, one eye-in-hand camera on the
-#: expert's clean demonstrations). Can, the paper's headline regime: agentview and eye-in-hand, the two
-#: cameras of robomimic's image datasets (the proprioception does not say where the can is, and the
-#: eye-in-hand view does not see it from the start pose's height), on Can's DART-style demonstrations;
-#: a CNN per camera with 64 channels (``docs/results.md``, "What the 0.64 was": 0.86 at 12 000 steps
-#: against the ViT's 0.42 at the same step, and 1.9x its steps per second); batch 128 (the most samples
-#: per second of 32/64/128 for the ViT, ``benchmarks/image_train_cost.py``) for 12 000 steps, about
-#: 19 minutes of the 2-core CPU. Square: Can's cameras, network and batch with low-dim Square's lessons
-#: (DART-style demonstrations, 2 of the 4 actions of a chunk executed), for 48 000 steps (about 75 minutes
-#: at Can's step rate, inside the 2-hour budget) with a checkpoint kept every 8 000 for the
-#: success-vs-training-time curve (``python studies/success_curve.py``); the step count is the
-#: curve's budget, not a measured optimum.
-IMAGE_TASK_DEFAULTS: dict[str, dict] = {
-    "can": _TWO_CAMERAS_CNN | {"train_steps": 12_000},
-    "square": _TWO_CAMERAS_CNN | {"train_steps": 48_000, "keep_every": 8_000, "act_steps": 2},
-}
 
 
 #: Diffusion Policy's published low-dim defaults (Chi et al.'s robomimic configs), held on every task over
@@ -146,47 +94,35 @@ DP_DEFAULTS: dict = {
     "ema_decay": 0.9999,
     "ema_power": 0.75,
 }
-#: a DP preset's budget per task: the MF + Disp recipe's training time at the U-Net's step rate. Square:
-#: 34 000 / 9.6, the two recipes' step rates measured side by side alone (41.7 and 4.35 steps/s at 2
-#: threads); Transport (40 000 MF steps) and Can (30 000) scaled from Square's by the ratio of one
-#: training step of the two networks at 1 thread (``docs/results.md``, "Diffusion Policy"); image Can:
-#: DP's image batch 64 and 12 000 / 1.28 steps (one step of each at 1 thread)
-DP_TASK_DEFAULTS: dict[str, dict] = {
-    "square": {"train_steps": 3_600},
-    "transport": {"train_steps": 3_900},
-    "can": {"train_steps": 2_500},
-}
-#: image Can: 6 200 steps at batch 64 is the MF + Disp image recipe's 18-29 training minutes (alone, 2 threads) at
-#: the step rate a run measured, 4.2 steps/s; 9 400, from a side-by-side step-cost ratio at 1 thread, was 1.5x that
-DP_IMAGE_TASK_DEFAULTS: dict[str, dict] = {"can": {"train_steps": 6_200, "batch_size": 64}}
 
 
-def _fields_changed_by(table: dict[str, dict], recipe: Recipe) -> dict:
-    """``recipe``'s values of the fields some task of ``table`` changes (what a task without them gets)."""
-    return {k: v for k, v in recipe.flat().items() if any(k in c for c in table.values())}
+def _fields_changed_by(family: str, recipe: Recipe) -> dict:
+    """``recipe``'s values of the fields some task's ``family`` defaults change (what a task without them
+    gets; ``family``: a :class:`~dm1.tasks.TaskRecipes` field)."""
+    changed = set().union(*(getattr(spec.recipes, family) for spec in TASKS.values()))
+    return {k: v for k, v in recipe.flat().items() if k in changed}
 
 
-_PER_TASK = _fields_changed_by(TASK_DEFAULTS, Recipe("defaults"))
-#: an image preset's Lift setting of the fields some task of IMAGE_TASK_DEFAULTS changes
-_IMAGE_PER_TASK = _fields_changed_by(
-    IMAGE_TASK_DEFAULTS, Recipe("defaults", data=_IMAGE_DATA, training=_IMAGE_TRAINING)
-)
+_PER_TASK = _fields_changed_by("low_dim", Recipe("defaults"))
+#: an image preset's Lift setting of the fields some task's image defaults change
+_IMAGE_PER_TASK = _fields_changed_by("image", Recipe("defaults", data=_IMAGE_DATA, training=_IMAGE_TRAINING))
 
 
 def on_task(recipe: Recipe, task: str) -> Recipe:
-    """``recipe`` on ``task`` (what ``--task`` does): it takes the task's :data:`TASK_DEFAULTS` (an image
-    recipe: :data:`IMAGE_TASK_DEFAULTS`); the fields any task's entry names are reset first (to the parts'
-    defaults; an image recipe: to its Lift setting). A Diffusion Policy recipe (method ``"dp"``) then
-    takes :data:`DP_DEFAULTS` and the task's :data:`DP_TASK_DEFAULTS` (an image recipe:
-    :data:`DP_IMAGE_TASK_DEFAULTS`) on top."""
+    """``recipe`` on ``task`` (what ``--task`` does): it takes the task's recipe defaults
+    (:attr:`dm1.tasks.TaskSpec.recipes`: ``low_dim``, an image recipe ``image``); the fields any task's
+    defaults name are reset first (to the parts' defaults; an image recipe: to its Lift setting). A
+    Diffusion Policy recipe (method ``"dp"``) then takes :data:`DP_DEFAULTS` and the task's ``dp`` (an
+    image recipe: ``dp_image``) on top."""
+    recipes = get_task(task).recipes
     recipe = replace(recipe, task=task)
-    if recipe.data.obs != "low_dim":
-        recipe = recipe.with_(**(_IMAGE_PER_TASK | IMAGE_TASK_DEFAULTS.get(task, {})))
+    image = recipe.data.obs != "low_dim"
+    if image:
+        recipe = recipe.with_(**(_IMAGE_PER_TASK | recipes.image))
     else:
-        recipe = recipe.with_(**(_PER_TASK | TASK_DEFAULTS.get(task, {})))
+        recipe = recipe.with_(**(_PER_TASK | recipes.low_dim))
     if recipe.objective.method == "dp":
-        table = DP_TASK_DEFAULTS if recipe.data.obs == "low_dim" else DP_IMAGE_TASK_DEFAULTS
-        return recipe.with_(**(DP_DEFAULTS | table.get(task, {})))
+        return recipe.with_(**(DP_DEFAULTS | (recipes.dp_image if image else recipes.dp)))
     return recipe
 
 

@@ -25,11 +25,11 @@ import torch
 
 from dm1.cli.types import default_device, torch_threads
 from dm1.envs.robosuite_import import resolve_cameras
-from dm1.envs.tasks import get_task
 from dm1.losses import OBJECTIVES, REGULARIZERS, Dispersion
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
 from dm1.recipe.config import Recipe
 from dm1.recipe.resume import RecipeError, check_resume, check_same_run
+from dm1.tasks import get_task
 from dm1.train import LogConfig, Trainer
 from dm1.train.trainer import CHECKPOINT_NAME
 from dm1.utils.atomic import check_writable
@@ -105,7 +105,7 @@ def check_demonstrations(
 ) -> None:
     """:class:`~dm1.data.DatasetError` naming ``path`` unless it holds demonstrations of ``task`` (its
     ``env_args`` name the task's env) whose low-dim observations in mode ``obs`` have the task env's size
-    (:meth:`~dm1.envs.tasks.TaskSpec.observation_dim`), whose ``cameras`` are uint8 ``[N, S, S, 3]``
+    (:meth:`~dm1.tasks.TaskSpec.observation_dim`), whose ``cameras`` are uint8 ``[N, S, S, 3]``
     frames of side ``image_size`` (the policy's input), and that nothing it holds points outside it
     (unless ``allow_outside_links``). Reads the header and the first demo only."""
     from dm1.data import DatasetError

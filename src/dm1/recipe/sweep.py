@@ -25,12 +25,12 @@ import torch
 
 from dm1.cli.errors import one_line_errors
 from dm1.cli.types import add_memory_budget_flag, weight
-from dm1.envs.tasks import TASKS
 from dm1.eval import read_result
 from dm1.recipe import eval_paths, run_or_collect
 from dm1.recipe.cli import add_recipe_flags, given_recipe_fields
 from dm1.recipe.config import Recipe
 from dm1.recipe.presets import PRESETS, preset
+from dm1.tasks import TASKS
 from dm1.utils.atomic import atomic_path, check_writable
 from dm1.utils.output_lock import lock_output
 

@@ -23,15 +23,14 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from dm1.envs.tasks import get_task
 from dm1.rollout_log.image_encoding import IMAGE_FORMATS
 from dm1.rollout_log.mcap_writer import EpisodeLogger, Pose
+from dm1.tasks import OBJECT_STATE_KEY, get_task
 from dm1.utils.checks import check_range
 
 if TYPE_CHECKING:
@@ -41,44 +40,17 @@ if TYPE_CHECKING:
     from dm1.eval import Episode
 
 __all__ = [
-    "OBJECT_STATE_LAYOUTS",
     "EpisodeRecorder",
-    "ObjectStateLayout",
     "ObservationPoses",
     "observation_pose_slices",
 ]
 
 _ROBOT_KEY = re.compile(r"^(robot\d+)_(eef_pos|eef_quat|gripper_qpos)$")
 _ROBOT_KEY_SIZES = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2}  # Panda: 2 finger joints
-_OBJECT_STATE_KEY = "object-state"
 _POSITION_SIZE, _QUATERNION_SIZE = 3, 4
 _QUAT_NORM_TOL = 1e-2
 _COUNTER_KEY = "counter"  # MultiStepActorWrapper's step counter: 1 on the steps where it re-planned
 _IMAGE_SUFFIX = "_image"  # dm1.envs.image_key(camera) == f"{camera}_image"
-
-
-class ObjectStateLayout(NamedTuple):
-    """robosuite's ``object-state`` vector of one task: its ``size`` and, per object frame, the offset of
-    that object's world ``pos(3)`` followed by ``quat(4)`` (``x, y, z, w``) inside it."""
-
-    size: int
-    poses: Mapping[str, int]
-
-
-OBJECT_STATE_LAYOUTS: dict[str, ObjectStateLayout] = {
-    # cube_pos, cube_quat, gripper_to_cube_pos
-    "lift": ObjectStateLayout(10, {"cube": 0}),
-    # Can_to_robot0_eef_pos, Can_to_robot0_eef_quat, Can_pos, Can_quat
-    "can": ObjectStateLayout(14, {"Can": 7}),
-    # SquareNut_to_robot0_eef_pos, SquareNut_to_robot0_eef_quat, SquareNut_pos, SquareNut_quat
-    "square": ObjectStateLayout(14, {"SquareNut": 7}),
-    # payload_pos/quat, trash_pos/quat, lid_handle_pos/quat, target_bin_pos, trash_bin_pos,
-    # payload_in_target_bin, trash_in_trash_bin, gripper0_to_payload, gripper0_to_lid_handle,
-    # gripper1_to_payload, gripper1_to_trash (the bins have no orientation and are not logged)
-    "transport": ObjectStateLayout(41, {"payload": 0, "trash": 7, "lid_handle": 14}),
-}
-"""Order of robosuite 1.5's ``object-state`` (the enabled ``"object"`` observables of the task's
-``_setup_observables``, concatenated); checked against ``env.robosuite_env._observables``."""
 
 
 class ObservationPoses(NamedTuple):
@@ -92,7 +64,7 @@ class ObservationPoses(NamedTuple):
 
 def observation_pose_slices(task: str, obs: str = "low_dim") -> ObservationPoses:
     """The pose slices of ``task``'s ``observation`` in observation mode ``obs``, from
-    :meth:`dm1.envs.tasks.TaskSpec.observation_keys` and :data:`OBJECT_STATE_LAYOUTS` (e.g. lift:
+    :meth:`dm1.tasks.TaskSpec.observation_keys` and :attr:`~dm1.tasks.TaskSpec.object_state` (e.g. lift:
     ``robot0_eef`` ``[0:3]``/``[3:7]``, ``cube`` ``[9:12]``/``[12:16]``; ``"image"``: the arms only).
 
     Raises:
@@ -103,10 +75,8 @@ def observation_pose_slices(task: str, obs: str = "low_dim") -> ObservationPoses
     quaternions: dict[str, slice] = {}
     offset = 0
     for key in spec.observation_keys(obs):
-        if key == _OBJECT_STATE_KEY:
-            if task not in OBJECT_STATE_LAYOUTS:
-                raise KeyError(f"no object-state layout for task {task!r}; add it to OBJECT_STATE_LAYOUTS")
-            layout = OBJECT_STATE_LAYOUTS[task]
+        if key == OBJECT_STATE_KEY:
+            layout = spec.object_state
             for frame, start in layout.poses.items():
                 position_start = offset + start
                 quaternion_start = position_start + _POSITION_SIZE
@@ -163,7 +133,7 @@ class EpisodeRecorder:
 
     Args:
         out_dir: directory of the files (created if missing).
-        task: the evaluated task (a :data:`dm1.envs.tasks.TASKS` name); selects the pose slices.
+        task: the evaluated task (a :data:`dm1.tasks.TASKS` name); selects the pose slices.
         obs: the policy's observation mode (``"low_dim"`` or ``"image"``: proprioception only).
         normalizer: the normaliser given to :func:`~dm1.eval.evaluate` (statistics for ``"observation"``
             and ``"action"``), or ``None`` when the env ran without one.

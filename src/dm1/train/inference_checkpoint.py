@@ -140,7 +140,7 @@ def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -
         raise CheckpointError(f"{path}: the spec's task {spec.task!r} is not its recipe's {recipe['task']!r}")
     if spec.task is not None and spec.obs_keys:  # a recipe reads its task's keys, in the task's order
         from dm1.data.robomimic_file import file_obs_key
-        from dm1.envs.tasks import get_task
+        from dm1.tasks import get_task
 
         try:
             task_keys = tuple(file_obs_key(key) for key in get_task(spec.task).observation_keys(spec.obs))

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from tensordict import TensorDict
 
 from analytic_flows import gaussian_batch
+from dm1.losses import OBJECTIVES as REGISTERED
 from dm1.losses import (
     Dispersion,
     InfoNCEL2,
@@ -22,12 +23,12 @@ from dm1.losses import (
 )
 from dm1.nn import FlowVelocityNet, MLPObsEncoder
 
+#: every registered objective (``dm1.losses.OBJECTIVES``: a new one is under these tests once registered)
+#: and MeanFlow's other two ways to its JVP
 OBJECTIVES = {
-    "reflow": ReFlowLoss,
-    "shortcut": ShortCutLoss,
-    "meanflow": MeanFlowLoss,
-    "meanflow_fused": lambda net, **kw: MeanFlowLoss(net, jvp="fused", **kw),
-    "meanflow_autograd": lambda net, **kw: MeanFlowLoss(net, jvp="autograd", **kw),
+    **REGISTERED,
+    "mf_fused": lambda net, **kw: MeanFlowLoss(net, jvp="fused", **kw),
+    "mf_autograd": lambda net, **kw: MeanFlowLoss(net, jvp="autograd", **kw),
 }
 
 
@@ -49,7 +50,7 @@ class TestObjectiveContract:
         net = small_net()
         loss = OBJECTIVES[name](net)
         out = loss(batch())
-        main = f"loss_{name.split('_')[0]}"
+        main = f"loss_{loss.loss_name}"
         assert set(loss.out_keys) == {main}
         assert out[main].ndim == 0 and torch.isfinite(out[main])
         assert all(not v.requires_grad for k, v in out.items() if not k.startswith("loss"))
@@ -62,10 +63,10 @@ class TestObjectiveContract:
         per = OBJECTIVES[name](small_net(), reduction="none")
         td = batch()
         torch.manual_seed(1)
-        none = per(td)[f"loss_{name.split('_')[0]}"]
+        none = per(td)[f"loss_{per.loss_name}"]
         per.reduction = "mean"
         torch.manual_seed(1)
-        mean = per(td)[f"loss_{name.split('_')[0]}"]
+        mean = per(td)[f"loss_{per.loss_name}"]
         assert none.shape == (16,)
         torch.testing.assert_close(none.mean(), mean)
         with pytest.raises(ValueError, match="reduction"):
@@ -86,17 +87,22 @@ class TestObjectiveContract:
             loss.set_keys(time="tau")
 
     def test_padding_mask_excludes_padded_steps(self, name):
-        """An exact network that is wrong only at padded steps has zero loss once they are masked."""
+        """Two networks that differ only at padded steps give the same loss once those are masked (and
+        different losses unmasked), whatever the objective's target; a mask of another length is refused."""
         net, td = gaussian_batch(4, 32, action_shape=(4, 2), sigma=0.0)
-        offset = torch.zeros(4, 2, dtype=torch.float64)
-        offset[2:] = 0.3
-        net.offset = offset
         loss = OBJECTIVES[name](net, action_bounds=None)
-        assert loss(td)[loss.out_keys[0]] > 1e-3
+
+        def value(offset_at_padded: float) -> torch.Tensor:
+            net.offset = torch.zeros(4, 2, dtype=torch.float64)
+            net.offset[2:] = offset_at_padded
+            torch.manual_seed(0)
+            return loss(td)[loss.out_keys[0]]
+
+        assert abs(value(0.3) - value(0.0)) > 1e-3
         mask = torch.ones(32, 4, dtype=torch.bool)
         mask[:, 2:] = False
         td["action_mask"] = mask
-        assert loss(td)[loss.out_keys[0]] < 1e-10
+        torch.testing.assert_close(value(0.3), value(0.0))
         td["action_mask"] = torch.ones(32, 3, dtype=torch.bool)
         with pytest.raises(ValueError, match="action_mask"):
             loss(td)
@@ -106,7 +112,7 @@ class TestObjectiveContract:
         repeated K times (the same random draws), the encoder run on the B observations only, and a
         dispersion on the condition that sees each observation once and reaches the encoder."""
         net, td, draws = small_net(), batch(b=8), 3
-        main = f"loss_{name.split('_')[0]}"
+        main = OBJECTIVES[name](net).out_keys[0]
         rows = []
         net.cond_embed.register_forward_hook(  # the passes that carry gradient (not the targets' no-grad ones)
             lambda module, args, out: rows.append(out.shape[0]) if torch.is_grad_enabled() else None
@@ -305,7 +311,9 @@ def test_each_objective_names_its_sampler_and_options():
     from dm1.samplers import SAMPLERS, DDPMSampler, EulerSampler, MeanFlowSampler, ShortCutSampler
 
     expected = {"mf": MeanFlowSampler, "sc": ShortCutSampler, "rf": EulerSampler, "dp": DDPMSampler}
-    assert {m: SAMPLERS[cls.default_sampler] for m, cls in OBJECTIVES.items()} == expected
+    named = {m: SAMPLERS.get(cls.default_sampler) for m, cls in OBJECTIVES.items()}
+    assert None not in named.values(), named  # a registered objective names a registered sampler
+    assert expected.items() <= named.items()
     assert objective_options("mf")["adaptive_p"] == 0.0 and "jvp" in objective_options("mf")
     assert "dispersion" not in objective_options("sc") and "bootstrap_fraction" in objective_options("sc")
     assert objective_options("dp")["diffusion_steps"] == 100

@@ -11,7 +11,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from dm1.losses import Dispersion, InfoNCECosine, MeanFlowLoss, ReFlowLoss, ShortCutLoss
+from dm1.losses import OBJECTIVES, Dispersion, InfoNCECosine
 from dm1.nn import FlowPolicy
 from dm1.samplers import EulerSampler, MeanFlowSampler, ShortCutSampler
 
@@ -47,17 +47,16 @@ def tiny_batch(batch: int = 16) -> TensorDict:
     )
 
 
-OBJECTIVES = {"meanflow": MeanFlowLoss, "reflow": ReFlowLoss, "shortcut": ShortCutLoss}
-
-
 @pytest.mark.parametrize("name", sorted(OBJECTIVES))
 @pytest.mark.parametrize("with_dispersion", [False, True])
 def test_every_objective_trains_the_users_network(name, with_dispersion):
     net = tiny_net()
     disp = Dispersion(net, ["module.obs_mlp"], InfoNCECosine(0.5), weight=1.0) if with_dispersion else None
-    losses = OBJECTIVES[name](net, dispersion=disp)(tiny_batch())
+    objective = OBJECTIVES[name](net, dispersion=disp)
+    losses = objective(tiny_batch())
     keys = [k for k in losses.keys() if k.startswith("loss_")]
-    assert keys == ([f"loss_{name}", "loss_dispersive"] if with_dispersion else [f"loss_{name}"])
+    main = f"loss_{objective.loss_name}"
+    assert keys == ([main, "loss_dispersive"] if with_dispersion else [main])
     assert all(torch.isfinite(losses[k]) for k in keys)
     if with_dispersion:  # the regularizer alone puts gradient on the layer it hooks, and only upstream
         losses["loss_dispersive"].backward()

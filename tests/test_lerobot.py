@@ -310,3 +310,27 @@ def test_dm1_trains_an_image_policy_on_a_dataset_written_by_lerobot():
     )
     losses = [row["loss_meanflow"] for row in result.history]
     assert np.isfinite(losses).all() and np.mean(losses[-3:]) < 0.5 * losses[0], losses
+
+
+def test_the_recipes_check_of_a_folder_reads_frame_shapes_without_decoding(exported, monkeypatch):
+    """``check_demonstrations`` on an image folder takes the frames' shape from the video's stream header:
+    nothing is decoded, and a policy of another image size is refused with the feature and both shapes."""
+    from dm1.data import DatasetError
+    from dm1.data.lerobot_folder import LeRobotFolder
+    from dm1.recipe.runner import check_demonstrations
+
+    def no_decoding(self, path):
+        raise AssertionError(f"decoded {path}")
+
+    monkeypatch.setattr(LeRobotFolder, "_decoded", no_decoding)
+    folder = exported / "lift_lerobot"
+    with LeRobotFolder(folder) as opened:
+        assert opened.image_shapes(opened.demo_names[0], ["agentview_image"]) == {
+            "agentview_image": (32, 32, 3)
+        }
+    check_demonstrations(folder, "lift", "image", cameras=("agentview",), image_size=32)
+    with pytest.raises(
+        DatasetError,
+        match=r"agentview_image' holds frames \[N, 32, 32, 3\], but the policy takes \[N, 84, 84, 3\]",
+    ):
+        check_demonstrations(folder, "lift", "image", cameras=("agentview",), image_size=84)

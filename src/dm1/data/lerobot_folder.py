@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -256,20 +257,12 @@ class LeRobotFolder:
 
     def read_demo(self, name: str, low_dim_keys: Sequence[str], image_keys: Sequence[str] = ()) -> Demo:
         """One episode as a :class:`~dm1.data.robomimic_file.Demo` (images ``[N, H, W, 3]`` uint8)."""
-        index = self.demo_names.index(name) if name in self.demo_names else None
-        if index is None:
-            raise self._fail(f"no episode {name!r} (episodes: {len(self.demo_names)})")
+        index = self._episode_index(name)
         start, stop = (
             int(self._episodes["dataset_from_index"][index]),
             int(self._episodes["dataset_to_index"][index]),
         )
-        unknown = [k for k in low_dim_keys if k not in self._keys]
-        unknown += [k for k in image_keys if k not in self._video_keys()]
-        if unknown:
-            low, images = self.available_obs_keys()
-            raise DatasetError(
-                f"{self.info_path}: no feature for key(s) {unknown}; low-dim keys: {low}, image keys: {images}"
-            )
+        self._check_keys(low_dim_keys, image_keys)
         low_dim = {}
         for key in low_dim_keys:
             feature, columns = self._keys[key]
@@ -278,8 +271,37 @@ class LeRobotFolder:
         actions = self._frames["action"][start:stop].astype(np.float32)
         return Demo(name=name, actions=actions, low_dim=low_dim, images=images)
 
-    def _episode_frames(self, image_key: str, index: int, start: int, stop: int) -> np.ndarray:
-        video_key = self._video_keys()[image_key]
+    def _episode_index(self, name: str) -> int:
+        if name not in self.demo_names:
+            raise self._fail(f"no episode {name!r} (episodes: {len(self.demo_names)})")
+        return self.demo_names.index(name)
+
+    def _check_keys(self, low_dim_keys: Sequence[str], image_keys: Sequence[str]) -> None:
+        unknown = [k for k in low_dim_keys if k not in self._keys]
+        unknown += [k for k in image_keys if k not in self._video_keys()]
+        if unknown:
+            low, images = self.available_obs_keys()
+            raise DatasetError(
+                f"{self.info_path}: no feature for key(s) {unknown}; low-dim keys: {low}, image keys: {images}"
+            )
+
+    def image_shapes(self, name: str, image_keys: Sequence[str]) -> dict[str, tuple[int, ...]]:
+        """The frame shape ``(H, W, 3)`` of each image key of episode ``name``, from its video's stream
+        header only (no frame is decoded), checked against info.json's feature shape."""
+        index = self._episode_index(name)
+        self._check_keys(low_dim_keys=(), image_keys=image_keys)
+        shapes = {}
+        for key in image_keys:
+            video_key = self._video_keys()[key]
+            path = self._video_path(video_key, index)
+            with self._video(path) as container:
+                context = container.streams.video[0].codec_context
+                shapes[key] = (context.height, context.width, 3)
+            self._check_frame_shape(path, video_key, shapes[key])
+        return shapes
+
+    def _video_path(self, video_key: str, index: int) -> Path:
+        """The video file of feature ``video_key`` that holds episode ``index`` (inside the folder)."""
         prefix = f"videos/{video_key}/"
         missing = [
             c for c in ("chunk_index", "file_index", "from_timestamp") if prefix + c not in self._episodes
@@ -297,6 +319,17 @@ class LeRobotFolder:
             raise self._fail(
                 f"video {path} is outside the folder (info.json's video_path); --allow-outside-links"
             )
+        return path
+
+    def _check_frame_shape(self, path: Path, video_key: str, frame_shape: tuple[int, ...]) -> None:
+        shape = self.features[video_key]["shape"]
+        if list(frame_shape) != [shape[0], shape[1], 3] and list(frame_shape) != shape:
+            raise DatasetError(f"{path}: frames of shape {list(frame_shape)}, info.json states {shape}")
+
+    def _episode_frames(self, image_key: str, index: int, start: int, stop: int) -> np.ndarray:
+        video_key = self._video_keys()[image_key]
+        prefix = f"videos/{video_key}/"
+        path = self._video_path(video_key, index)
         frames = self._decoded(path)
         first = round(float(self._episodes[prefix + "from_timestamp"][index]) * self.fps)
         timestamps = (
@@ -311,36 +344,42 @@ class LeRobotFolder:
                 f"{path}: {len(frames)} frames, but episode {self._episodes['episode_index'][index]} needs frame "
                 f"{int(wanted.max())} ({video_key}, from_timestamp {float(self._episodes[prefix + 'from_timestamp'][index]):g} s)"
             )
-        shape = self.features[video_key]["shape"]
-        if list(frames.shape[1:]) != [shape[0], shape[1], 3] and list(frames.shape[1:]) != shape:
-            raise DatasetError(f"{path}: frames of shape {list(frames.shape[1:])}, info.json states {shape}")
+        self._check_frame_shape(path, video_key, frames.shape[1:])
         return frames[wanted]
 
     def _decoded(self, path: Path) -> np.ndarray:
         """Every frame of a video file, ``[F, H, W, 3]`` uint8 (decoded once)."""
         if path not in self._videos:
-            import av
-
-            if not path.is_file():
-                raise DatasetError(f"{path}: no such video file")
-            try:
-                with av.open(str(path)) as container:
-                    if not container.streams.video:
-                        raise DatasetError(f"{path}: not a decodable video (no video stream)")
-                    stream = container.streams.video[0]
-                    frame_bytes = stream.codec_context.width * stream.codec_context.height * 3
-                    self._take(stream.frames * frame_bytes, str(path))  # what the container declares
-                    frames = []
-                    for frame in container.decode(video=0):  # and what it really holds, frame by frame
-                        if len(frames) >= stream.frames:
-                            self._take(frame_bytes, str(path))
-                        frames.append(frame.to_ndarray(format="rgb24"))
-                    self._videos[path] = np.stack(frames)
-            except DatasetError:
-                raise
-            except (av.FFmpegError, ValueError) as err:
-                raise DatasetError(f"{path}: not a decodable video ({err})") from None
+            with self._video(path) as container:
+                stream = container.streams.video[0]
+                frame_bytes = stream.codec_context.width * stream.codec_context.height * 3
+                self._take(stream.frames * frame_bytes, str(path))  # what the container declares
+                frames = []
+                for frame in container.decode(video=0):  # and what it really holds, frame by frame
+                    if len(frames) >= stream.frames:
+                        self._take(frame_bytes, str(path))
+                    frames.append(frame.to_ndarray(format="rgb24"))
+                self._videos[path] = np.stack(frames)
         return self._videos[path]
+
+    @staticmethod
+    @contextmanager
+    def _video(path: Path) -> Iterator:
+        """The PyAV container of video file ``path`` (with a video stream); a decoding failure inside the
+        block is a :class:`~dm1.data.DatasetError` naming the file."""
+        import av
+
+        if not path.is_file():
+            raise DatasetError(f"{path}: no such video file")
+        try:
+            with av.open(str(path)) as container:
+                if not container.streams.video:
+                    raise DatasetError(f"{path}: not a decodable video (no video stream)")
+                yield container
+        except DatasetError:
+            raise
+        except (av.FFmpegError, ValueError) as err:
+            raise DatasetError(f"{path}: not a decodable video ({err})") from None
 
 
 def _column(table, name: str, file: Path) -> np.ndarray:

@@ -95,6 +95,12 @@ def open_demonstrations(path: str | Path, allow_outside_links: bool = False):
     return RobomimicFile(path, allow_outside_links=allow_outside_links)
 
 
+def _check_frames(fail, where: str, dtype: np.dtype, shape: tuple[int, ...]) -> None:
+    """``fail(message)`` is raised unless frames of ``dtype`` and ``shape`` are uint8 ``[N, H, W, 3]``."""
+    if dtype != np.uint8 or len(shape) != 4 or shape[-1] != 3:
+        raise fail(f"'{where}' must be uint8 [N, H, W, 3], got {dtype} {shape}")
+
+
 def _demo_sort_key(name: str) -> tuple[int, int, str]:
     """Orders ``demo_2`` before ``demo_10`` (robomimic's numeric order); other names after, by name."""
     match = re.fullmatch(r"demo_(\d+)", name)
@@ -303,16 +309,30 @@ class RobomimicFile:
             }
             images = {key: self._read_array(obs, key, kind="u", ndims=(4,), length=n) for key in image_keys}
         for key, image in images.items():
-            if image.dtype != np.uint8 or image.shape[-1] != 3:
-                raise self._fail(
-                    f"'data/{name}/obs/{key}' must be uint8 [N, H, W, 3], got {image.dtype} {image.shape}"
-                )
+            _check_frames(self._fail, f"data/{name}/obs/{key}", image.dtype, image.shape)
         return Demo(
             name=name,
             actions=actions.astype(np.float32),
             low_dim={key: array.astype(np.float32) for key, array in low_dim.items()},
             images=images,
         )
+
+    def image_shapes(self, name: str, image_keys: Sequence[str]) -> dict[str, tuple[int, ...]]:
+        """The frame shape ``(H, W, 3)`` of each image key of demo ``name``, from the file's header only
+        (no pixel is read), with :meth:`read_demo`'s checks: uint8 ``[N, H, W, 3]``, N its actions' length.
+
+        Raises:
+            DatasetError: naming the demo and key at fault.
+        """
+        with self._errors(f"read demo 'data/{name}'"):
+            group = self._group(self._data, name)
+            n = self._dataset(group, "actions").shape[0]
+            obs = self._group(group, "obs")
+            self._check_keys_present(obs, image_keys)
+            datasets = {key: self._checked(obs, key, kind="u", ndims=(4,), length=n) for key in image_keys}
+        for key, ds in datasets.items():
+            _check_frames(self._fail, f"data/{name}/obs/{key}", ds.dtype, ds.shape)
+        return {key: tuple(ds.shape[1:]) for key, ds in datasets.items()}
 
     def read_demos(
         self, names: Sequence[str], low_dim_keys: Sequence[str], image_keys: Sequence[str] = ()
@@ -338,11 +358,11 @@ class RobomimicFile:
                 f"observation key(s) {missing} absent from '{obs.name.strip('/')}'; available: {sorted(obs)}"
             )
 
-    def _read_array(
+    def _checked(
         self, group: h5py.Group, key: str, kind: str, ndims: tuple[int, ...], length: int | None = None
-    ) -> np.ndarray:
-        """``group[key]`` as an array of dtype kind ``kind`` ('f' float, 'u' unsigned) with ``ndim`` in
-        ``ndims``, ``length`` rows when given; float arrays come back as float32 and must be finite in it."""
+    ) -> h5py.Dataset:
+        """The dataset ``group[key]``, refused unless of dtype kind ``kind`` ('f' float, 'u' unsigned) with
+        ``ndim`` in ``ndims`` and ``length`` rows when given (its header only)."""
         ds = self._dataset(group, key)
         where = f"'{ds.name.strip('/')}'"
         if ds.dtype.kind != kind:
@@ -352,6 +372,15 @@ class RobomimicFile:
             raise self._fail(f"{where} must have {' or '.join(map(str, ndims))} dims, got shape {ds.shape}")
         if length is not None and ds.shape[0] != length:
             raise self._fail(f"{where} has {ds.shape[0]} steps but the demo has {length} actions")
+        return ds
+
+    def _read_array(
+        self, group: h5py.Group, key: str, kind: str, ndims: tuple[int, ...], length: int | None = None
+    ) -> np.ndarray:
+        """:meth:`_checked`'s dataset read as an array; float arrays come back as float32 and must be
+        finite in it."""
+        ds = self._checked(group, key, kind, ndims, length)
+        where = f"'{ds.name.strip('/')}'"
         self._declared_bytes += ds.size * ds.dtype.itemsize  # everything read stays in memory: the sum counts
         check_declared_size(self._declared_bytes, f"{self.path}: reading {where} brings what the file")
         array = ds[()]

@@ -107,7 +107,8 @@ def check_demonstrations(
     ``env_args`` name the task's env) whose low-dim observations in mode ``obs`` have the task env's size
     (:meth:`~dm1.tasks.TaskSpec.observation_dim`), whose ``cameras`` are uint8 ``[N, S, S, 3]``
     frames of side ``image_size`` (the policy's input), and that nothing it holds points outside it
-    (unless ``allow_outside_links``). Reads the header and the first demo only."""
+    (unless ``allow_outside_links``). Reads the header and the first demo's low-dim arrays only: the
+    frames' shapes come from the file's (or the videos') headers, no pixel is read or decoded."""
     from dm1.data import DatasetError
     from dm1.data.dataset import task_for_env
     from dm1.data.robomimic_file import file_obs_key, open_demonstrations
@@ -122,7 +123,8 @@ def check_demonstrations(
                 f"task is {task!r}" + (f" (to train on them: --task {found})" if found else "")
             )
         first = file.demo_names[0]
-        demo = file.read_demo(first, [file_obs_key(k) for k in spec.observation_keys(obs)], image_keys)
+        demo = file.read_demo(first, [file_obs_key(k) for k in spec.observation_keys(obs)])
+        frame_shapes = file.image_shapes(first, image_keys)
     if demo.actions.shape[1] != spec.action_dim:
         raise DatasetError(
             f"{path}: actions of {demo.actions.shape[1]} values, but the {task} env takes {spec.action_dim} "
@@ -134,11 +136,11 @@ def check_demonstrations(
             f"{path}: low-dim observations of {sum(sizes.values())} features ({sizes}), but the {task} "
             f"env observes {spec.observation_dim(obs)}: a policy trained on them could not be evaluated"
         )
-    for key, frames in demo.images.items():
-        if image_size is not None and frames.shape[1:] != (image_size, image_size, 3):
+    for key, shape in frame_shapes.items():
+        if image_size is not None and shape != (image_size, image_size, 3):
             raise DatasetError(
-                f"{path}: 'data/{first}/obs/{key}' holds frames [N, {', '.join(map(str, frames.shape[1:]))}], but "
-                f"the policy takes [N, {image_size}, {image_size}, 3] (--image-size {frames.shape[1]} trains "
+                f"{path}: 'data/{first}/obs/{key}' holds frames [N, {', '.join(map(str, shape))}], but "
+                f"the policy takes [N, {image_size}, {image_size}, 3] (--image-size {shape[0]} trains "
                 "on them as they are)"
             )
 

@@ -19,16 +19,17 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
 def test_every_recipe_file_runs_its_preset():
     assert {"rf", "sc", "mf", "mf_disp", "sc_l2", "sc_cos", "sc_hinge", "sc_cov"} <= set(PRESETS)
-    tasks = tuple(TASKS)
-    # ft_<...>_<task>.py fine-tune a pretrained policy instead (tests/test_finetune_ppo.py)
-    recipe_files = [
-        p for p in RECIPES.glob("*.py") if p.stem.endswith(tasks) and not p.stem.startswith("ft_")
-    ]
-    assert len(recipe_files) >= 17
+    # one name order: recipes/<method>_<task>.py runs preset <method>, <method>_<task>_image.py runs
+    # preset <method>_image; ft_<...>_<task>.py fine-tune a pretrained policy instead (test_finetune_ppo.py)
+    recipe_files = [p for p in RECIPES.glob("*.py") if not p.stem.startswith("ft_")]
+    assert len(recipe_files) >= 25
     for path in recipe_files:
         recipe = runpy.run_path(str(path))["RECIPE"]
-        assert path.stem == f"{recipe.name}_{recipe.task}", path
-        assert recipe == preset(recipe.name, recipe.task), path
+        image = recipe.data.obs == "image"
+        assert image == recipe.name.endswith("_image"), path
+        expected = f"{recipe.name.removesuffix('_image')}_{recipe.task}" + ("_image" if image else "")
+        assert path.stem == expected, path
+        assert recipe.task in TASKS and recipe == preset(recipe.name, recipe.task), path
     image_files = sorted(RECIPES.glob("*_image.py"))
     assert {p.stem for p in image_files} >= {
         "mf_disp_lift_image",

@@ -31,8 +31,8 @@ from dm1.train import total_loss
 #: what ``--backbones`` sets on the preset ("recipe": nothing)
 BACKBONES = {
     "recipe": {},
-    "vit": {"image_backbone": "vit", "vit_embed": 128},
-    "cnn": {"image_backbone": "cnn", "vit_embed": 64},
+    "vit": {"image_backbone": "vit", "image_embed": 128},
+    "cnn": {"image_backbone": "cnn", "image_embed": 64},
 }
 
 

@@ -364,7 +364,7 @@ def test_the_image_dp_network_trains_on_two_frames_of_each_camera():
     from dm1.recipe.presets import preset
     from dm1.recipe.runner import objective, policy_spec
 
-    recipe = preset("dp_image", "can").with_(image_size=36, unet_dims=(8, 16), time_hidden=16, vit_embed=8)
+    recipe = preset("dp_image", "can").with_(image_size=36, unet_dims=(8, 16), time_hidden=16, image_embed=8)
     spec = policy_spec(recipe, {"obs_dim": 9, "action_dim": 7})
     loss = objective(recipe, build_velocity_net(spec))
     images = {f"{c}_image": torch.randint(0, 255, (4, 2, 3, 36, 36), dtype=torch.uint8) for c in spec.cameras}
@@ -387,7 +387,7 @@ def test_meanflow_trains_an_image_unet_with_random_shift_in_split_mode():
     from dm1.recipe.runner import policy_spec
     from dm1.tasks import get_task
 
-    recipe = preset("dp_image", "can").with_(image_size=36, unet_dims=(8, 16), time_hidden=16, vit_embed=8)
+    recipe = preset("dp_image", "can").with_(image_size=36, unet_dims=(8, 16), time_hidden=16, image_embed=8)
     spec = policy_spec(recipe, {"obs_dim": get_task("can").observation_dim("image"), "action_dim": 7})
     net = build_velocity_net(spec).train()
     assert not getattr(net, "has_time_derivative", False)

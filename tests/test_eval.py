@@ -219,6 +219,15 @@ def test_progress_bar_counts_episodes_and_successes(num_envs, capsys):
     )
     err = capsys.readouterr().err
     assert "eval lift toy nfe=1" in err and "3/3" in err and "success=0/3" in err and "steps_s=" in err
+    calls = []
+    evaluate(
+        ToyModule(),
+        EvalSetup("lift", episodes=3, num_envs=num_envs, max_episode_steps=6),
+        progress=lambda env, successes, frames: calls.append((env, list(successes), frames)),
+    )
+    assert not capsys.readouterr().err  # a callable instead of the bar: called, nothing printed
+    assert sum(len(s) for _, s, _ in calls) == 3 and {env for env, _, _ in calls} == set(range(num_envs))
+    assert all(frames > 0 for _, _, frames in calls)
 
 
 def test_workers_match_single_env_rollouts():

@@ -31,13 +31,13 @@ SETUPS = {
         "obs_dim": 9,
         "cameras": ("robot0_eye_in_hand",),
         "image_size": 16,
-        "net": VelocityNetConfig(vit_embed=32, vit_depth=1, vit_heads=2, shift_pad=2),
+        "net": VelocityNetConfig(image_embed=32, vit_depth=1, vit_heads=2, shift_pad=2),
     },
     "image_cnn": {  # the image recipes' backbone: PixelConv2d, channels-last convolutions
         "obs_dim": 9,
         "cameras": ("agentview", "robot0_eye_in_hand"),
         "image_size": 36,
-        "net": VelocityNetConfig(image_backbone="cnn", vit_embed=16, shift_pad=2),
+        "net": VelocityNetConfig(image_backbone="cnn", image_embed=16, shift_pad=2),
     },
 }
 

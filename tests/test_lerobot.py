@@ -296,7 +296,7 @@ def test_dm1_trains_an_image_policy_on_a_dataset_written_by_lerobot():
         obs_keys=("observation.state",),
         cameras=("front",),
         image_size=32,
-        net=VelocityNetConfig(vit_embed=16, vit_heads=2, cond_dim=16, width=32, depth=1),
+        net=VelocityNetConfig(image_embed=16, vit_heads=2, cond_dim=16, width=32, depth=1),
     )
     torch.manual_seed(0)
     buffer = dataset.replay_buffer(32, seed=0)

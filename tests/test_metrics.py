@@ -45,7 +45,7 @@ def test_embedding_stats_of_an_image_policy_read_its_cameras_and_proprioception(
     write_robomimic(path, lengths=(6, 5), image_keys=["agentview_image"], image_hw=(16, 16))
     keys = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
     dataset = RobomimicDataset(path, obs_keys=keys, image_keys=["agentview_image"])
-    net = VelocityNetConfig(vit_embed=16, vit_heads=2, cond_dim=16, width=16, depth=1)
+    net = VelocityNetConfig(image_embed=16, vit_heads=2, cond_dim=16, width=16, depth=1)
     spec = PolicySpec(
         chunk_len=4, action_dim=7, obs_dim=9, obs_keys=keys, cameras=("agentview",), image_size=16, net=net
     )

@@ -307,3 +307,16 @@ def test_a_spec_stored_before_embed_activation_existed_reads_as_mish():
     assert stored.pop("embed_activation") == "silu"  # today's default
     assert PolicySpec.from_dict(stored).net.embed_activation == "mish"  # what such checkpoints trained with
     assert PolicySpec.from_dict(stored | {"embed_activation": "silu"}).net.embed_activation == "silu"
+
+
+def test_a_spec_or_recipe_stored_under_a_former_field_name_reads_under_todays():
+    """``vit_embed`` (before 2026-12-25) is ``image_embed``: a stored spec reads as the same network, and
+    ``--resume`` compares a stored recipe under today's names."""
+    from dm1.nn import PolicySpec, VelocityNetConfig
+    from dm1.nn.net_config import with_current_names
+
+    spec = PolicySpec(chunk_len=4, action_dim=7, obs_dim=9, net=VelocityNetConfig(image_embed=16))
+    stored = spec.to_dict()
+    stored["vit_embed"] = stored.pop("image_embed")
+    assert PolicySpec.from_dict(stored) == spec
+    assert with_current_names({"vit_embed": 16, "lr": 1e-3}) == {"image_embed": 16, "lr": 1e-3}

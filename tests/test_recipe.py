@@ -47,7 +47,7 @@ def test_image_recipe_renders_its_demos_once_and_logs_camera_frames(tmp_path):
     from dm1.recipe.presets import preset
 
     tiny = preset("mf_disp_image", "can").with_(
-        demos=2, image_size=36, train_steps=3, batch_size=8, vit_embed=16, vit_heads=2, cond_dim=16,
+        demos=2, image_size=36, train_steps=3, batch_size=8, image_embed=16, vit_heads=2, cond_dim=16,
         width=32, depth=1, nfe=(1,), eval_episodes=1, max_episode_steps=6, num_envs=1, mcap_episodes=1,
     )  # fmt: skip
     data = tmp_path / "data"

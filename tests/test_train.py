@@ -454,3 +454,33 @@ def test_deferred_nan_guard_raises_at_the_next_log_row_before_anything_is_writte
         trainer.run()
     assert load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 10
     assert max(training_seconds(tmp_path)) == 10  # the row of step 15 was not logged
+
+
+@pytest.mark.parametrize(("minutes", "saved_steps"), [(None, [20]), (0.0, list(range(1, 21)))])
+def test_a_checkpoint_is_also_written_when_its_minutes_are_up(tmp_path, monkeypatch, minutes, saved_steps):
+    """``checkpoint_minutes`` adds wall-clock checkpoints to the step ones (0: after every step), and
+    leaves what the run computes alone: the last checkpoint equals the one of a run saved by steps only."""
+    saved, original = [], Trainer.save
+    monkeypatch.setattr(Trainer, "save", lambda self: (saved.append(self.step), original(self))[1])
+
+    def run(out, minutes):
+        gen = torch.Generator().manual_seed(0)
+        torch.manual_seed(0)
+        objective = ReFlowLoss(
+            FlowVelocityNet((2, 2), MLPObsEncoder(2, hidden=16, out_dim=8), width=32, depth=1),
+            action_bounds=None,
+        )
+        log = LogConfig(checkpoint_every=1000, checkpoint_minutes=minutes)
+        Trainer(
+            objective, lambda: _batch(gen), TrainConfig(train_steps=20, warmup_steps=1), log=log, out_dir=out
+        ).run()
+        return load_checkpoint(out / "checkpoint.pt")
+
+    timed = run(tmp_path / "timed", minutes)
+    assert saved == saved_steps
+    by_steps = run(tmp_path / "by_steps", None)
+    for part in ("model", "ema"):
+        for key, tensor in timed[part].items():
+            assert torch.equal(tensor, by_steps[part][key]), (part, key)
+    with pytest.raises(ValueError, match="checkpoint_minutes"):
+        LogConfig(checkpoint_minutes=-1.0)

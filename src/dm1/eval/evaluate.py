@@ -30,7 +30,7 @@ from dataclasses import replace
 from tensordict.nn import TensorDictModuleBase
 
 from dm1.envs import env_seeds
-from dm1.eval.progress import ProgressBar
+from dm1.eval.progress import EpisodeProgress, ProgressBar
 from dm1.eval.results import EvalResult, write_json
 from dm1.eval.rollout import EnvRollout, Episode, roll_out_env
 from dm1.eval.seeds import eval_base_seed
@@ -110,7 +110,7 @@ def evaluate(
     *,
     out: str | os.PathLike | None = None,
     episode_callback: EpisodeCallback | None = None,
-    progress: bool = False,
+    progress: bool | EpisodeProgress = False,
     distributed: DistributedContext | None = None,
 ) -> EvalResult:
     """Roll ``policy`` out in ``setup`` until ``setup.episodes`` episodes are counted and summarise them.
@@ -127,7 +127,9 @@ def evaluate(
         episode_callback: called in the calling process with each counted :class:`Episode`, including
             its trajectory, after all rollouts (and after ``out`` is written), in env order and then
             episode order.
-        progress: show a progress bar (counted episodes, successes so far, env steps/s) on stderr.
+        progress: ``True``: show a progress bar (counted episodes, successes so far, env steps/s) on
+            stderr; an :data:`~dm1.eval.progress.EpisodeProgress` callable: called as the bar would be, in
+            the calling process, as each batch of episodes is counted (e.g. to watch a long evaluation).
         distributed: this process's rank among several evaluating processes (module docstring); every
             rank must call ``evaluate`` with the same arguments. Rank 0 alone writes ``out``, shows the
             progress bar (of its own envs) and calls ``episode_callback`` (with every rank's episodes);
@@ -145,17 +147,17 @@ def evaluate(
     quotas = _quotas(setup.episodes, num_envs)
     keep = distributed.all_gather_object(episode_callback is not None)[0]  # rank 0's callback decides
     own = distributed.owned(range(num_envs))
-    bar = (
-        ProgressBar(sum(quotas[i] for i in own), desc=f"eval {setup.task} {setup.method} nfe={nfe}")
-        if progress and distributed.is_main
-        else None
-    )
+    bar = None
+    if callable(progress) and distributed.is_main:
+        bar = progress
+    elif progress and distributed.is_main:
+        bar = ProgressBar(sum(quotas[i] for i in own), desc=f"eval {setup.task} {setup.method} nfe={nfe}")
     try:
         rollouts = gather_rollouts(
             distributed, own, seeds, lambda: _roll_out(policy, setup, own, seeds, quotas, keep, bar)
         )
     finally:
-        if bar is not None:
+        if isinstance(bar, ProgressBar):
             bar.close()
     counted = [e for r in rollouts for e in r.episodes]
     durations = [d for r in rollouts for d in r.durations]

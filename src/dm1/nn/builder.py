@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from dm1.nn.conditioned import ConditionedNet
 from dm1.nn.image_encoder import ImageObsEncoder
-from dm1.nn.net_config import VelocityNetConfig
+from dm1.nn.net_config import VelocityNetConfig, with_current_names
 from dm1.nn.obs_encoders import FlatObsEncoder, MLPObsEncoder
 from dm1.nn.policy import FlowPolicy
 from dm1.nn.unet import ConditionalUnet1D
@@ -95,6 +95,7 @@ class PolicySpec:
     @classmethod
     def from_dict(cls, data: dict) -> PolicySpec:
         """The spec of a :meth:`to_dict` dict (``ValueError`` naming unknown keys)."""
+        data = with_current_names(data)
         contract = {f.name for f in fields(cls)} - {"net"}
         architecture = {f.name for f in fields(VelocityNetConfig)}
         unknown = sorted(set(data) - contract - architecture)
@@ -116,7 +117,7 @@ def build_velocity_net(spec: PolicySpec) -> ConditionedNet:
             obs_horizon=spec.obs_horizon,
             image_size=spec.image_size,
             backbone=net.image_backbone,
-            embed_dim=net.vit_embed,
+            embed_dim=net.image_embed,
             depth=net.vit_depth,
             heads=net.vit_heads,
             stem_channels=net.vit_stem,

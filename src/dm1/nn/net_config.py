@@ -14,10 +14,19 @@ from dm1.nn.mlp import ACTIVATIONS
 from dm1.utils.checks import check_range
 from dm1.utils.dataclass_flags import flag_field
 
-__all__ = ["ARCHITECTURES", "VelocityNetConfig"]
+__all__ = ["ARCHITECTURES", "RENAMED_FIELDS", "VelocityNetConfig", "with_current_names"]
 
 #: ``VelocityNetConfig.architecture`` -> what it builds
 ARCHITECTURES = {"mlp": "FlowVelocityNet (residual MLP trunk)", "unet": "ConditionalUnet1D (temporal U-Net)"}
+
+#: fields under the names that checkpoints written before 2026-12-25 store -> their names now
+RENAMED_FIELDS = {"vit_embed": "image_embed"}
+
+
+def with_current_names(fields: dict) -> dict:
+    """``fields`` (a stored spec or recipe) with :data:`RENAMED_FIELDS` under their current names."""
+    return {RENAMED_FIELDS.get(k, k): v for k, v in fields.items()}
+
 
 #: the sizes that must be integers >= 1 (``None`` where the field allows it)
 _POSITIVE = (
@@ -27,7 +36,7 @@ _POSITIVE = (
     "time_hidden",
     "cond_hidden",
     "cond_dim",
-    "vit_embed",
+    "image_embed",
     "vit_depth",
     "vit_heads",
     "vit_stem",
@@ -52,10 +61,10 @@ class VelocityNetConfig:
     - low-dim observations: an MLP ``cond_hidden`` -> ``cond_dim`` with ``embed_activation``
       (``cond_hidden=None``: the flattened observation, no parameters);
     - images (:class:`~dm1.nn.ImageObsEncoder`): per camera an ``image_backbone``, a ViT of
-      ``vit_embed``-wide tokens, ``vit_depth`` blocks of ``vit_heads`` heads, a first convolution of
-      ``vit_stem`` channels (``None``: ``vit_embed``), a second of stride ``vit_stride``; or a CNN
-      (:class:`~dm1.nn.ConvEncoder`) whose last convolution has ``vit_embed`` channels (the ``vit_*``
-      size fields other than ``vit_embed`` do not apply to it); random-shift augmentation of
+      ``image_embed``-wide tokens, ``vit_depth`` blocks of ``vit_heads`` heads, a first convolution of
+      ``vit_stem`` channels (``None``: ``image_embed``), a second of stride ``vit_stride``; or a CNN
+      (:class:`~dm1.nn.ConvEncoder`) whose last convolution has ``image_embed`` channels (the ``vit_*``
+      size fields other than ``image_embed`` do not apply to it); random-shift augmentation of
       ``shift_pad`` pixels; its output is ``cond_dim`` wide.
 
     ``embed_activation`` defaults to ``"silu"`` (a cheaper step than DM1's ``"mish"`` at equal success,
@@ -79,10 +88,12 @@ class VelocityNetConfig:
         "silu", "activation of the time and observation MLPs", choices=tuple(ACTIVATIONS)
     )
     image_backbone: str = flag_field("vit", "each camera's image network", choices=IMAGE_BACKBONES)
-    vit_embed: int = flag_field(128, "image backbone token width (the CNN: its last convolution's channels)")
+    image_embed: int = flag_field(
+        128, "each camera's image embedding width: the ViT's tokens, the CNN's last convolution's channels"
+    )
     vit_depth: int = flag_field(1, "ViT transformer blocks")
     vit_heads: int = flag_field(4, "ViT attention heads")
-    vit_stem: int | None = flag_field(None, "channels of the ViT's first convolution (none: vit_embed)")
+    vit_stem: int | None = flag_field(None, "channels of the ViT's first convolution (none: image_embed)")
     vit_stride: int = flag_field(2, "stride of the ViT's second convolution")
     shift_pad: int = flag_field(4, "random-shift augmentation of camera images, in pixels (0: none)")
     unet_dims: tuple[int, ...] = flag_field((64, 128, 256), "the U-Net's channels per level")

@@ -188,7 +188,8 @@ def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
 
 
 def log_config(recipe: Recipe, progress: bool = True) -> LogConfig:
-    """A recipe run's logging: 100 log rows and a checkpoint every 10% of the run."""
+    """A recipe run's logging: 100 log rows, a checkpoint every 10% of the run and at least every 5 minutes
+    (:class:`~dm1.train.LogConfig`'s ``checkpoint_minutes``)."""
     steps = recipe.training.train_steps
     return LogConfig(log_every=max(1, steps // 100), checkpoint_every=max(1, steps // 10), progress=progress)
 

@@ -21,7 +21,7 @@ TWO_CAMERAS_CNN = {
     "cameras": ("agentview", "robot0_eye_in_hand"),
     "demo_action_noise": 0.1,
     "image_backbone": "cnn",
-    "vit_embed": 64,
+    "image_embed": 64,
     "batch_size": 128,
 }
 

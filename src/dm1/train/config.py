@@ -73,14 +73,17 @@ class TrainConfig:
 class LogConfig:
     """What a run writes and shows, which does not change what it computes: a log row (CSV, and
     TensorBoard scalars under ``<out_dir>/tensorboard``) every ``log_every`` steps, a checkpoint every
-    ``checkpoint_every`` steps (with an ``out_dir``; and at the last step), a progress bar
-    (``progress``). ``tensorboard``: ``None`` when the ``tensorboard`` package is installed, ``True``
-    always (``ImportError`` without it), ``False`` never."""
+    ``checkpoint_every`` steps and whenever ``checkpoint_minutes`` of wall-clock time have passed since the
+    last one (with an ``out_dir``; and at the last step; ``None``: by steps only), so a killed run loses
+    at most that much, a progress bar (``progress``). ``tensorboard``: ``None`` when the ``tensorboard``
+    package is installed, ``True`` always (``ImportError`` without it), ``False`` never."""
 
     log_every: int = 50
     checkpoint_every: int = 1000
+    checkpoint_minutes: float | None = 5.0
     progress: bool = False
     tensorboard: bool | None = None
 
     def __post_init__(self) -> None:
         check_at_least(self, ("log_every", "checkpoint_every"))
+        check_range("checkpoint_minutes", self.checkpoint_minutes, low=0, finite=True, none_ok=True)

@@ -387,12 +387,15 @@ class Trainer:
     ) -> None:
         config, every = self.config, self.log_config
         start, tic, before = self.step, time.perf_counter(), self.train_seconds
+        saved_at = tic
         while self.step < config.train_steps:
             losses = self.train_step()
             bar.update(1)
-            self.train_seconds = before + time.perf_counter() - tic
+            now = time.perf_counter()
+            self.train_seconds = before + now - tic
             keep = config.keep_every is not None and self.step % config.keep_every == 0
-            save = keep or self.step % every.checkpoint_every == 0 or self.step == config.train_steps
+            due = every.checkpoint_minutes is not None and now - saved_at >= 60 * every.checkpoint_minutes
+            save = keep or due or self.step % every.checkpoint_every == 0 or self.step == config.train_steps
             log = self.step % every.log_every == 0 or self.step == config.train_steps
             if log or save:
                 self.finite_guard.settle(self.step)
@@ -413,6 +416,7 @@ class Trainer:
                     on_log(row)
             if save:
                 self.save()
+                saved_at = time.perf_counter()
 
     @staticmethod
     def load_extra_state(path: str | os.PathLike) -> dict:

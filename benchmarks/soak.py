@@ -4,7 +4,7 @@ uninterrupted run of the same steps, and a long evaluation holds its memory (iss
 ``train``: a recipe trains ``--train-steps`` twice from the same start, side by side at one thread each:
 once straight through (``<root>/straight``), once killed (SIGKILL to its whole process group) after a
 random ``[--kill-min, --kill-max]`` seconds of each life and restarted with ``--resume`` until it
-finishes (``<root>/killed``). Both skip the evaluation (``--nfe`` with no value). Then every tensor of
+finishes (``<root>/killed``). Both cut the evaluation to one episode of two steps. Then every tensor of
 the two final checkpoints (weights, EMA, optimizer and RNG states) and every loss column of the two
 training logs are compared for equality. Recipes checkpoint every 10% of the run and every 5 minutes,
 so a kill costs at most 5 minutes.
@@ -29,6 +29,7 @@ import csv
 import json
 import os
 import random
+import shlex
 import signal
 import subprocess
 import sys
@@ -38,14 +39,17 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+#: a recipe's evaluation cut to one episode of two steps (what is compared is the training)
+_NO_EVALUATION = ["--nfe", "1", "--eval-episodes", "1", "--max-episode-steps", "2", "--num-envs", "1"]
+_NO_EVALUATION += ["--mcap-episodes", "0"]
 #: log columns that measure the machine, not the run
 _TIMING_COLUMNS = {"steps_per_s", "train_s"}
 
 
-def _recipe_command(recipe: str, steps: int, out: Path, data_dir: Path, resume: bool) -> list[str]:
-    command = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), "--train-steps", str(steps), "--nfe"]
-    command += ["--threads", "1", "--out", str(out), "--data-dir", str(data_dir)]
-    return command + (["--resume"] if resume else [])
+def _recipe_command(args, steps: int, out: Path, resume: bool) -> list[str]:
+    command = [sys.executable, str(ROOT / "recipes" / f"{args.recipe}.py"), "--train-steps", str(steps)]
+    command += ["--threads", "1", "--out", str(out), "--data-dir", str(args.data_dir), *_NO_EVALUATION]
+    return command + shlex.split(args.recipe_args) + (["--resume"] if resume else [])
 
 
 def _start(command: list[str], log: Path) -> subprocess.Popen:
@@ -59,7 +63,7 @@ def _killed_run(args, out: Path, rng: random.Random) -> dict:
     kills, lives = 0, []
     while True:
         resume = (out / "checkpoint.pt").exists()
-        command = _recipe_command(args.recipe, args.train_steps, out, args.data_dir, resume)
+        command = _recipe_command(args, args.train_steps, out, resume)
         process = _start(command, args.root / "killed.log")
         life = rng.uniform(args.kill_min, args.kill_max)
         try:
@@ -113,11 +117,11 @@ def train_soak(args) -> dict:
     args.root.mkdir(parents=True, exist_ok=True)
     straight, killed = args.root / "straight", args.root / "killed"
     # the demonstrations once, before either run (a kill while they are written would only cost time)
-    warm = _recipe_command(args.recipe, 1, args.root / "warmup", args.data_dir, resume=False)
+    warm = _recipe_command(args, 1, args.root / "warmup", resume=False)
     subprocess.run([*warm, "--overwrite"], check=True, stdout=subprocess.DEVNULL)
     tic = time.monotonic()
     reference = _start(
-        _recipe_command(args.recipe, args.train_steps, straight, args.data_dir, False),
+        _recipe_command(args, args.train_steps, straight, False),
         args.root / "straight.log",
     )
     history = _killed_run(args, killed, random.Random(args.seed))
@@ -192,6 +196,7 @@ def main(argv=None) -> dict:
     )
     parser.add_argument("--recipe", default="mf_disp_square", help="a file of recipes/, without .py")
     parser.add_argument("--train-steps", type=int, default=200_000)
+    parser.add_argument("--recipe-args", default="", help='more recipe flags, e.g. "--demos 100"')
     parser.add_argument("--kill-min", type=float, default=120.0, help="shortest life before a kill, seconds")
     parser.add_argument("--kill-max", type=float, default=420.0, help="longest life before a kill, seconds")
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill moments")

@@ -10,8 +10,9 @@ training logs are compared for equality. Recipes checkpoint every 10% of the run
 so a kill costs at most 5 minutes.
 
 ``eval``: ``dm1-eval``'s pool of ``--num-envs`` workers runs ``--episodes`` episodes of a checkpoint,
-and the resident memory of the calling process and of each worker is read at the ``--first``-th
-counted episode and at the last; the growth is ``last / first - 1`` (target: <= 10%).
+and the resident memory of the calling process and of each child process (the env workers and
+multiprocessing's helper) is read at the ``--first``-th counted episode and at the last; the growth is
+``last / first - 1`` (target: <= 10%).
 
 ``all`` runs both. Figures go to stdout and ``<root>/soak.json``::
 
@@ -158,21 +159,21 @@ def memory_soak(args) -> dict:
         counted += len(successes)
         for name, at in (("first", args.first), ("last", args.episodes)):
             if name not in marks and counted >= at:
-                workers = {str(pid): round(_rss_mb(pid), 1) for pid in _children(os.getpid())}
+                children = {str(pid): round(_rss_mb(pid), 1) for pid in _children(os.getpid())}
                 marks[name] = {
                     "episode": counted,
                     "parent_mb": round(_rss_mb(os.getpid()), 1),
-                    "workers_mb": workers,
+                    "children_mb": children,
                 }
 
     torch.set_num_threads(1)
     tic = time.monotonic()
     result = evaluate(loaded.policy, setup, progress=watch)
     first, last = marks["first"], marks["last"]
-    shared = first["workers_mb"].keys() & last["workers_mb"].keys()
+    shared = first["children_mb"].keys() & last["children_mb"].keys()
     growth = {"parent": last["parent_mb"] / first["parent_mb"] - 1}
     growth |= {
-        f"worker {pid}": last["workers_mb"][pid] / first["workers_mb"][pid] - 1 for pid in sorted(shared)
+        f"child {pid}": last["children_mb"][pid] / first["children_mb"][pid] - 1 for pid in sorted(shared)
     }
     return {
         "checkpoint": str(args.checkpoint),

@@ -1,14 +1,11 @@
 """NutAssemblySquare: one Panda drops the square nut over its peg.
 
-Recipe defaults (``docs/results.md``, "Square in 30 minutes"): low-dim, 34 000 steps, at most 30 minutes
-of training on the project's 2-core CPU at MeanFlow's step rate, on DART-style demonstrations (std 0.1;
-0.70 against 0.45 on clean demos at equal training time), with 2 of the 4 actions of a chunk executed
-before re-planning (evaluation only: 0.94 against 0.80 at 1 NFE on the same checkpoint). Image: Can's
-cameras, network and batch with the low-dim lessons (DART-style demonstrations, 2 executed actions), for
-48 000 steps (about 75 minutes at Can's step rate, inside the 2-hour budget) with a checkpoint kept every
-8 000 for the success-vs-training-time curve (``python studies/success_curve.py``); the step count is
-the curve's budget, not a measured optimum. Diffusion Policy: 3 600 steps = 34 000 / 9.6, the two
-recipes' step rates measured side by side alone (41.7 and 4.35 steps/s at 2 threads).
+Recipe defaults: low-dim, 34 000 steps (at most 30 minutes of training on the project's 2-core CPU) on
+DART-style demonstrations (std 0.1), 2 of the 4 actions of a chunk executed before re-planning. Image:
+Can's cameras, network and batch with those two changes, 48 000 steps, a checkpoint kept every 8 000 (the
+success-against-training-time curve). Diffusion Policy: 3 600 steps (the MF + Disp recipe's training time
+at the U-Net's step rate). Why: ``docs/results.md``, "The answers", "Image Square" and "Against
+Diffusion Policy".
 """
 
 from dm1.tasks.can import TWO_CAMERAS_CNN

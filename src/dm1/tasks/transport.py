@@ -1,12 +1,9 @@
 """TwoArmTransport: two opposed Pandas hand a hammer from one bin to the other (the lid lifted, the
 trash cleared).
 
-Recipe defaults (``docs/results.md``, "Transport at the new defaults"): Square's lessons (DART-style
-demonstrations, 2 executed actions) on 100 demonstrations (the scripted two-arm expert succeeds in 66% of
-its noisy attempts, ~25 s each) and 40 000 steps, with a condition MLP twice as wide (59 -> 256 -> 128
-instead of -> 128 -> 64): the default one cost MF 0.58 against the plain-torch page's 0.72, and at this
-width MF + Disp reaches 0.70 against 0.38 (1 NFE, held-out seed 7). Diffusion Policy: 3 900 steps, Square's
-budget scaled by one training step of each network at 1 thread.
+Recipe defaults: Square's (DART-style demonstrations, 2 executed actions) on 100 demonstrations, 40 000
+steps, and a condition MLP twice as wide (59 -> 256 -> 128). Diffusion Policy: 3 900 steps. Why:
+``docs/results.md``, "Transport at the new defaults".
 """
 
 from dm1.tasks.spec import ObjectStateLayout, TaskRecipes, TaskSpec, arm_keys

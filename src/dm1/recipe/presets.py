@@ -2,29 +2,24 @@
 ``recipes/<name>_<task>.py`` runs and that ``python -m dm1.recipe.sweep`` sweeps.
 
 A preset fixes the method, its dispersion and the NFE it is evaluated at; the task is a parameter (each
-preset runs on every task). Why the weights are what they are is in ``docs/results.md``:
+preset runs on every task, taking the task's recipe defaults, :attr:`dm1.tasks.TaskSpec.recipes`). Why
+each value is what it is: ``docs/results.md``.
 
-- ``mf_disp``: InfoNCE-L2 on ``time_embed``, ``interval_embed``, ``cond_embed`` (DM1's layers) at alpha
-  0.02, not the paper's 0.5: against MeanFlow's plain MSE the regularizer at 0.5 pulls the one-step map
-  off its target (Can, 10 000 steps, 1 NFE: 0.98 without dispersion, 0.46 at 0.5, 0.76 at 0.1, 0.98 at
-  0.02); at 0.02 it still raises the condition embedding's effective rank from 16 to 26.
-- ``mf_cos``: the scale-invariant InfoNCE-cosine variant.
+- ``mf_disp``: MeanFlow with InfoNCE-L2 on ``time_embed``, ``interval_embed``, ``cond_embed`` (DM1's
+  layers) at alpha 0.02, not the paper's 0.5 (against MeanFlow's plain MSE the paper's weight pulls the
+  one-step map off its target: "Dispersion" in the results).
+- ``mf_cos``: the scale-invariant InfoNCE-cosine variant; ``mf``: no dispersion.
 - ``rf`` / ``sc``: the baselines, evaluated up to 128 / 32 NFE; ``sc_*``: ShortCut with each dispersive
   regularizer at the paper's weights.
 - ``dp``: Diffusion Policy (DDPM noise prediction on Chi et al.'s temporal U-Net) at its published
   defaults (:data:`DP_DEFAULTS`, a narrower U-Net), evaluated with DDPM at 100 steps and DDIM at 10 and 1;
   ``dp_image``: the same on the image presets' cameras and CNNs (not DP's ResNet-18), batch 64.
-- ``mf_disp_image``: 84x84 cameras (a ViT each) plus the arms' proprioception (no object state, as
-  robomimic's image datasets), with ``mf_disp``'s dispersion: InfoNCE-L2 on DM1's layers at 0.02,
-  distances in units of the batch spread, so the encoder cannot lower it by inflating its output (image
-  Can, CNN, 3 training seeds at 1 NFE: 0.99 pooled, against 0.97 without dispersion and 0.72 for
-  InfoNCE-cosine at 0.5, ``docs/results.md``); the ViT patchifies to 36 patches through a 32-channel
-  stem (``vit_stem=32, vit_stride=3``: half the encoder's latency of the 81-patch one at equal success);
-  on Can and Square a CNN per camera instead (their ``TaskSpec.recipes.image``, :mod:`dm1.tasks`); it trains with the constant
-  lr 3e-4 image Lift was measured with. ``mf_cos_image``: InfoNCE-cosine at the paper's 0.5 (the former
-  ``mf_disp_image``), the third arm of the dispersion question (``studies/dispersion_seeds.py --obs
-  image``). ``mf_image`` and ``rf_image``: the same network without dispersion, and rectified flow. The
-  cameras and budget per task are in each task's module (:mod:`dm1.tasks`).
+- ``mf_disp_image``: 84x84 cameras plus the arms' proprioception (no object state, as robomimic's image
+  datasets), with ``mf_disp``'s dispersion (distances in units of the batch spread, so the encoder cannot
+  lower it by inflating its output); on Lift one eye-in-hand camera and a ViT (36 patches through a
+  32-channel stem), on Can and Square their two cameras and a CNN each; the constant lr 3e-4.
+  ``mf_cos_image``: InfoNCE-cosine at the paper's 0.5; ``mf_image`` and ``rf_image``: no dispersion, and
+  rectified flow.
 """
 
 from __future__ import annotations

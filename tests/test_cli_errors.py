@@ -110,7 +110,7 @@ def test_the_heartbeat_timeout_is_a_flag_of_dm1_eval_and_of_the_recipes(tmp_path
         dm1.eval.cli.main([*argv[:-1], "0"])
     assert (
         stop.value.code == 2
-        and "--heartbeat-timeout: must be > 0 seconds, got 0.0" in capsys.readouterr().err
+        and "--heartbeat-timeout: must be finite and > 0 seconds, got 0.0" in capsys.readouterr().err
     )
     recipe, _ = configure(TINY, ["--heartbeat-timeout", "30"])
     assert recipe.evaluation.heartbeat_timeout_s == 30 and "heartbeat_timeout_s" in RESUMABLE_CHANGES

@@ -154,7 +154,10 @@ def noisy_lift_factory() -> LoadedPolicy:
         ({"act_steps": 5, "chunk_len": 4}, r"act_steps must be in \[1, chunk_len=4\], got 5"),
         ({"obs": "depth"}, "obs must be one of"),
         ({"deadline_s": 0.0}, "deadline_s must be > 0 seconds or None, got 0.0"),
-        ({"heartbeat_timeout_s": float("inf")}, "heartbeat_timeout_s must be > 0 seconds, got inf"),
+        (
+            {"heartbeat_timeout_s": float("inf")},
+            "heartbeat_timeout_s must be finite and > 0 seconds, got inf",
+        ),
     ],
 )
 def test_an_evaluation_setup_refuses_what_it_cannot_run(changes, message):
@@ -456,7 +459,7 @@ def test_cli_task_comes_from_the_policy(tmp_path, capsys):
         (["--nfe", "0"], "--nfe: must be >= 1 or None, got 0"),
         (["--seed", "-1"], "--seed: must be >= 0, got -1"),
         (["--num-envs", "two"], "--num-envs: expected an integer, got 'two'"),
-        (["--heartbeat-timeout", "0"], "--heartbeat-timeout: must be > 0 seconds, got 0.0"),
+        (["--heartbeat-timeout", "0"], "--heartbeat-timeout: must be finite and > 0 seconds, got 0.0"),
     ],
 )
 def test_cli_bad_arguments_are_usage_errors(tmp_path, capsys, argv, message):

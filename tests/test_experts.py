@@ -218,7 +218,7 @@ def test_interrupted_run_leaves_no_file(tmp_path, monkeypatch, error):
     [
         (["--task", "door"], "valid tasks"),
         (["--task", "lift", "--obs", "image", "--cameras", "nope"], "valid:"),
-        (["--task", "lift", "--episodes", "0"], "positive integer"),
+        (["--task", "lift", "--episodes", "0"], "must be >= 1, got 0"),
     ],
 )
 def test_cli_errors(tmp_path, capsys, argv, message):

@@ -29,6 +29,7 @@ from dm1.data.errors import DatasetError
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.data.robomimic_file import Demo, RobomimicFile, file_obs_key, open_demonstrations
 from dm1.tasks import TASKS
+from dm1.utils.checks import check_range
 from dm1.utils.digest import tensor_digest
 
 __all__ = ["RobomimicDataset", "task_for_env"]
@@ -122,8 +123,8 @@ class RobomimicDataset:
         clip_actions: bool = False,
         allow_outside_links: bool = False,
     ) -> None:
-        if chunk_len < 1 or obs_horizon < 1:
-            raise ValueError(f"chunk_len and obs_horizon must be >= 1, got {chunk_len} and {obs_horizon}")
+        check_range("chunk_len", chunk_len, low=1, integer=True)
+        check_range("obs_horizon", obs_horizon, low=1, integer=True)
         if normalization not in NORMALIZATIONS:
             raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
         image_keys = list(image_keys)

@@ -26,6 +26,7 @@ from dm1.samplers import replace_sampler, sampler_name
 from dm1.tasks import TASKS
 from dm1.train.inference_checkpoint import load_policy
 from dm1.utils.atomic import check_writable
+from dm1.utils.checks import check_range
 from dm1.utils.dataclass_flags import add_field_flags, apply_naming_the_flag, flag_of, given_fields
 from dm1.utils.distributed import DistributedContext
 from dm1.utils.output_lock import lock_output
@@ -147,8 +148,12 @@ def _evaluate(args: argparse.Namespace) -> dict:
         apply_naming_the_flag(lambda **changes: EvalSetup("lift", **changes), given, flags)
     except ValueError as err:
         parser().error(str(err))
-    if not args.policy_timeout > 0:
-        parser().error(f"--policy-timeout must be > 0 seconds, got {args.policy_timeout}")
+    try:
+        check_range(
+            "--policy-timeout", args.policy_timeout, low=0, low_inclusive=False, finite=True, suffix="seconds"
+        )
+    except ValueError as err:
+        parser().error(str(err))
     if args.checkpoint:
         loaded = load_policy(args.checkpoint)
     elif args.policy:

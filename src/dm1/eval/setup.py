@@ -11,7 +11,6 @@ reads the task and observation setup from its spec, so only what the run asks fo
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from dm1.data.normalize import MinMaxNormalizer
@@ -105,8 +104,14 @@ class EvalSetup:
         check_range("deadline_s", self.deadline_s, low=0, low_inclusive=False, none_ok=True, suffix="seconds")
         if self.sampler is not None and self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose from {sorted(SAMPLERS)}")
-        if not (math.isfinite(self.heartbeat_timeout_s) and self.heartbeat_timeout_s > 0):
-            raise ValueError(f"heartbeat_timeout_s must be > 0 seconds, got {self.heartbeat_timeout_s}")
+        check_range(
+            "heartbeat_timeout_s",
+            self.heartbeat_timeout_s,
+            low=0,
+            low_inclusive=False,
+            finite=True,
+            suffix="seconds",
+        )
 
     @classmethod
     def for_policy(cls, loaded: LoadedPolicy, task: str | None = None, **changes) -> EvalSetup:

@@ -15,18 +15,12 @@ import tempfile
 from pathlib import Path
 
 from dm1.cli.errors import one_line_errors
+from dm1.cli.types import at_least
 from dm1.experts.collect import CollectSpec, collect
 from dm1.experts.config import ExpertConfig
 from dm1.tasks import TASKS, get_task
 from dm1.utils.atomic import check_writable
 from dm1.utils.output_lock import lock_output
-
-
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Write scripted expert demonstrations of a robosuite task (robomimic HDF5 or LeRobotDataset).",
     )
     parser.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
-    parser.add_argument("--episodes", type=_positive, required=True, help="successful demos to write")
+    parser.add_argument("--episodes", type=at_least(1), required=True, help="successful demos to write")
     parser.add_argument("--out", required=True, help="destination .hdf5 file (with --format lerobot: folder)")
     parser.add_argument(
         "--format",
@@ -46,10 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--obs", choices=("low_dim", "image"), default="low_dim")
     parser.add_argument("--cameras", nargs="+", default=None, help="cameras for --obs image")
-    parser.add_argument("--image-size", type=_positive, default=84)
+    parser.add_argument("--image-size", type=at_least(1), default=84)
     parser.add_argument("--seed", type=int, default=0, help="base seed in [0, 100)")
-    parser.add_argument("--workers", type=_positive, default=1)
-    parser.add_argument("--max-attempts", type=_positive, default=None)
+    parser.add_argument("--workers", type=at_least(1), default=1)
+    parser.add_argument("--max-attempts", type=at_least(1), default=None)
     parser.add_argument("--valid-fraction", type=float, default=0.1)
     parser.add_argument("--unimodal", action="store_true", help="turn every diversity knob off")
     parser.add_argument(

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dm1.experts.geometry import quat_to_mat, rotvec_between
+from dm1.utils.checks import check_range
 
 __all__ = ["MAX_ROTATION", "MAX_TRANSLATION", "ArmCommand", "ArmServo", "ArmState"]
 
@@ -72,8 +73,7 @@ class ArmServo:
     """
 
     def __init__(self, base_rot: np.ndarray, gain: float) -> None:
-        if not 0.0 < gain <= 1.0:
-            raise ValueError(f"gain must be in (0, 1], got {gain}")
+        check_range("gain", gain, low=0.0, high=1.0, low_inclusive=False)
         self.base_rot = np.asarray(base_rot, dtype=float)
         self.gain = gain
 

@@ -49,6 +49,7 @@ from dm1.train.checkpoint import (
 from dm1.train.inference_checkpoint import POLICY_ENTRIES, load_policy
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.trainer import NonFiniteLossError
+from dm1.utils.checks import check_range
 
 __all__ = ["CHECKPOINT_NAME", "POLICY_NAME", "Finetuner", "iteration_seed"]
 
@@ -80,8 +81,7 @@ class Finetuner:
     """
 
     def __init__(self, config: FinetuneConfig, out: str | Path, resume: bool = False) -> None:
-        if config.num_envs > _SEEDS_PER_ITERATION:
-            raise ValueError(f"num_envs must be <= {_SEEDS_PER_ITERATION}, got {config.num_envs}")
+        check_range("num_envs", config.num_envs, high=_SEEDS_PER_ITERATION)
         self.config, self.out = config, Path(out)
         self.loaded = load_policy(config.init)
         spec = self.loaded.spec

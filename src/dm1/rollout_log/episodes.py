@@ -170,8 +170,7 @@ class EpisodeRecorder:
         from dm1.envs.chunking import CHUNK_CACHE_KEY
 
         check_range("max_episodes", max_episodes, low=1, integer=True)
-        if nfe is not None and (isinstance(nfe, bool) or not isinstance(nfe, int) or nfe < 0):
-            raise ValueError(f"nfe must be a non-negative int or None, got {nfe!r}")
+        check_range("nfe", nfe, low=0, integer=True, none_ok=True)
         if image_format not in IMAGE_FORMATS:
             raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
         if normalizer is not None:

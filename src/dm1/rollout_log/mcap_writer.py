@@ -27,7 +27,6 @@ MCAP metadata records: ``dm1.episode`` (written on open: ``control_freq_hz``, ``
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -51,6 +50,7 @@ from dm1.rollout_log.topics import (
     camera_topic,
     transform_topic,
 )
+from dm1.utils.checks import check_range
 
 __all__ = ["CHUNK_BYTES", "EpisodeLogger", "Pose", "partial_path"]
 
@@ -143,12 +143,12 @@ class EpisodeLogger:
             _check_name("camera", camera)
         if len(set(self.cameras)) != len(self.cameras):
             raise ValueError(f"camera names must be unique, got {self.cameras}")
-        if not (isinstance(control_freq, (int, float)) and math.isfinite(control_freq) and control_freq > 0):
-            raise ValueError(f"control_freq must be a positive finite number of Hz, got {control_freq!r}")
+        if not isinstance(control_freq, (int, float)):
+            raise ValueError(f"control_freq must be a number of Hz, got {control_freq!r}")
+        check_range("control_freq", control_freq, low=0, low_inclusive=False, finite=True, suffix="Hz")
         if image_format not in IMAGE_FORMATS:
             raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
-        if not isinstance(start_time_ns, int) or start_time_ns < 0:
-            raise ValueError(f"start_time_ns must be a non-negative int, got {start_time_ns!r}")
+        check_range("start_time_ns", start_time_ns, low=0, integer=True)
         self.metadata = dict(metadata or {})
         for key, value in self.metadata.items():
             if not isinstance(key, str) or not isinstance(value, str):

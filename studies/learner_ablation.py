@@ -117,7 +117,7 @@ def rows(kinds: list[str]) -> list[tuple[str, dict]]:
 def with_row(base: Recipe, overrides: dict) -> Recipe:
     """``base`` with a row's overrides; objective options the base's objective does not take (MeanFlow's
     ``adaptive_p`` on a ReFlow recipe) are left out, so every row runs for every ``--recipe``."""
-    accepted = objective_options(base.objective.method)
+    accepted = objective_options(base.objective.objective)
     kept = {k: v for k, v in overrides.get("options", {}).items() if k in accepted}
     return base.with_(**(overrides | {"options": base.objective.options | kept}))
 

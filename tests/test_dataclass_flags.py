@@ -14,7 +14,7 @@ from dm1.recipe.presets import preset
 from dm1.utils.dataclass_flags import add_field_flags, flag_of, given_fields
 
 
-def test_every_recipe_field_but_the_method_is_a_flag_with_help():
+def test_every_recipe_field_but_the_objective_is_a_flag_with_help():
     recipe = preset("mf_disp", "square")
     text = argparse.ArgumentParser()
     for part in PARTS:
@@ -22,8 +22,8 @@ def test_every_recipe_field_but_the_method_is_a_flag_with_help():
     flags = {a.dest: a for a in text._actions}
     for part in PARTS:
         for f in fields(getattr(recipe, part)):
-            if f.name == "method":
-                assert flag_of(f) is None and "method" not in flags  # the recipe's identity
+            if f.name == "objective":
+                assert flag_of(f) is None and "objective" not in flags  # the recipe's identity
                 continue
             assert f.name in flags, f.name
             assert f.metadata["help"] and "(default: " in flags[f.name].help, f.name

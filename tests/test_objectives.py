@@ -317,7 +317,7 @@ def test_each_objective_names_its_sampler_and_options():
     assert objective_options("mf")["adaptive_p"] == 0.0 and "jvp" in objective_options("mf")
     assert "dispersion" not in objective_options("sc") and "bootstrap_fraction" in objective_options("sc")
     assert objective_options("dp")["diffusion_steps"] == 100
-    with pytest.raises(ValueError, match="unknown method 'ddpm'"):
+    with pytest.raises(ValueError, match="unknown objective 'ddpm'"):
         objective_options("ddpm")
 
 

@@ -68,12 +68,12 @@ def test_image_recipe_renders_its_demos_once_and_logs_camera_frames(tmp_path):
 
 
 def test_recipe_validation_and_foreign_checkpoint(tmp_path):
-    with pytest.raises(ValueError, match="unknown method"):
-        TINY.with_(method="ddpm")
+    with pytest.raises(ValueError, match="unknown objective"):
+        TINY.with_(objective="ddpm")
     with pytest.raises(ValueError, match="unknown dispersion"):
         TINY.with_(dispersion="l1")
-    with pytest.raises(ValueError, match=r"ReFlowLoss \(method 'rf'\) takes no option\(s\) \['jvp'\]"):
-        TINY.with_(method="rf", options={"jvp": "fused"})
+    with pytest.raises(ValueError, match=r"ReFlowLoss \(objective 'rf'\) takes no option\(s\) \['jvp'\]"):
+        TINY.with_(objective="rf", options={"jvp": "fused"})
     with pytest.raises(ValueError, match=r"options\['time_sampler'\] must be a plain value"):
         TINY.with_(options={"time_sampler": object()})
     with pytest.raises(ValueError, match=r"unknown task 'sqare' \(did you mean 'square'\?\)"):
@@ -167,8 +167,8 @@ def test_resume_refuses_a_missing_checkpoint_or_another_configuration(tiny_check
     out, _ = tiny_checkpoint
     with pytest.raises(RecipeError, match=r"no checkpoint .*leave out --resume"):
         check_resume(TINY, tmp_path / "empty")
-    rf = TINY.with_(name="rf", method="rf", dispersion=None)
-    with pytest.raises(RecipeError, match="method: checkpoint 'mf', asked 'rf'") as err:
+    rf = TINY.with_(name="rf", objective="rf", dispersion=None)
+    with pytest.raises(RecipeError, match="objective: checkpoint 'mf', asked 'rf'") as err:
         check_resume(rf, out)
     assert "dispersion: checkpoint 'infonce_l2', asked None" in str(err.value)
     with pytest.raises(RecipeError, match=r"alpha: checkpoint 0\.5, asked 0\.1"):
@@ -461,6 +461,29 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
         check_resume(TINY.with_(vit_stride=3), older.parent)
     with pytest.raises(RecipeError, match="image_backbone: checkpoint 'vit', asked 'cnn'"):
         check_resume(TINY.with_(image_backbone="cnn"), older.parent)
+
+
+def test_resume_accepts_a_checkpoint_that_stores_fields_under_their_former_names(tiny_checkpoint, tmp_path):
+    """Before 2026-12-25 a checkpoint stored the objective as the recipe's ``method`` and the image
+    embedding width as ``vit_embed`` (in the recipe and the spec): it resumes as the same run, and
+    another objective is still refused under today's name."""
+    from dm1.recipe.resume import check_same_run
+
+    out, _ = tiny_checkpoint
+
+    def former_names(state):
+        recipe, spec = state["extra"]["recipe"], state["extra"]["policy_spec"]
+        recipe["method"] = recipe.pop("objective")
+        for entry in (recipe, spec):
+            entry["vit_embed"] = entry.pop("image_embed")
+
+    (tmp_path / "old").mkdir()
+    older = rewritten(out / "checkpoint.pt", tmp_path / "old" / "checkpoint.pt", former_names)
+    check_resume(TINY, older.parent)
+    check_same_run(older, load_policy(out / "checkpoint.pt").extra)
+    assert load_policy(older).spec == load_policy(out / "checkpoint.pt").spec
+    with pytest.raises(RecipeError, match="objective: checkpoint 'mf', asked 'rf'"):
+        check_resume(TINY.with_(objective="rf", dispersion=None), older.parent)
 
 
 def test_training_threads_default_to_omp_num_threads_or_every_core(monkeypatch):

@@ -27,7 +27,7 @@ def test_study_default_row_is_the_recipe_defaults_and_former_row_differs_in_ever
 
 
 def test_rows_run_for_a_recipe_whose_objective_lacks_an_option():
-    rf = Recipe("rf").with_(method="rf")
+    rf = Recipe("rf").with_(objective="rf")
     former = dict(learner_ablation.rows(["single"]))["former"]
     assert learner_ablation.with_row(rf, former).objective.options == {}  # adaptive_p is MeanFlow's
     assert learner_ablation.with_row(Recipe("mf"), former).objective.options == {"adaptive_p": 1.0}

@@ -38,20 +38,21 @@ REGULARIZERS: dict[str, type[DispersiveLoss]] = {
 _WIRING = frozenset({"dispersion"})
 
 
-def objective_options(method: str) -> dict[str, object]:
-    """The keyword options of method ``method``'s objective with their defaults (``dispersion`` excluded)."""
-    if method not in OBJECTIVES:
-        raise ValueError(f"unknown method {method!r}; choose from {sorted(OBJECTIVES)}")
-    params = inspect.signature(OBJECTIVES[method]).parameters.values()
+def objective_options(objective: str) -> dict[str, object]:
+    """The keyword options of objective ``objective`` (a key of :data:`OBJECTIVES`) with their defaults
+    (``dispersion`` excluded)."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"unknown objective {objective!r}; choose from {sorted(OBJECTIVES)}")
+    params = inspect.signature(OBJECTIVES[objective]).parameters.values()
     return {p.name: p.default for p in params if p.kind is p.KEYWORD_ONLY and p.name not in _WIRING}
 
 
-def check_objective_options(method: str, options: Mapping[str, object]) -> None:
-    """``ValueError`` naming every key of ``options`` that ``method``'s objective does not take."""
-    known = objective_options(method)
+def check_objective_options(objective: str, options: Mapping[str, object]) -> None:
+    """``ValueError`` naming every key of ``options`` that objective ``objective`` does not take."""
+    known = objective_options(objective)
     unknown = sorted(set(options) - set(known))
     if unknown:
         raise ValueError(
-            f"{OBJECTIVES[method].__name__} (method {method!r}) takes no option(s) {unknown}; "
+            f"{OBJECTIVES[objective].__name__} (objective {objective!r}) takes no option(s) {unknown}; "
             f"its options: {sorted(known)}"
         )

@@ -30,7 +30,7 @@ def _parser(recipe: Recipe) -> argparse.ArgumentParser:
     """The run's own flags, then one flag per recipe field (generated from the config dataclasses,
     :mod:`dm1.utils.dataclass_flags`), grouped by part."""
     p = argparse.ArgumentParser(
-        description=f"dm1 recipe {recipe.name}: {recipe.objective.method} on {recipe.task}. "
+        description=f"dm1 recipe {recipe.name}: {recipe.objective.objective} on {recipe.task}. "
         "Every recipe field is a flag; its default is the recipe's (before --task and --quick)."
     )
     p.add_argument("--task", type=task_name, default=None, help=f"task (default {recipe.task})")

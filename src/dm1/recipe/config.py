@@ -2,7 +2,7 @@
 
 - :class:`DataConfig`: the demonstrations and how they are cut into (observation, chunk) pairs;
 - :class:`~dm1.nn.VelocityNetConfig`: the velocity network (the ``net`` of the policy's spec);
-- :class:`ObjectiveConfig`: the objective (``method``), its options and its dispersion;
+- :class:`ObjectiveConfig`: the objective (``objective``, a key of ``dm1.losses.OBJECTIVES``), its options and its dispersion;
 - :class:`~dm1.train.TrainConfig`: optimisation, EMA, training seed and kept checkpoints (the object the
   :class:`~dm1.train.Trainer` takes);
 - :class:`EvalConfig`: the NFE evaluated, the actions executed per chunk, episodes, evaluation seed,
@@ -23,6 +23,7 @@ from dm1.eval.seeds import DEFAULT_EVAL_SEED
 from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, VelocityNetConfig
+from dm1.nn.net_config import RENAMED_FIELDS
 from dm1.samplers import SAMPLERS
 from dm1.tasks import get_task
 from dm1.train.config import TrainConfig
@@ -40,6 +41,7 @@ __all__ = [
     "TrainConfig",
     "VelocityNetConfig",
     "field_named",
+    "recipe_fields_now",
 ]
 
 #: ``--quick`` for low-dim recipes: a 2-core CPU budget of a few minutes
@@ -97,14 +99,14 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class ObjectiveConfig:
-    """``method``, a key of :data:`dm1.losses.OBJECTIVES` (its objective names the policy's sampler), with
+    """``objective``, a key of :data:`dm1.losses.OBJECTIVES` (its objective names the policy's sampler), with
     ``options`` for that objective (e.g. ``{"jvp": "fused"}``; :func:`dm1.losses.objective_options` lists
     them); ``dispersion``, a key of :data:`dm1.losses.REGULARIZERS` or ``None``, weighted by ``alpha``,
     built with ``dispersion_kwargs`` and hooked on ``layers``, computed on ``dispersion_rows`` rows of each
     batch, every ``ceil(B / dispersion_rows)``-th (``None``: all; :class:`~dm1.losses.Dispersion`'s
     ``max_rows``; 64 of 256 costs less and gave equal success on Square, ``docs/results.md``)."""
 
-    method: str = field(default="mf", metadata={"flag": None})  # the recipe's identity, not an option
+    objective: str = field(default="mf", metadata={"flag": None})  # the recipe's identity, not an option
     options: dict = field(
         default_factory=dict,
         metadata={"help": """the objective's options, a JSON object, e.g. '{"jvp": "fused"}'"""},
@@ -123,7 +125,7 @@ class ObjectiveConfig:
 
     def __post_init__(self) -> None:
         check_at_least(self, ("dispersion_rows",), 2)
-        check_objective_options(self.method, self.options)  # also: an unknown method
+        check_objective_options(self.objective, self.options)  # also: an unknown objective
         for name, value in self.options.items():
             if not isinstance(value, (str, int, float, bool, type(None), list, tuple)):
                 raise ValueError(
@@ -226,6 +228,13 @@ FIELD_DEFAULTS = {
     for f in fields(cls)
     if f.default is not MISSING or f.default_factory is not MISSING
 }
+#: recipe fields under the names that checkpoints written before 2026-12-25 store -> their names now
+RENAMED_RECIPE_FIELDS = RENAMED_FIELDS | {"method": "objective"}
+
+
+def recipe_fields_now(stored: dict) -> dict:
+    """A checkpoint's stored ``recipe.flat()`` with :data:`RENAMED_RECIPE_FIELDS` under today's names."""
+    return {RENAMED_RECIPE_FIELDS.get(k, k): v for k, v in stored.items()}
 
 
 @dataclass(frozen=True)
@@ -268,11 +277,11 @@ class Recipe:
         """Every evaluated sampler integrates the kind of network the objective trains."""
         from dm1.losses import OBJECTIVES
 
-        own = SAMPLERS[OBJECTIVES[self.objective.method].default_sampler]
+        own = SAMPLERS[OBJECTIVES[self.objective.objective].default_sampler]
         wrong = sorted({s for s in self.evaluation.samplers if SAMPLERS[s].family != own.family})
         if wrong:
             raise ValueError(
-                f"samplers {wrong} do not fit method {self.objective.method!r}, whose network is a "
+                f"samplers {wrong} do not fit objective {self.objective.objective!r}, whose network is a "
                 f"{own.family} network; choose from "
                 f"{sorted(k for k, c in SAMPLERS.items() if c.family == own.family)}"
             )
@@ -282,7 +291,7 @@ class Recipe:
         ``samplers`` is empty)."""
         from dm1.losses import OBJECTIVES
 
-        own = OBJECTIVES[self.objective.method].default_sampler
+        own = OBJECTIVES[self.objective.objective].default_sampler
         names = self.evaluation.samplers or (own,) * len(self.evaluation.nfe)
         return list(zip(names, self.evaluation.nfe, strict=True))
 

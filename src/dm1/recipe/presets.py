@@ -1,7 +1,7 @@
 """The paper's configurations, once: ``preset(name, task)`` is the :class:`~dm1.recipe.Recipe` that
 ``recipes/<name>_<task>.py`` runs and that ``python -m dm1.recipe.sweep`` sweeps.
 
-A preset fixes the method, its dispersion and the NFE it is evaluated at; the task is a parameter (each
+A preset fixes the objective, its dispersion and the NFE it is evaluated at; the task is a parameter (each
 preset runs on every task, taking the task's recipe defaults, :attr:`dm1.tasks.TaskSpec.recipes`). Why
 each value is what it is: ``docs/results.md``.
 
@@ -107,7 +107,7 @@ def on_task(recipe: Recipe, task: str) -> Recipe:
     """``recipe`` on ``task`` (what ``--task`` does): it takes the task's recipe defaults
     (:attr:`dm1.tasks.TaskSpec.recipes`: ``low_dim``, an image recipe ``image``); the fields any task's
     defaults name are reset first (to the parts' defaults; an image recipe: to its Lift setting). A
-    Diffusion Policy recipe (method ``"dp"``) then takes :data:`DP_DEFAULTS` and the task's ``dp`` (an
+    Diffusion Policy recipe (objective ``"dp"``) then takes :data:`DP_DEFAULTS` and the task's ``dp`` (an
     image recipe: ``dp_image``) on top."""
     recipes = get_task(task).recipes
     recipe = replace(recipe, task=task)
@@ -116,25 +116,31 @@ def on_task(recipe: Recipe, task: str) -> Recipe:
         recipe = recipe.with_(**(_IMAGE_PER_TASK | recipes.image))
     else:
         recipe = recipe.with_(**(_PER_TASK | recipes.low_dim))
-    if recipe.objective.method == "dp":
+    if recipe.objective.objective == "dp":
         return recipe.with_(**(DP_DEFAULTS | (recipes.dp_image if image else recipes.dp)))
     return recipe
 
 
 def _preset(
-    name: str, method: str, nfe=(1, 2, 5), task: str = "square", quick=QUICK_LOW_DIM, samplers=(), **objective
+    name: str,
+    objective_name: str,
+    nfe=(1, 2, 5),
+    task: str = "square",
+    quick=QUICK_LOW_DIM,
+    samplers=(),
+    **objective,
 ):
     recipe = Recipe(
         name=name,
         task=task,
-        objective=ObjectiveConfig(method=method, **objective),
+        objective=ObjectiveConfig(objective=objective_name, **objective),
         evaluation=EvalConfig(nfe=nfe, samplers=samplers),
         quick=quick,
     )
     return on_task(recipe, task)
 
 
-def _image_preset(name: str, method: str, nfe=(1, 2, 5), samplers=(), **objective) -> Recipe:
+def _image_preset(name: str, objective_name: str, nfe=(1, 2, 5), samplers=(), **objective) -> Recipe:
     """An image preset on Lift: the ViT network and optimiser of the module docstring (a DP preset then
     takes :data:`DP_DEFAULTS` on top, :func:`on_task`)."""
     quick = QUICK_IMAGE | ({"nfe": (10,), "samplers": ("ddim",)} if samplers else {})
@@ -143,7 +149,7 @@ def _image_preset(name: str, method: str, nfe=(1, 2, 5), samplers=(), **objectiv
         task="lift",
         data=_IMAGE_DATA,
         policy=VelocityNetConfig(vit_stem=32, vit_stride=3),
-        objective=ObjectiveConfig(method=method, **objective),
+        objective=ObjectiveConfig(objective=objective_name, **objective),
         training=_IMAGE_TRAINING,
         evaluation=EvalConfig(nfe=nfe, samplers=samplers),
         quick=quick,
@@ -184,7 +190,7 @@ def describe(recipe: Recipe) -> str:
     """One line saying what a recipe is: objective, regularizer and weight, observations, default task,
     evaluated NFEs; e.g. ``MeanFlowLoss + InfoNCEL2 (alpha 0.02), low-dim observations, task square, NFE 1 2 5``."""
     objective = recipe.objective
-    what = OBJECTIVES[objective.method].__name__
+    what = OBJECTIVES[objective.objective].__name__
     if objective.dispersion is not None:
         what += f" + {REGULARIZERS[objective.dispersion].__name__} (alpha {objective.alpha:g})"
     data = recipe.data

@@ -8,8 +8,7 @@ from pathlib import Path
 import torch
 
 from dm1.nn import PolicySpec
-from dm1.nn.net_config import with_current_names
-from dm1.recipe.config import FIELD_DEFAULTS, Recipe
+from dm1.recipe.config import FIELD_DEFAULTS, Recipe, recipe_fields_now
 from dm1.train.inference_checkpoint import stored_spec
 from dm1.train.trainer import CHECKPOINT_NAME
 
@@ -50,7 +49,7 @@ def check_resume(recipe: Recipe, out: Path) -> None:
         raise RecipeError(f"--resume: {path} stores no recipe configuration")
     asked = json.loads(json.dumps(recipe.flat()))
     # a field added after the checkpoint was written held its default then
-    stored = json.loads(json.dumps(FIELD_DEFAULTS)) | with_current_names(stored)
+    stored = json.loads(json.dumps(FIELD_DEFAULTS)) | recipe_fields_now(stored)
     differ = [
         f"{name}: checkpoint {stored.get(name)!r}, asked {value!r}"
         for name, value in asked.items()

@@ -92,7 +92,7 @@ def objective(recipe: Recipe, net):
             recipe.objective.alpha,
             max_rows=recipe.objective.dispersion_rows,
         )
-    return OBJECTIVES[recipe.objective.method](net, dispersion=dispersion, **recipe.objective.options)
+    return OBJECTIVES[recipe.objective.objective](net, dispersion=dispersion, **recipe.objective.options)
 
 
 def check_demonstrations(
@@ -179,8 +179,8 @@ def policy_spec(recipe: Recipe, meta: dict) -> PolicySpec:
         image_size=data.image_size,
         task=recipe.task,
         method=recipe.name,
-        sampler=OBJECTIVES[recipe.objective.method].default_sampler,
-        sampler_options=OBJECTIVES[recipe.objective.method].sampler_options(recipe.objective.options),
+        sampler=OBJECTIVES[recipe.objective.objective].default_sampler,
+        sampler_options=OBJECTIVES[recipe.objective.objective].sampler_options(recipe.objective.options),
         nfe=recipe.evaluation.nfe[0],
         act_steps=recipe.evaluation.act_steps,
         net=recipe.policy,
@@ -362,7 +362,7 @@ def eval_paths(recipe: Recipe, out: Path) -> list[Path]:
     """The evaluation JSON a run of ``recipe`` into ``out`` writes for each row of
     :meth:`~dm1.recipe.Recipe.eval_rows`: ``eval_nfe<K>.json`` with the objective's own sampler,
     ``eval_<sampler>_nfe<K>.json`` with another."""
-    own = OBJECTIVES[recipe.objective.method].default_sampler
+    own = OBJECTIVES[recipe.objective.objective].default_sampler
     return [
         out / (f"eval_nfe{nfe}.json" if sampler == own else f"eval_{sampler}_nfe{nfe}.json")
         for sampler, nfe in recipe.eval_rows()

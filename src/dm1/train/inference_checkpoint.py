@@ -126,11 +126,11 @@ def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -
         return  # inference-only or hand-written checkpoints carry no recipe
     from dm1.losses import OBJECTIVES
 
-    method = recipe.get("method")
-    if method in OBJECTIVES and OBJECTIVES[method].default_sampler != spec.sampler:
+    objective = recipe.get("objective", recipe.get("method"))  # stored as "method" before 2026-12-25
+    if objective in OBJECTIVES and OBJECTIVES[objective].default_sampler != spec.sampler:
         raise CheckpointError(
-            f"{path}: the spec's sampler {spec.sampler!r} is not the one objective {method!r} trains for "
-            f"({OBJECTIVES[method].default_sampler!r})"
+            f"{path}: the spec's sampler {spec.sampler!r} is not the one objective {objective!r} trains "
+            f"for ({OBJECTIVES[objective].default_sampler!r})"
         )
     if recipe.get("name") is not None and spec.method is not None and spec.method != recipe["name"]:
         raise CheckpointError(

@@ -39,6 +39,8 @@ from pathlib import Path
 
 import torch
 
+from dm1.utils.digest import nested_tensors
+
 ROOT = Path(__file__).resolve().parents[1]
 #: a recipe's evaluation cut to one episode of two steps (what is compared is the training)
 _NO_EVALUATION = ["--nfe", "1", "--eval-episodes", "1", "--max-episode-steps", "2", "--num-envs", "1"]
@@ -80,17 +82,6 @@ def _killed_run(args, out: Path, rng: random.Random) -> dict:
         return {"kills": kills, "lives_s": lives}
 
 
-def _tensors(obj, prefix: str = ""):
-    if isinstance(obj, torch.Tensor):
-        yield prefix, obj
-    elif isinstance(obj, dict):
-        for key in sorted(obj, key=str):
-            yield from _tensors(obj[key], f"{prefix}/{key}")
-    elif isinstance(obj, list | tuple):
-        for i, value in enumerate(obj):
-            yield from _tensors(value, f"{prefix}/{i}")
-
-
 def _loss_rows(path: Path) -> list[dict]:
     with path.open() as handle:
         return [{k: v for k, v in row.items() if k not in _TIMING_COLUMNS} for row in csv.DictReader(handle)]
@@ -100,7 +91,7 @@ def compare_runs(straight: Path, killed: Path) -> dict:
     """Every checkpoint tensor and loss-log value of two run folders, compared for equality."""
     a = torch.load(straight / "checkpoint.pt", weights_only=True)
     b = torch.load(killed / "checkpoint.pt", weights_only=True)
-    ta, tb = dict(_tensors(a)), dict(_tensors(b))
+    ta, tb = dict(nested_tensors(a)), dict(nested_tensors(b))
     differ = sorted(
         k for k in ta.keys() | tb.keys() if k not in ta or k not in tb or not torch.equal(ta[k], tb[k])
     )

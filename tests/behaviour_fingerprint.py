@@ -27,20 +27,9 @@ import torch
 from dm1.recipe import run
 from dm1.recipe.presets import PRESETS as ALL_PRESETS
 from dm1.recipe.presets import preset
+from dm1.utils.digest import nested_tensors
 
 PRESETS = ("mf", "mf_disp", "mf_cos", "sc", "rf")
-
-
-def tensors(obj, prefix: str = ""):
-    """``(path, tensor)`` for every tensor of a nested checkpoint, in a fixed order."""
-    if isinstance(obj, torch.Tensor):
-        yield prefix, obj
-    elif isinstance(obj, dict):
-        for key in sorted(obj, key=str):
-            yield from tensors(obj[key], f"{prefix}/{key}")
-    elif isinstance(obj, list | tuple):
-        for i, value in enumerate(obj):
-            yield from tensors(value, f"{prefix}/{i}")
 
 
 def expert_actions(task: str, steps: int = 20) -> list[list[float]]:
@@ -111,7 +100,7 @@ def main(out: Path, data: Path) -> dict:
         )  # fmt: skip
         [result] = run(recipe, out / name, data)
         digest = hashlib.sha256()
-        for key, tensor in tensors(torch.load(out / name / "checkpoint.pt", weights_only=True)):
+        for key, tensor in nested_tensors(torch.load(out / name / "checkpoint.pt", weights_only=True)):
             digest.update(key.encode())
             digest.update(tensor.detach().contiguous().cpu().numpy().tobytes())
         prints[name] = {

@@ -91,3 +91,18 @@ def test_check_real():
         check_real("w", True)
     with pytest.raises(TypeError, match=r"^w must be a real number, got str '1'$"):
         check_real("w", "1")
+
+
+def test_nested_tensors_walks_a_checkpoint_in_a_fixed_order():
+    import torch
+
+    from dm1.utils.digest import nested_tensors
+
+    a, b, c = torch.zeros(1), torch.ones(2), torch.arange(3)
+    state = {"step": 3, "model": {"w": b, "b": a}, "rng": [c, "x", (a,)]}
+    assert [(path, t.shape) for path, t in nested_tensors(state)] == [
+        ("/model/b", a.shape),
+        ("/model/w", b.shape),
+        ("/rng/0", c.shape),
+        ("/rng/2/0", a.shape),
+    ]

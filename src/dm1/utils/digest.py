@@ -4,10 +4,24 @@ when any tensor's bytes, dtype, shape or place in the structure changes, or any 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
 
 import torch
 
-__all__ = ["tensor_digest"]
+__all__ = ["nested_tensors", "tensor_digest"]
+
+
+def nested_tensors(state: object, prefix: str = "") -> Iterator[tuple[str, torch.Tensor]]:
+    """``(path, tensor)`` for every tensor of the nested ``state`` (dicts in key order as ``/key``, lists
+    and tuples in order as ``/i``): what two checkpoints are compared by, tensor for tensor."""
+    if isinstance(state, torch.Tensor):
+        yield prefix, state
+    elif isinstance(state, dict):
+        for key in sorted(state, key=str):
+            yield from nested_tensors(state[key], f"{prefix}/{key}")
+    elif isinstance(state, (list, tuple)):
+        for i, value in enumerate(state):
+            yield from nested_tensors(value, f"{prefix}/{i}")
 
 
 def tensor_digest(state: object) -> str:

@@ -41,7 +41,8 @@ class _Holder:
 
     def stop(self, sig: int = signal.SIGTERM) -> None:
         self.process.send_signal(sig)
-        self.process.wait(timeout=30)
+        # generous: its exit (interpreter teardown) took over 30 s once beside two evaluations' workers
+        self.process.wait(timeout=180)
 
     def __enter__(self) -> _Holder:
         return self

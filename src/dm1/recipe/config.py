@@ -23,7 +23,6 @@ from dm1.eval.seeds import DEFAULT_EVAL_SEED
 from dm1.eval.setup import HEARTBEAT_TIMEOUT_S, EvalSetup
 from dm1.losses import REGULARIZERS, check_objective_options
 from dm1.nn import EMBEDDING_LAYERS, VelocityNetConfig
-from dm1.nn.net_config import RENAMED_FIELDS
 from dm1.samplers import SAMPLERS
 from dm1.tasks import get_task
 from dm1.train.config import TrainConfig
@@ -41,7 +40,6 @@ __all__ = [
     "TrainConfig",
     "VelocityNetConfig",
     "field_named",
-    "recipe_fields_now",
 ]
 
 #: ``--quick`` for low-dim recipes: a 2-core CPU budget of a few minutes
@@ -228,13 +226,6 @@ FIELD_DEFAULTS = {
     for f in fields(cls)
     if f.default is not MISSING or f.default_factory is not MISSING
 }
-#: recipe fields under the names that checkpoints written before 2026-12-25 store -> their names now
-RENAMED_RECIPE_FIELDS = RENAMED_FIELDS | {"method": "objective"}
-
-
-def recipe_fields_now(stored: dict) -> dict:
-    """A checkpoint's stored ``recipe.flat()`` with :data:`RENAMED_RECIPE_FIELDS` under today's names."""
-    return {RENAMED_RECIPE_FIELDS.get(k, k): v for k, v in stored.items()}
 
 
 @dataclass(frozen=True)

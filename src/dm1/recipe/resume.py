@@ -8,8 +8,8 @@ from pathlib import Path
 import torch
 
 from dm1.nn import PolicySpec
-from dm1.recipe.config import FIELD_DEFAULTS, Recipe, recipe_fields_now
-from dm1.train.inference_checkpoint import stored_spec
+from dm1.recipe.config import FIELD_DEFAULTS, Recipe
+from dm1.train.inference_checkpoint import recipe_fields_now, stored_spec
 from dm1.train.trainer import CHECKPOINT_NAME
 
 __all__ = ["RESUMABLE_CHANGES", "RecipeError", "check_resume", "check_same_run"]

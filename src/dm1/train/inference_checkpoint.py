@@ -11,9 +11,18 @@ from tensordict.nn import TensorDictModuleBase
 
 from dm1.data.normalize import MinMaxNormalizer
 from dm1.nn import PolicySpec, build_policy, build_velocity_net
+from dm1.nn.net_config import RENAMED_FIELDS
 from dm1.train.checkpoint import CheckpointError, check_weights, load_checkpoint, save_checkpoint
 
-__all__ = ["POLICY_ENTRIES", "LoadedPolicy", "load_policy", "save_policy_checkpoint", "stored_spec"]
+__all__ = [
+    "POLICY_ENTRIES",
+    "RENAMED_RECIPE_FIELDS",
+    "LoadedPolicy",
+    "load_policy",
+    "recipe_fields_now",
+    "save_policy_checkpoint",
+    "stored_spec",
+]
 
 #: the ``extra`` entries an inference-only checkpoint keeps (what the policy and its evaluation need,
 #: and where it came from)
@@ -21,6 +30,13 @@ POLICY_ENTRIES = ("policy_spec", "normalizer", "recipe", "data", "init_from")
 
 #: :class:`~dm1.nn.PolicySpec` fields under their names of checkpoints written before 2026-12-16
 _LEGACY_SPEC_NAMES = {"horizon": "chunk_len", "steps": "nfe"}
+#: recipe fields under the names that checkpoints written before 2026-12-25 store -> their names now
+RENAMED_RECIPE_FIELDS = RENAMED_FIELDS | {"method": "objective"}
+
+
+def recipe_fields_now(stored: dict) -> dict:
+    """A checkpoint's stored ``recipe.flat()`` with :data:`RENAMED_RECIPE_FIELDS` under today's names."""
+    return {RENAMED_RECIPE_FIELDS.get(k, k): v for k, v in stored.items()}
 
 
 @dataclass
@@ -126,7 +142,7 @@ def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -
         return  # inference-only or hand-written checkpoints carry no recipe
     from dm1.losses import OBJECTIVES
 
-    objective = recipe.get("objective", recipe.get("method"))  # stored as "method" before 2026-12-25
+    objective = recipe_fields_now(recipe).get("objective")
     if objective in OBJECTIVES and OBJECTIVES[objective].default_sampler != spec.sampler:
         raise CheckpointError(
             f"{path}: the spec's sampler {spec.sampler!r} is not the one objective {objective!r} trains "

@@ -298,7 +298,7 @@ def test_the_dp_preset_holds_diffusion_policys_defaults_on_every_task():
     [
         ({"samplers": ("ddim",)}, "one sampler per nfe row"),
         ({"samplers": ("ddim", "ddim", "ddim"), "nfe": (10, 10, 1)}, "repeat"),
-        ({"samplers": ("ddim", "euler", "ddim")}, "samplers \\['euler'\\] do not fit objective 'dp'"),
+        ({"samplers": ("ddim", "euler", "ddim")}, "samplers \\['euler'\\] do not fit objective 'ddpm'"),
         ({"samplers": ("ddim", "dpm", "ddim")}, "unknown sampler"),
     ],
 )
@@ -317,7 +317,7 @@ def test_a_dp_recipe_trains_evaluates_its_rows_and_dm1_eval_switches_its_sampler
 
     recipe = TINY.with_(
         name="dp",
-        objective="dp",
+        objective="ddpm",
         dispersion=None,
         options={"diffusion_steps": 8},
         architecture="unet",

@@ -40,7 +40,7 @@ RECIPES = {
     "mf": RECIPE,
     "dp": RECIPE.with_(
         name="dp",
-        objective="dp",
+        objective="ddpm",
         options={"diffusion_steps": 8},
         architecture="unet",
         unet_dims=(8, 16),

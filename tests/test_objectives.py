@@ -27,8 +27,8 @@ from dm1.nn import FlowVelocityNet, MLPObsEncoder
 #: and MeanFlow's other two ways to its JVP
 OBJECTIVES = {
     **REGISTERED,
-    "mf_fused": lambda net, **kw: MeanFlowLoss(net, jvp="fused", **kw),
-    "mf_autograd": lambda net, **kw: MeanFlowLoss(net, jvp="autograd", **kw),
+    "meanflow_fused": lambda net, **kw: MeanFlowLoss(net, jvp="fused", **kw),
+    "meanflow_autograd": lambda net, **kw: MeanFlowLoss(net, jvp="autograd", **kw),
 }
 
 
@@ -310,15 +310,34 @@ def test_each_objective_names_its_sampler_and_options():
     from dm1.losses import OBJECTIVES, objective_options
     from dm1.samplers import SAMPLERS, DDPMSampler, EulerSampler, MeanFlowSampler, ShortCutSampler
 
-    expected = {"mf": MeanFlowSampler, "sc": ShortCutSampler, "rf": EulerSampler, "dp": DDPMSampler}
+    expected = {
+        "meanflow": MeanFlowSampler,
+        "shortcut": ShortCutSampler,
+        "reflow": EulerSampler,
+        "ddpm": DDPMSampler,
+    }
     named = {m: SAMPLERS.get(cls.default_sampler) for m, cls in OBJECTIVES.items()}
     assert None not in named.values(), named  # a registered objective names a registered sampler
     assert expected.items() <= named.items()
-    assert objective_options("mf")["adaptive_p"] == 0.0 and "jvp" in objective_options("mf")
-    assert "dispersion" not in objective_options("sc") and "bootstrap_fraction" in objective_options("sc")
-    assert objective_options("dp")["diffusion_steps"] == 100
-    with pytest.raises(ValueError, match="unknown objective 'ddpm'"):
-        objective_options("ddpm")
+    assert objective_options("meanflow")["adaptive_p"] == 0.0 and "jvp" in objective_options("meanflow")
+    assert "dispersion" not in objective_options("shortcut") and "bootstrap_fraction" in objective_options(
+        "shortcut"
+    )
+    assert objective_options("ddpm")["diffusion_steps"] == 100
+    with pytest.raises(ValueError, match="unknown objective 'mf'"):
+        objective_options("mf")
+
+
+def test_an_objective_is_named_as_its_loss_and_old_names_map_to_it():
+    """One name per objective: ``OBJECTIVES[name]`` logs ``loss_<name>``; the names checkpoints stored
+    before the rename map onto registered ones."""
+    from dm1.losses import OBJECTIVES, RENAMED_OBJECTIVES
+    from dm1.train.inference_checkpoint import recipe_fields_now
+
+    assert all(cls.loss_name == name for name, cls in OBJECTIVES.items())
+    assert set(RENAMED_OBJECTIVES.values()) <= set(OBJECTIVES)
+    assert recipe_fields_now({"method": "mf", "vit_embed": 64})["objective"] == "meanflow"
+    assert recipe_fields_now({"objective": "ddpm"})["objective"] == "ddpm"
 
 
 def test_time_samplers_named_as_recipes_store_them():

@@ -69,11 +69,11 @@ def test_image_recipe_renders_its_demos_once_and_logs_camera_frames(tmp_path):
 
 def test_recipe_validation_and_foreign_checkpoint(tmp_path):
     with pytest.raises(ValueError, match="unknown objective"):
-        TINY.with_(objective="ddpm")
+        TINY.with_(objective="mf")
     with pytest.raises(ValueError, match="unknown dispersion"):
         TINY.with_(dispersion="l1")
-    with pytest.raises(ValueError, match=r"ReFlowLoss \(objective 'rf'\) takes no option\(s\) \['jvp'\]"):
-        TINY.with_(objective="rf", options={"jvp": "fused"})
+    with pytest.raises(ValueError, match=r"ReFlowLoss \(objective 'reflow'\) takes no option\(s\) \['jvp'\]"):
+        TINY.with_(objective="reflow", options={"jvp": "fused"})
     with pytest.raises(ValueError, match=r"options\['time_sampler'\] must be a plain value"):
         TINY.with_(options={"time_sampler": object()})
     with pytest.raises(ValueError, match=r"unknown task 'sqare' \(did you mean 'square'\?\)"):
@@ -167,8 +167,8 @@ def test_resume_refuses_a_missing_checkpoint_or_another_configuration(tiny_check
     out, _ = tiny_checkpoint
     with pytest.raises(RecipeError, match=r"no checkpoint .*leave out --resume"):
         check_resume(TINY, tmp_path / "empty")
-    rf = TINY.with_(name="rf", objective="rf", dispersion=None)
-    with pytest.raises(RecipeError, match="objective: checkpoint 'mf', asked 'rf'") as err:
+    rf = TINY.with_(name="rf", objective="reflow", dispersion=None)
+    with pytest.raises(RecipeError, match="objective: checkpoint 'meanflow', asked 'reflow'") as err:
         check_resume(rf, out)
     assert "dispersion: checkpoint 'infonce_l2', asked None" in str(err.value)
     with pytest.raises(RecipeError, match=r"alpha: checkpoint 0\.5, asked 0\.1"):
@@ -239,7 +239,7 @@ def test_loading_for_evaluation_refuses_what_would_run_wrong(tiny_checkpoint, tm
         ),
         (
             lambda s: s["extra"]["policy_spec"].update(sampler="euler"),
-            r"sampler 'euler' is not .* 'mf' .*'meanflow'",
+            r"sampler 'euler' is not .* 'meanflow' .*'meanflow'",
         ),
         (
             lambda s: s["extra"]["policy_spec"].update(method="rf"),
@@ -482,8 +482,8 @@ def test_resume_accepts_a_checkpoint_that_stores_fields_under_their_former_names
     check_resume(TINY, older.parent)
     check_same_run(older, load_policy(out / "checkpoint.pt").extra)
     assert load_policy(older).spec == load_policy(out / "checkpoint.pt").spec
-    with pytest.raises(RecipeError, match="objective: checkpoint 'mf', asked 'rf'"):
-        check_resume(TINY.with_(objective="rf", dispersion=None), older.parent)
+    with pytest.raises(RecipeError, match="objective: checkpoint 'meanflow', asked 'reflow'"):
+        check_resume(TINY.with_(objective="reflow", dispersion=None), older.parent)
 
 
 def test_training_threads_default_to_omp_num_threads_or_every_core(monkeypatch):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dm1.recipe import Recipe
 
 TINY = Recipe(name="mf_disp", task="lift").with_(
-    objective="mf",
+    objective="meanflow",
     dispersion="infonce_l2",
     demos=3,
     train_steps=20,

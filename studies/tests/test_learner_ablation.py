@@ -13,7 +13,7 @@ def test_study_default_row_is_the_recipe_defaults_and_former_row_differs_in_ever
     rows = dict(learner_ablation.rows(["single", "cumulative", "variants"]))
     default = learner_ablation.with_row(recipe, rows["study_default"])
     assert default.with_(options={}) == recipe
-    options = objective_options("mf")
+    options = objective_options("meanflow")
     assert options | default.objective.options == options  # the objective's own defaults
     fields = set(recipe.flat())
     former = learner_ablation.FORMER_DEFAULTS
@@ -27,7 +27,7 @@ def test_study_default_row_is_the_recipe_defaults_and_former_row_differs_in_ever
 
 
 def test_rows_run_for_a_recipe_whose_objective_lacks_an_option():
-    rf = Recipe("rf").with_(objective="rf")
+    rf = Recipe("rf").with_(objective="reflow")
     former = dict(learner_ablation.rows(["single"]))["former"]
     assert learner_ablation.with_row(rf, former).objective.options == {}  # adaptive_p is MeanFlow's
     assert learner_ablation.with_row(Recipe("mf"), former).objective.options == {"adaptive_p": 1.0}

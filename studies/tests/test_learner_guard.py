@@ -42,7 +42,7 @@ def one_step_error(recipe: Recipe, seed: int = 0) -> float:
     return float((chunks - truth).pow(2).flatten(1).mean(1).sqrt().median())
 
 
-DEFAULT = Recipe("guard", task="can").with_(objective="mf", train_steps=800)
+DEFAULT = Recipe("guard", task="can").with_(objective="meanflow", train_steps=800)
 
 
 @pytest.mark.slow

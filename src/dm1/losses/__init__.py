@@ -10,13 +10,20 @@ from dm1.losses.dispersive_regularizers import Covariance, DispersiveLoss, Hinge
 from dm1.losses.flow_base import FlowLoss
 from dm1.losses.meanflow import MeanFlowLoss, meanflow_target
 from dm1.losses.reflow import ReFlowLoss
-from dm1.losses.registry import OBJECTIVES, REGULARIZERS, check_objective_options, objective_options
+from dm1.losses.registry import (
+    OBJECTIVES,
+    REGULARIZERS,
+    RENAMED_OBJECTIVES,
+    check_objective_options,
+    objective_options,
+)
 from dm1.losses.shortcut import ShortCutLoss, shortcut_target
 from dm1.losses.time_sampling import LogitNormal, TimeSampler, Uniform, as_time_sampler, sample_interval
 
 __all__ = [
     "OBJECTIVES",
     "REGULARIZERS",
+    "RENAMED_OBJECTIVES",
     "Covariance",
     "DDPMLoss",
     "Dispersion",

@@ -1,7 +1,8 @@
 """The named objectives and dispersive regularizers, and the options each objective accepts.
 
-One table for recipes, the sweep and the toy: a method name (``"mf"``, ``"sc"``, ``"rf"``, ``"dp"``) selects an
-objective class, which names its own sampler (``default_sampler``) and takes its own options as keyword
+One table for recipes, the sweep and the toy: an objective name (``"meanflow"``, ``"shortcut"``, ``"reflow"``,
+``"ddpm"``: the class's ``loss_name``, so the objective ``"meanflow"`` logs ``loss_meanflow``) selects an objective
+class, which names its own sampler (``default_sampler``) and takes its own options as keyword
 arguments (``MeanFlowLoss(net, adaptive_p=..., jvp=...)``); :func:`objective_options` lists them, so a
 configuration can be checked before anything is built.
 """
@@ -18,15 +19,14 @@ from dm1.losses.meanflow import MeanFlowLoss
 from dm1.losses.reflow import ReFlowLoss
 from dm1.losses.shortcut import ShortCutLoss
 
-__all__ = ["OBJECTIVES", "REGULARIZERS", "check_objective_options", "objective_options"]
+__all__ = ["OBJECTIVES", "REGULARIZERS", "RENAMED_OBJECTIVES", "check_objective_options", "objective_options"]
 
-#: method name -> objective class
+#: objective name (the class's ``loss_name``) -> objective class
 OBJECTIVES: dict[str, type[FlowLoss]] = {
-    "mf": MeanFlowLoss,
-    "sc": ShortCutLoss,
-    "rf": ReFlowLoss,
-    "dp": DDPMLoss,
+    cls.loss_name: cls for cls in (MeanFlowLoss, ShortCutLoss, ReFlowLoss, DDPMLoss)
 }
+#: the objective names that checkpoints written before 2026-12-25 (dm1 0.x) store -> their names now
+RENAMED_OBJECTIVES: dict[str, str] = {"mf": "meanflow", "sc": "shortcut", "rf": "reflow", "dp": "ddpm"}
 #: regularizer name -> dispersive loss class
 REGULARIZERS: dict[str, type[DispersiveLoss]] = {
     "infonce_l2": InfoNCEL2,

@@ -104,7 +104,9 @@ class ObjectiveConfig:
     batch, every ``ceil(B / dispersion_rows)``-th (``None``: all; :class:`~dm1.losses.Dispersion`'s
     ``max_rows``; 64 of 256 costs less and gave equal success on Square, ``docs/results.md``)."""
 
-    objective: str = field(default="mf", metadata={"flag": None})  # the recipe's identity, not an option
+    objective: str = field(
+        default="meanflow", metadata={"flag": None}
+    )  # the recipe's identity, not an option
     options: dict = field(
         default_factory=dict,
         metadata={"help": """the objective's options, a JSON object, e.g. '{"jvp": "fused"}'"""},

@@ -107,7 +107,7 @@ def on_task(recipe: Recipe, task: str) -> Recipe:
     """``recipe`` on ``task`` (what ``--task`` does): it takes the task's recipe defaults
     (:attr:`dm1.tasks.TaskSpec.recipes`: ``low_dim``, an image recipe ``image``); the fields any task's
     defaults name are reset first (to the parts' defaults; an image recipe: to its Lift setting). A
-    Diffusion Policy recipe (objective ``"dp"``) then takes :data:`DP_DEFAULTS` and the task's ``dp`` (an
+    Diffusion Policy recipe (objective ``"ddpm"``) then takes :data:`DP_DEFAULTS` and the task's ``dp`` (an
     image recipe: ``dp_image``) on top."""
     recipes = get_task(task).recipes
     recipe = replace(recipe, task=task)
@@ -116,7 +116,7 @@ def on_task(recipe: Recipe, task: str) -> Recipe:
         recipe = recipe.with_(**(_IMAGE_PER_TASK | recipes.image))
     else:
         recipe = recipe.with_(**(_PER_TASK | recipes.low_dim))
-    if recipe.objective.objective == "dp":
+    if recipe.objective.objective == "ddpm":
         return recipe.with_(**(DP_DEFAULTS | (recipes.dp_image if image else recipes.dp)))
     return recipe
 
@@ -165,23 +165,28 @@ _COS_DISPERSION = {"dispersion": "infonce_cos", "alpha": 0.5}
 PRESETS: dict[str, Recipe] = {
     recipe.name: recipe
     for recipe in (
-        _preset("mf", "mf"),
-        _preset("mf_disp", "mf", **_L2_DISPERSION),
-        _preset("mf_cos", "mf", **_COS_DISPERSION),
-        _preset("rf", "rf", nfe=_RF_NFE),
-        _preset("sc", "sc", nfe=_SC_NFE),
-        _preset("sc_l2", "sc", nfe=_SC_NFE, dispersion="infonce_l2", alpha=0.5),
-        _preset("sc_cos", "sc", nfe=_SC_NFE, dispersion="infonce_cos", alpha=0.5),
+        _preset("mf", "meanflow"),
+        _preset("mf_disp", "meanflow", **_L2_DISPERSION),
+        _preset("mf_cos", "meanflow", **_COS_DISPERSION),
+        _preset("rf", "reflow", nfe=_RF_NFE),
+        _preset("sc", "shortcut", nfe=_SC_NFE),
+        _preset("sc_l2", "shortcut", nfe=_SC_NFE, dispersion="infonce_l2", alpha=0.5),
+        _preset("sc_cos", "shortcut", nfe=_SC_NFE, dispersion="infonce_cos", alpha=0.5),
         _preset(
-            "sc_hinge", "sc", nfe=_SC_NFE, dispersion="hinge", alpha=0.5, dispersion_kwargs={"margin": 2.0}
+            "sc_hinge",
+            "shortcut",
+            nfe=_SC_NFE,
+            dispersion="hinge",
+            alpha=0.5,
+            dispersion_kwargs={"margin": 2.0},
         ),
-        _preset("sc_cov", "sc", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
-        _preset("dp", "dp", nfe=_DP_NFE, samplers=_DP_SAMPLERS, quick=_DP_QUICK),
-        _image_preset("mf_disp_image", "mf", **_L2_DISPERSION),
-        _image_preset("mf_cos_image", "mf", **_COS_DISPERSION),
-        _image_preset("mf_image", "mf"),
-        _image_preset("rf_image", "rf", nfe=_RF_NFE),
-        _image_preset("dp_image", "dp", nfe=_DP_NFE, samplers=_DP_SAMPLERS),
+        _preset("sc_cov", "shortcut", nfe=_SC_NFE, dispersion="covariance", alpha=0.1),
+        _preset("dp", "ddpm", nfe=_DP_NFE, samplers=_DP_SAMPLERS, quick=_DP_QUICK),
+        _image_preset("mf_disp_image", "meanflow", **_L2_DISPERSION),
+        _image_preset("mf_cos_image", "meanflow", **_COS_DISPERSION),
+        _image_preset("mf_image", "meanflow"),
+        _image_preset("rf_image", "reflow", nfe=_RF_NFE),
+        _image_preset("dp_image", "ddpm", nfe=_DP_NFE, samplers=_DP_SAMPLERS),
     )
 }
 

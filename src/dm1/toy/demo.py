@@ -23,11 +23,11 @@ __all__ = ["METHODS", "train_toy_policy"]
 
 #: toy method name -> (objective, key of :data:`dm1.losses.OBJECTIVES`; with dispersion)
 METHODS = {
-    "mf_disp": ("mf", True),
-    "mf": ("mf", False),
-    "rf": ("rf", False),
-    "sc": ("sc", False),
-    "dp": ("dp", False),
+    "mf_disp": ("meanflow", True),
+    "mf": ("meanflow", False),
+    "rf": ("reflow", False),
+    "sc": ("shortcut", False),
+    "dp": ("ddpm", False),
 }
 
 

@@ -35,8 +35,14 @@ RENAMED_RECIPE_FIELDS = RENAMED_FIELDS | {"method": "objective"}
 
 
 def recipe_fields_now(stored: dict) -> dict:
-    """A checkpoint's stored ``recipe.flat()`` with :data:`RENAMED_RECIPE_FIELDS` under today's names."""
-    return {RENAMED_RECIPE_FIELDS.get(k, k): v for k, v in stored.items()}
+    """A checkpoint's stored ``recipe.flat()`` under today's names: the fields of
+    :data:`RENAMED_RECIPE_FIELDS`, and the objective's value (:data:`dm1.losses.RENAMED_OBJECTIVES`)."""
+    from dm1.losses import RENAMED_OBJECTIVES
+
+    now = {RENAMED_RECIPE_FIELDS.get(k, k): v for k, v in stored.items()}
+    if isinstance(now.get("objective"), str):
+        now["objective"] = RENAMED_OBJECTIVES.get(now["objective"], now["objective"])
+    return now
 
 
 @dataclass

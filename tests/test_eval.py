@@ -355,6 +355,46 @@ def test_a_starting_worker_has_the_start_up_allowance_and_a_started_one_the_hear
     assert "env 0 (seed 10) sent nothing for 0 s (stopped or hung)" in text and waited < 0.5
 
 
+class _Backlog:
+    """A results queue as a parent finds it after being off the CPU: env 0 and env 1 said they were
+    alive, then the parent slept ``stall_s`` inside its wait while both spoke again, then env 0 failed."""
+
+    def __init__(self, stall_s: float):
+        self.stall_s, self.calls = stall_s, 0
+        self.waiting = [("alive", 0, None), ("alive", 1, None)]
+
+    def get(self, timeout):
+        self.calls += 1
+        if self.calls == 3:  # both workers' heartbeats queue up while the parent is away
+            time.sleep(self.stall_s)
+            self.waiting = [("alive", 0, None), ("alive", 1, None), ("error", 0, "boom")]
+        return self.get_nowait()
+
+    def get_nowait(self):
+        import queue
+
+        if not self.waiting:
+            raise queue.Empty
+        return self.waiting.pop(0)
+
+    def empty(self):
+        return not self.waiting
+
+
+def test_a_parent_back_from_a_stall_reads_every_waiting_heartbeat_before_judging_silence(monkeypatch):
+    """Two worker tests once failed on a loaded machine with "env 0 sent nothing for 64 s". One way to
+    get there, found by reading: a parent back from a stall read one queued message per poll and judged
+    the other workers' silence from the times of their older messages. Every waiting message is now read
+    first, so only the real error is reported (the old loop reports "env 1 sent nothing")."""
+    import dm1.eval.workers as workers
+
+    monkeypatch.setattr(workers, "POLL_S", 0.01)
+    backlog = _Backlog(stall_s=0.3)
+    with pytest.raises(EvaluationWorkerError) as error:
+        workers._gather(backlog, [_Silent(), _Silent()], [0, 1], [10, 11], [], None, 0.2, None)
+    assert "env 0 (seed 10) failed:\nboom" in str(error.value)
+
+
 def test_deadline_ends_an_in_process_evaluation():
     with pytest.raises(TimeoutError, match=r"env 0 \(seed 1001000\) counted 0 of 5 episodes"):
         evaluate(ToyModule(), EvalSetup("lift", episodes=5, seed=1, max_episode_steps=400, deadline_s=0.5))

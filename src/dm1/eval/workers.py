@@ -129,6 +129,22 @@ def _pickled(policy: TensorDictModuleBase, setup: EvalSetup) -> bytes:
         ) from err
 
 
+def _arrived(results: mp.Queue) -> list[tuple]:
+    """Every message waiting in ``results`` (waiting up to :data:`POLL_S` for the first). All of them, so
+    that a worker's latest heartbeat is read before any worker's silence is judged: a parent that was
+    off the CPU for a while finds a backlog, and reading one message of it at a time would take the
+    workers whose messages are further back for silent."""
+    try:
+        messages = [results.get(timeout=POLL_S)]
+    except queue.Empty:
+        return []
+    while True:
+        try:
+            messages.append(results.get_nowait())
+        except queue.Empty:
+            return messages
+
+
 def _gather(
     results: mp.Queue,
     processes: Sequence[mp.Process],
@@ -149,20 +165,17 @@ def _gather(
         return EvaluationWorkerError(f"evaluation worker for env {env_indices[i]} (seed {seeds[i]}) {what}")
 
     while len(done) < len(processes):
-        try:
-            kind, index, data = results.get(timeout=POLL_S)
-        except queue.Empty:
-            kind = None
+        messages = _arrived(results)
         now = time.monotonic()
-        if kind is not None:
+        for kind, index, data in messages:
             heard[index] = now
-        if kind == "episodes":
-            if on_episodes is not None:
-                on_episodes(env_indices[index], *data)
-        elif kind == "error":
-            raise fail(index, f"failed:\n{data}")
-        elif kind == "done":
-            done[index] = pickle.loads(result_paths[index].read_bytes())
+            if kind == "episodes":
+                if on_episodes is not None:
+                    on_episodes(env_indices[index], *data)
+            elif kind == "error":
+                raise fail(index, f"failed:\n{data}")
+            elif kind == "done":
+                done[index] = pickle.loads(result_paths[index].read_bytes())
         for i, process in enumerate(processes):
             if i in done:
                 continue

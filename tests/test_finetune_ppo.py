@@ -14,6 +14,7 @@ from tensordict import TensorDict
 from dm1.finetune import FinetuneConfig, Finetuner, decision_env, iteration_seed, main
 from dm1.finetune.ppo import CHECKPOINT_NAME, POLICY_NAME, _episode_stats
 from dm1.recipe import run
+from dm1.rollout_log import read_mcap_metadata
 from dm1.train import load_checkpoint, load_policy
 from tiny_recipe import TINY
 
@@ -118,6 +119,9 @@ def test_the_fine_tuned_policy_loads_like_any_checkpoint_and_says_how_it_was_mad
     loaded, start = load_policy(tmp_path / "ft" / POLICY_NAME), load_policy(pretrained)
     assert loaded.spec == start.spec and loaded.extra["finetune"]["config"]["name"] == "ft_tiny"
     assert (tmp_path / "ft" / "eval_nfe1.json").exists()
+    (log,) = (tmp_path / "ft" / "mcap").glob("*.mcap")  # the evaluation's episode, for Foxglove
+    user = read_mcap_metadata(log)["dm1.user"]
+    assert (user["task"], user["method"], user["nfe"]) == ("lift", "ft_tiny", "1")
     with pytest.raises(SystemExit):  # the folder holds a run: --resume or --overwrite
         main(FinetuneConfig(name="ft_tiny", init=pretrained), argv)
     assert "holds a fine-tuning run" in capsys.readouterr().err

@@ -100,15 +100,11 @@ def _episode_recorder_from_args(args: argparse.Namespace, out: Path, loaded, set
     """An :class:`~dm1.rollout_log.EpisodeRecorder` of the first ``--mcap`` episodes."""
     from dm1.rollout_log import EpisodeRecorder
 
-    return EpisodeRecorder(
+    return EpisodeRecorder.for_setup(
         Path(args.mcap_dir) if args.mcap_dir else out.with_name(f"{out.stem}_mcap"),
-        task=setup.task,
-        obs=setup.obs,
-        normalizer=loaded.normalizer,
-        method=setup.method,
-        nfe=setup.nfe if setup.nfe is not None else getattr(loaded.policy, "nfe", None),
-        max_episodes=args.mcap,
-        overwrite=True,
+        setup,
+        args.mcap,
+        nfe=getattr(loaded.policy, "nfe", None),
     )
 
 

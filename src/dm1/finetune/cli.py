@@ -1,7 +1,7 @@
 """The command line of a fine-tuning recipe (``recipes/ft_*.py``): every :class:`FinetuneConfig` field
 is a flag; the run goes to ``--out`` (default ``runs/<name>``); ``--resume`` continues it exactly; at
 the end the fine-tuned policy is evaluated at its NFE on ``eval_episodes`` episodes of ``eval_seed``
-(``<out>/eval_nfe<K>.json``)."""
+(``<out>/eval_nfe<K>.json``), its first ``mcap_episodes`` episodes logged as MCAP (``<out>/mcap/``)."""
 
 from __future__ import annotations
 
@@ -73,6 +73,7 @@ def main(config: FinetuneConfig, argv: Sequence[str] | None = None) -> list[dict
 
 def _evaluate(config: FinetuneConfig, out: Path) -> None:
     from dm1.eval import EvalSetup, evaluate, load_policy
+    from dm1.rollout_log import EpisodeRecorder
 
     loaded = load_policy(out / POLICY_NAME)
     setup = EvalSetup.for_policy(
@@ -83,7 +84,14 @@ def _evaluate(config: FinetuneConfig, out: Path) -> None:
         method=config.name,
     )
     nfe = getattr(loaded.policy, "nfe", loaded.spec.nfe)
-    result = evaluate(loaded.policy, setup, out=out / f"eval_nfe{nfe}.json", progress=True)
+    recorder = (
+        EpisodeRecorder.for_setup(out / "mcap", setup, config.mcap_episodes, nfe=nfe)
+        if config.mcap_episodes
+        else None
+    )
+    result = evaluate(
+        loaded.policy, setup, out=out / f"eval_nfe{nfe}.json", progress=True, episode_callback=recorder
+    )
     print(
         f"{config.name}: success {result.success_rate:.2f} over {result.episodes} episodes at {nfe} NFE "
         f"-> {out / f'eval_nfe{nfe}.json'}"

@@ -48,11 +48,12 @@ class FinetuneConfig:
     keep_every: int | None = flag_field(None, "keep a policy snapshot every N iterations")
     eval_episodes: int = flag_field(50, "episodes of the final evaluation at 1 NFE (0: none)")
     eval_seed: int = flag_field(DEFAULT_EVAL_SEED, "seed of the final evaluation")
+    mcap_episodes: int = flag_field(2, "episodes of the final evaluation logged as MCAP (<out>/mcap/)")
     max_episode_steps: int | None = flag_field(None, "episode limit in control steps", shown="the task's")
 
     def __post_init__(self) -> None:
         check_at_least(self, ("iterations", "decisions", "num_envs", "ppo_epochs", "minibatch", "keep_every"))
-        check_at_least(self, ("critic_warmup", "eval_episodes", "eval_seed", "seed"), 0)
+        check_at_least(self, ("critic_warmup", "eval_episodes", "eval_seed", "seed", "mcap_episodes"), 0)
         if self.decisions % self.num_envs:
             raise ValueError(f"decisions ({self.decisions}) must be a multiple of num_envs ({self.num_envs})")
         if not 0 < self.min_std < self.init_std < self.max_std:

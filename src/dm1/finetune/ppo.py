@@ -59,7 +59,7 @@ SNAPSHOT_DIR = "snapshots"
 #: env seeds reserved per iteration (the most envs a run may use)
 _SEEDS_PER_ITERATION = 16
 #: config fields a resumed run may change (how long it runs and how it is evaluated at the end)
-_RESUMABLE_CHANGES = ("iterations", "eval_episodes", "eval_seed", "keep_every")
+_RESUMABLE_CHANGES = ("iterations", "eval_episodes", "eval_seed", "mcap_episodes", "keep_every")
 
 
 def iteration_seed(seed: int, iteration: int) -> int:

@@ -284,6 +284,7 @@ def run(
     symbolic links out (refused by default: :class:`~dm1.data.robomimic_file.RobomimicFile`).
     """
     from dm1.eval import LoadedPolicy, evaluate
+    from dm1.rollout_log import EpisodeRecorder
 
     with lock_output(out, "run", enabled=DistributedContext.rank_from_env() == 0):
         if resume:
@@ -320,15 +321,16 @@ def run(
             for i, ((sampler, nfe), path) in enumerate(
                 zip(recipe.eval_rows(), eval_paths(recipe, out), strict=True)
             ):
+                row = replace(setup, nfe=nfe, sampler=sampler)
                 recorder = (
-                    _run_episode_recorder(recipe, out, nfe, dataset.normalizer)
+                    EpisodeRecorder.for_setup(out / "mcap", row, recipe.evaluation.mcap_episodes)
                     if i == 0 and recipe.evaluation.mcap_episodes and distributed.is_main
                     else None
                 )
                 with torch_threads(1):  # a batch-1 policy call is fastest on one thread; workers use one too
                     result = evaluate(
                         loaded.policy,
-                        replace(setup, nfe=nfe, sampler=sampler),
+                        row,
                         out=path,
                         episode_callback=recorder,
                         progress=True,
@@ -341,21 +343,6 @@ def run(
             return []
         print_table(recipe, results)
         return results
-
-
-def _run_episode_recorder(recipe: Recipe, out: Path, nfe: int, normalizer):
-    from dm1.rollout_log import EpisodeRecorder
-
-    return EpisodeRecorder(
-        out / "mcap",
-        task=recipe.task,
-        obs=recipe.data.obs,
-        method=recipe.name,
-        nfe=nfe,
-        normalizer=normalizer,
-        max_episodes=recipe.evaluation.mcap_episodes,
-        overwrite=True,  # a new run replaces the previous run's logs in the same --out
-    )
 
 
 def eval_paths(recipe: Recipe, out: Path) -> list[Path]:

@@ -192,6 +192,24 @@ class EpisodeRecorder:
         self.chunk_key = CHUNK_CACHE_KEY
         self.paths: list[Path] = []
 
+    @classmethod
+    def for_setup(
+        cls, out_dir: str | os.PathLike[str], setup, max_episodes: int, nfe: int | None = None
+    ) -> EpisodeRecorder:
+        """The recorder of an evaluation run with ``setup`` (a :class:`dm1.eval.EvalSetup`: its task,
+        observations, normaliser, method label and NFE, or ``nfe`` where the setup leaves the policy's),
+        replacing earlier files of the same names (a run rewrites its own logs)."""
+        return cls(
+            out_dir,
+            task=setup.task,
+            obs=setup.obs,
+            normalizer=setup.normalizer,
+            method=setup.method,
+            nfe=setup.nfe if setup.nfe is not None else nfe,
+            max_episodes=max_episodes,
+            overwrite=True,
+        )
+
     def path(self, env_index: int, episode_index: int) -> Path:
         """``<out_dir>/<prefix>_env<env_index>_ep<episode_index>.mcap``."""
         return self.out_dir / f"{self.prefix}_env{env_index}_ep{episode_index}.mcap"

@@ -43,7 +43,7 @@ CONFIGS = {
 SETUPS = {
     "low_dim": {"obs_dim": 19, "cameras": []},
     "image": {"obs_dim": 9, "cameras": ["robot0_eye_in_hand"], "image_size": 84},
-    # the cheaper patchify (36 patches, 32-channel stem), measured on the image Lift recipe in results.md
+    # the cheaper patchify (36 patches, 32-channel stem), measured on image Lift in studies/findings.md
     "image_s32x3": {
         "obs_dim": 9,
         "cameras": ["robot0_eye_in_hand"],

@@ -9,7 +9,7 @@ action dim 7, obs dim 19, batch 256), issue 2's targets (MeanFlow step <= 1.5x R
 time MLPs 128, condition MLP 128 -> 64) and objectives (the ``rf``, ``mf`` and ``mf_disp`` presets:
 MeanFlow with half the rows at ``r = t``, InfoNCE-L2 on three layers at alpha 0.02), batch 256;
 reported against issue 11's targets (MeanFlow/ReFlow <= 1.10, dispersion <= 3%), with the
-arithmetic floor of each ratio (``docs/results.md``, "Training step, issue 11").
+arithmetic floor of each ratio (``docs/results.md``, "Training step").
 
 Command: ``make bench`` or ``.venv/bin/python -m pytest benchmarks/test_step_cost.py -k ratios -s``
 (``-k recipe`` for the second); one torch thread.

@@ -2,7 +2,7 @@
 
 The third arm of the image dispersion question (``python studies/dispersion_seeds.py --task can
 --obs image``): on image Can it spreads the condition embedding most and scores lowest
-(docs/results.md, "Does dispersion help on images?")."""
+(docs/results.md, "Can (images): MF vs MF + Disp, 3 seeds")."""
 
 from dm1.recipe import main
 from dm1.recipe.presets import preset

@@ -5,7 +5,7 @@ The demonstrations are Can's scripted DART-style ones with the two cameras rende
 recorded states (``data/can_image_200_noise0.1_agentview+robot0_eye_in_hand_84px.hdf5``, made on the first
 run). Dispersion is InfoNCE-L2 (normalised, 0.02) on DM1's layers, as low-dim ``mf_disp``: over 3 training
 seeds it scored 0.99 against 0.72 for InfoNCE-cosine at 0.5 (``mf_cos_can_image.py``). The cost plan and
-the results are in docs/results.md, "Image Can"."""
+the results are in docs/results.md, "Can (images)"."""
 
 from dm1.recipe import main
 from dm1.recipe.presets import preset

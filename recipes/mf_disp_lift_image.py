@@ -5,7 +5,7 @@ hand-written JVP is exact here too and costs about the same (the ViT dominates t
 Dispersion is InfoNCE-L2 with distances in units of the batch spread (``mf_disp_image``): the paper's
 unnormalised L2 has no positive pairs and is unbounded below, and on the ViT condition the encoder
 minimised it by inflating its output (norm 211 vs 13 without dispersion after 400 steps); the
-normalised one cannot be lowered that way (docs/results.md, image pipeline)."""
+normalised one cannot be lowered that way (studies/history.md, "Image pipeline")."""
 
 from dm1.recipe import main
 from dm1.recipe.presets import preset

@@ -8,7 +8,7 @@ first run). A checkpoint is kept every 8 000 steps for the success-vs-training-t
     python recipes/mf_disp_square_image.py --out runs/mf_disp_square_image
     python studies/success_curve.py --run runs/mf_disp_square_image --nfe 1 --episodes 10 --num-envs 2
 
-The budget and the results are in docs/results.md, "Image Square"."""
+The budget and the results are in docs/results.md, "Square (images)"."""
 
 from dm1.recipe import main
 from dm1.recipe.presets import preset

@@ -6,9 +6,9 @@ demonstration observations and the demonstrated chunks, in normalised action uni
 ``--first K`` scores the first ``K`` actions of each chunk only, so that policies with other chunk lengths
 are compared on the same actions (the far end of a long chunk is the hardest to predict).
 
-A fast proxy for how far training got (seconds, no simulation): ``docs/results.md``, "Against Diffusion
-Policy", compares MF + Disp with Diffusion Policy on it. The chunks are drawn with ``--seed`` from every
-step of every demo of ``F`` (the training file); sampling noise is seeded too.
+A fast proxy for how far training got (seconds, no simulation): ``docs/results.md``, "Square: against
+Diffusion Policy on the same data", compares MF + Disp with Diffusion Policy on it. The chunks are drawn
+with ``--seed`` from every step of every demo of ``F`` (the training file); sampling noise is seeded too.
 """
 
 from __future__ import annotations

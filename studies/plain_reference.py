@@ -1,6 +1,6 @@
 """An independent page of plain torch: MeanFlow / ReFlow behaviour cloning on a robomimic HDF5 file.
 
-The yardstick of ``docs/results.md`` ("learner"): it shares nothing with dm1's data loading, networks,
+The yardstick of ``studies/history.md`` ("The learner"): it shares nothing with dm1's data loading, networks,
 losses, samplers or trainer (only the evaluation, ``dm1.eval.evaluate``, so that both are scored on the
 same scenes), so when dm1 and this page disagree on the same data and budget, the difference is in
 dm1. Keep it small and obvious rather than configurable.

@@ -2,7 +2,7 @@
 readers. Each outcome is one of ``clear error`` (one line, exit 2 or 3), ``harmless`` (the input loads
 as exactly what was saved), ``traceback``, ``silently accepted`` or ``hang``; the last three must not
 happen. Counts are ``make test``'s times ``pytest --fuzz-scale N``; ``-s`` prints the table's rows
-(``docs/results.md``, "Reliability")."""
+(``docs/results.md``, "Does dm1 refuse what it cannot trust?")."""
 
 from __future__ import annotations
 

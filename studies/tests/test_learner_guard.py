@@ -1,7 +1,7 @@
 """A fast guard on the learner itself: the recipes' default MeanFlow fits a one-step chunk map.
 
-Closed-loop success on Can fell from 0.98 to 0.04 with dm1's former learner (``docs/results.md``,
-learner ablation) while every unit test passed. This trains the recipes' default learner (network,
+Closed-loop success on Can fell from 0.98 to 0.04 with dm1's former learner (``studies/history.md``,
+"The learner") while every unit test passed. This trains the recipes' default learner (network,
 objective, optimiser, EMA; width and data shrunk to a CPU budget) for 800 steps on a fixed synthetic
 task, an observation-to-chunk map of Can's shape, and bounds the 1-NFE error of its samples. The former
 learner, trained the same way, is the negative control: measured median RMS errors over seeds 0-2 are

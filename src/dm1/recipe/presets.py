@@ -7,7 +7,7 @@ each value is what it is: ``docs/results.md``.
 
 - ``mf_disp``: MeanFlow with InfoNCE-L2 on ``time_embed``, ``interval_embed``, ``cond_embed`` (DM1's
   layers) at alpha 0.02, not the paper's 0.5 (against MeanFlow's plain MSE the paper's weight pulls the
-  one-step map off its target: "Dispersion" in the results).
+  one-step map off its target: "Dispersion on the new learner" in ``studies/history.md``).
 - ``mf_cos``: the scale-invariant InfoNCE-cosine variant; ``mf``: no dispersion.
 - ``rf`` / ``sc``: the baselines, evaluated up to 128 / 32 NFE; ``sc_*``: ShortCut with each dispersive
   regularizer at the paper's weights.
@@ -69,7 +69,7 @@ _DP_QUICK = QUICK_LOW_DIM | {"train_steps": 300, "nfe": (10,), "samplers": ("ddi
 #: width, ``unet_dims`` (32, 64, 128) with 64-wide time features, not (256, 512, 1024) with 256: DP's own
 #: costs ~36x a MeanFlow step here (0.05 against 23 steps/s at 1 thread, batch 256) and would train
 #: ~1 000 steps in the MF + Disp recipe's time; the narrow one trains 3 600 (``docs/results.md``,
-#: "Against Diffusion Policy").
+#: "Square: against Diffusion Policy on the same data").
 DP_DEFAULTS: dict = {
     "chunk_len": 16,
     "obs_horizon": 2,

@@ -4,8 +4,8 @@ Recipe defaults: low-dim, DART-style demonstrations (the expert executes its act
 0.1; the demos record the clean actions). Image: agentview and eye-in-hand, the two cameras of
 robomimic's image datasets, on those demonstrations, a CNN per camera with 64 channels, batch 128, 12 000
 steps. Diffusion Policy: 2 500 steps low-dim, 6 200 at batch 64 on images (the MF + Disp recipes'
-training time at the U-Net's step rate). Why: ``docs/results.md``, "The answers" and "Image Can: the
-paper's regime".
+training time at the U-Net's step rate). Why: ``docs/results.md``, "Can (low-dim)" and "Can
+(images)".
 """
 
 from dm1.tasks.spec import ObjectStateLayout, TaskRecipes, TaskSpec, arm_keys

@@ -4,8 +4,8 @@ Recipe defaults: low-dim, 34 000 steps (at most 30 minutes of training on the pr
 DART-style demonstrations (std 0.1), 2 of the 4 actions of a chunk executed before re-planning. Image:
 Can's cameras, network and batch with those two changes, 48 000 steps, a checkpoint kept every 8 000 (the
 success-against-training-time curve). Diffusion Policy: 3 600 steps (the MF + Disp recipe's training time
-at the U-Net's step rate). Why: ``docs/results.md``, "The answers", "Image Square" and "Against
-Diffusion Policy".
+at the U-Net's step rate). Why: ``docs/results.md``, "Square (low-dim)", "Square (images)" and "Square:
+against Diffusion Policy on the same data".
 """
 
 from dm1.tasks.can import TWO_CAMERAS_CNN

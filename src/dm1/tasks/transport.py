@@ -3,7 +3,7 @@ trash cleared).
 
 Recipe defaults: Square's (DART-style demonstrations, 2 executed actions) on 100 demonstrations, 40 000
 steps, and a condition MLP twice as wide (59 -> 256 -> 128). Diffusion Policy: 3 900 steps. Why:
-``docs/results.md``, "Transport at the new defaults".
+``docs/results.md``, "Transport (low-dim)".
 """
 
 from dm1.tasks.spec import ObjectStateLayout, TaskRecipes, TaskSpec, arm_keys

@@ -357,16 +357,20 @@ def test_a_starting_worker_has_the_start_up_allowance_and_a_started_one_the_hear
 
 class _Backlog:
     """A results queue as a parent finds it after being off the CPU: env 0 and env 1 said they were
-    alive, then the parent slept ``stall_s`` inside its wait while both spoke again, then env 0 failed."""
+    alive, then the parent was away ``stall_s`` (of its own clock, ``self.now``) inside its wait while
+    both spoke again, then env 0 failed."""
 
     def __init__(self, stall_s: float):
-        self.stall_s, self.calls = stall_s, 0
+        self.stall_s, self.calls, self.now = stall_s, 0, 0.0
         self.waiting = [("alive", 0, None), ("alive", 1, None)]
+
+    def monotonic(self) -> float:
+        return self.now
 
     def get(self, timeout):
         self.calls += 1
         if self.calls == 3:  # both workers' heartbeats queue up while the parent is away
-            time.sleep(self.stall_s)
+            self.now += self.stall_s
             self.waiting = [("alive", 0, None), ("alive", 1, None), ("error", 0, "boom")]
         return self.get_nowait()
 
@@ -388,10 +392,10 @@ def test_a_parent_back_from_a_stall_reads_every_waiting_heartbeat_before_judging
     first, so only the real error is reported (the old loop reports "env 1 sent nothing")."""
     import dm1.eval.workers as workers
 
-    monkeypatch.setattr(workers, "POLL_S", 0.01)
-    backlog = _Backlog(stall_s=0.3)
+    backlog = _Backlog(stall_s=30.0)
+    monkeypatch.setattr(workers, "time", backlog)  # the parent's clock: the stall, and nothing else
     with pytest.raises(EvaluationWorkerError) as error:
-        workers._gather(backlog, [_Silent(), _Silent()], [0, 1], [10, 11], [], None, 0.2, None)
+        workers._gather(backlog, [_Silent(), _Silent()], [0, 1], [10, 11], [], None, 20.0, None)
     assert "env 0 (seed 10) failed:\nboom" in str(error.value)
 
 

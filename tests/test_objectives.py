@@ -324,7 +324,7 @@ def test_each_objective_names_its_sampler_and_options():
         "shortcut"
     )
     assert objective_options("ddpm")["diffusion_steps"] == 100
-    with pytest.raises(ValueError, match="unknown objective 'mf'"):
+    with pytest.raises(ValueError, match="unknown objective 'mf' \\(now 'meanflow'\\)"):
         objective_options("mf")
 
 

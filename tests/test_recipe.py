@@ -464,26 +464,39 @@ def test_resume_accepts_a_checkpoint_written_before_a_field_existed(tiny_checkpo
 
 
 def test_resume_accepts_a_checkpoint_that_stores_fields_under_their_former_names(tiny_checkpoint, tmp_path):
-    """Before 2026-12-25 a checkpoint stored the objective as the recipe's ``method`` and the image
-    embedding width as ``vit_embed`` (in the recipe and the spec): it resumes as the same run, and
-    another objective is still refused under today's name."""
+    """Before 2026-12-25 a checkpoint stored the objective as the recipe's ``method`` with its short
+    name (``"mf"``), later as ``objective`` with the short name, and the image embedding width as
+    ``vit_embed`` (in the recipe and the spec): each resumes as the same run and loads with its
+    sampler checked, and another objective is still refused under today's name."""
     from dm1.recipe.resume import check_same_run
 
     out, _ = tiny_checkpoint
 
-    def former_names(state):
+    def oldest_names(state):
         recipe, spec = state["extra"]["recipe"], state["extra"]["policy_spec"]
-        recipe["method"] = recipe.pop("objective")
+        recipe.pop("objective")
+        recipe["method"] = "mf"
         for entry in (recipe, spec):
             entry["vit_embed"] = entry.pop("image_embed")
 
-    (tmp_path / "old").mkdir()
-    older = rewritten(out / "checkpoint.pt", tmp_path / "old" / "checkpoint.pt", former_names)
-    check_resume(TINY, older.parent)
-    check_same_run(older, load_policy(out / "checkpoint.pt").extra)
-    assert load_policy(older).spec == load_policy(out / "checkpoint.pt").spec
-    with pytest.raises(RecipeError, match="objective: checkpoint 'meanflow', asked 'reflow'"):
-        check_resume(TINY.with_(objective="reflow", dispersion=None), older.parent)
+    def short_objective(state):
+        state["extra"]["recipe"]["objective"] = "mf"
+
+    def short_objective_wrong_sampler(state):
+        short_objective(state)
+        state["extra"]["policy_spec"]["sampler"] = "euler"
+
+    for name, former in (("oldest", oldest_names), ("short", short_objective)):
+        (tmp_path / name).mkdir()
+        older = rewritten(out / "checkpoint.pt", tmp_path / name / "checkpoint.pt", former)
+        check_resume(TINY, older.parent)
+        check_same_run(older, load_policy(out / "checkpoint.pt").extra)
+        assert load_policy(older).spec == load_policy(out / "checkpoint.pt").spec
+        with pytest.raises(RecipeError, match="objective: checkpoint 'meanflow', asked 'reflow'"):
+            check_resume(TINY.with_(objective="reflow", dispersion=None), older.parent)
+    wrong = rewritten(out / "checkpoint.pt", tmp_path / "wrong.pt", short_objective_wrong_sampler)
+    with pytest.raises(CheckpointError, match="sampler 'euler' is not the one objective 'meanflow' trains"):
+        load_policy(wrong)  # the old name is mapped before the sampler check, not skipped
 
 
 def test_training_threads_default_to_omp_num_threads_or_every_core(monkeypatch):

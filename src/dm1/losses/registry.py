@@ -42,7 +42,8 @@ def objective_options(objective: str) -> dict[str, object]:
     """The keyword options of objective ``objective`` (a key of :data:`OBJECTIVES`) with their defaults
     (``dispersion`` excluded)."""
     if objective not in OBJECTIVES:
-        raise ValueError(f"unknown objective {objective!r}; choose from {sorted(OBJECTIVES)}")
+        now = f" (now {RENAMED_OBJECTIVES[objective]!r})" if objective in RENAMED_OBJECTIVES else ""
+        raise ValueError(f"unknown objective {objective!r}{now}; choose from {sorted(OBJECTIVES)}")
     params = inspect.signature(OBJECTIVES[objective]).parameters.values()
     return {p.name: p.default for p in params if p.kind is p.KEYWORD_ONLY and p.name not in _WIRING}
 

@@ -149,7 +149,11 @@ def _check_consistent_with_recipe(path, spec: PolicySpec, recipe: dict | None) -
     from dm1.losses import OBJECTIVES
 
     objective = recipe_fields_now(recipe).get("objective")
-    if objective in OBJECTIVES and OBJECTIVES[objective].default_sampler != spec.sampler:
+    if (
+        isinstance(objective, str)
+        and objective in OBJECTIVES
+        and OBJECTIVES[objective].default_sampler != spec.sampler
+    ):
         raise CheckpointError(
             f"{path}: the spec's sampler {spec.sampler!r} is not the one objective {objective!r} trains "
             f"for ({OBJECTIVES[objective].default_sampler!r})"

@@ -11,7 +11,7 @@ from tensordict.nn import InteractionType, TensorDictModule, set_interaction_typ
 from torch import nn
 from torchrl.objectives import ClipPPOLoss
 
-from dm1.finetune import ExplorationHead, collection_policy, exploration_actor
+from dm1.finetune import ExplorationHead, ExploringPolicy, collection_policy, exploration_actor
 from dm1.nn import FlowPolicy, FlowVelocityNet, MLPObsEncoder
 from dm1.samplers import EulerSampler, MeanFlowSampler
 
@@ -51,6 +51,27 @@ def test_the_deterministic_action_is_the_pretrained_chunk():
     with set_interaction_type(InteractionType.DETERMINISTIC):
         action = actor(td.clone())["action"]
     torch.testing.assert_close(action, policy.sample(td["observation"], noise=td["chunk_noise"]))
+
+
+def test_the_exploring_policy_draws_as_the_collector_does_and_leaves_the_actor_alone():
+    """Evaluating it (the MCAP logs of exploring episodes) gives the executed part of the chunk from its
+    own initial noise plus the std's noise, clamped to the action range, and changes nothing of the
+    trained actor: its weights, its mode, the global random stream."""
+    policy = _policy()
+    actor = exploration_actor(policy, init_std=0.3, max_std=0.5, act_steps=2).train()
+    before = {k: v.clone() for k, v in actor.state_dict().items()}
+    exploring = ExploringPolicy(actor.module[0], torch.Generator().manual_seed(3)).eval()
+    torch.manual_seed(5)
+    action = exploring(_observation())["action"]
+    assert torch.rand(()) == torch.rand((), generator=torch.Generator().manual_seed(5))
+    draws = torch.Generator().manual_seed(3)
+    noise = torch.randn(6, 4, 2, generator=draws)
+    loc = policy.sample(_observation()["observation"], noise=noise)[:, :2]
+    expected = (loc + 0.3 * torch.randn(loc.shape, generator=draws)).clamp(-1, 1)
+    torch.testing.assert_close(action, expected)
+    assert exploring.chunk_len == 2 and actor.training and actor.module[0].policy.training
+    assert all(torch.equal(v, before[k]) for k, v in actor.state_dict().items())
+    assert not any(p.requires_grad for p in exploring.parameters())
 
 
 def test_the_exploration_std_stays_in_its_bounds():

@@ -114,6 +114,7 @@ def test_the_fine_tuned_policy_loads_like_any_checkpoint_and_says_how_it_was_mad
 ):
     argv = ["--out", str(tmp_path / "ft"), "--iterations", "1", "--decisions", "4", "--num-envs", "1"]
     argv += ["--minibatch", "2", "--max-episode-steps", "8", "--eval-episodes", "1", "--critic-warmup", "0"]
+    argv += ["--keep-every", "1", "--mcap-episodes", "1"]
     rows = main(FinetuneConfig(name="ft_tiny", init=pretrained), argv)
     assert len(rows) == 1 and rows[0]["exploration_std"] == pytest.approx(0.05, abs=0.01)
     loaded, start = load_policy(tmp_path / "ft" / POLICY_NAME), load_policy(pretrained)
@@ -122,6 +123,9 @@ def test_the_fine_tuned_policy_loads_like_any_checkpoint_and_says_how_it_was_mad
     (log,) = (tmp_path / "ft" / "mcap").glob("*.mcap")  # the evaluation's episode, for Foxglove
     user = read_mcap_metadata(log)["dm1.user"]
     assert (user["task"], user["method"], user["nfe"]) == ("lift", "ft_tiny", "1")
+    (exploring,) = (tmp_path / "ft" / "mcap" / "iteration_00001").glob("*.mcap")  # at the kept snapshot
+    user = read_mcap_metadata(exploring)["dm1.user"]
+    assert (user["method"], user["length"]) == ("ft_tiny_exploring", "8")
     with pytest.raises(SystemExit):  # the folder holds a run: --resume or --overwrite
         main(FinetuneConfig(name="ft_tiny", init=pretrained), argv)
     assert "holds a fine-tuning run" in capsys.readouterr().err

@@ -16,6 +16,7 @@ from dm1.finetune.exploration import (
     ChunkNoise,
     ChunkNormal,
     ExplorationHead,
+    ExploringPolicy,
     collection_policy,
     exploration_actor,
 )
@@ -25,6 +26,7 @@ __all__ = [
     "ChunkNoise",
     "ChunkNormal",
     "ExplorationHead",
+    "ExploringPolicy",
     "FinetuneConfig",
     "Finetuner",
     "collection_policy",

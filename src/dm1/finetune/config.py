@@ -48,7 +48,10 @@ class FinetuneConfig:
     keep_every: int | None = flag_field(None, "keep a policy snapshot every N iterations")
     eval_episodes: int = flag_field(50, "episodes of the final evaluation at 1 NFE (0: none)")
     eval_seed: int = flag_field(DEFAULT_EVAL_SEED, "seed of the final evaluation")
-    mcap_episodes: int = flag_field(2, "episodes of the final evaluation logged as MCAP (<out>/mcap/)")
+    mcap_episodes: int = flag_field(
+        2,
+        "episodes logged as MCAP: of the final evaluation (<out>/mcap/), of the exploring policy at each kept snapshot",
+    )
     max_episode_steps: int | None = flag_field(None, "episode limit in control steps", shown="the task's")
 
     def __post_init__(self) -> None:

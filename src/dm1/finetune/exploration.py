@@ -18,11 +18,14 @@ Actions are in the policy's normalised units, as :class:`~dm1.nn.FlowPolicy`'s.
   ``scale``;
 - :func:`exploration_actor` wraps the head in torchrl's ``ProbabilisticActor`` over :class:`ChunkNormal`
   (``action`` and ``action_log_prob`` out): the ``actor_network`` of ``ClipPPOLoss``, and with
-  :class:`ChunkNoise` in front, the collector's policy (:func:`collection_policy`).
+  :class:`ChunkNoise` in front, the collector's policy (:func:`collection_policy`);
+- :class:`ExploringPolicy`: a frozen copy of the same draw as a policy :func:`dm1.eval.evaluate` runs,
+  so that episodes like the ones PPO collects can be logged (MCAP) without touching the collector.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -36,7 +39,14 @@ from torchrl.modules import ProbabilisticActor
 from dm1.nn import FlowPolicy
 from dm1.utils.checks import check_range
 
-__all__ = ["ChunkNoise", "ChunkNormal", "ExplorationHead", "collection_policy", "exploration_actor"]
+__all__ = [
+    "ChunkNoise",
+    "ChunkNormal",
+    "ExplorationHead",
+    "ExploringPolicy",
+    "collection_policy",
+    "exploration_actor",
+]
 
 NOISE_KEY = "chunk_noise"
 
@@ -157,3 +167,32 @@ def collection_policy(actor: ProbabilisticActor, generator=None) -> TensorDictSe
     noise its chunk was drawn from."""
     head = actor.module[0]
     return TensorDictSequential(ChunkNoise(head.policy.action_shape, head.in_keys[-1], generator), actor)
+
+
+class ExploringPolicy(TensorDictModuleBase):
+    """The collection policy's draw as an evaluation policy: ``action`` ``[*B, act_steps, A]`` = the
+    executed part of the chunk from fresh initial noise, plus the exploration noise at ``head``'s std,
+    clamped to ``[-1, 1]`` (the evaluation's action range; the collector's env clips the same actions
+    in the controller). A frozen copy of ``head`` (its weights now), so evaluating it leaves the trained
+    actor's weights, mode and random streams alone; ``chunk_len`` is ``act_steps``: each drawn chunk is
+    executed whole, as one PPO decision is.
+
+    Args:
+        head: the actor's :class:`ExplorationHead`.
+        generator: the ``torch.Generator`` of both draws (``None``: torch's global one).
+    """
+
+    def __init__(self, head: ExplorationHead, generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.head = copy.deepcopy(head).requires_grad_(False)
+        self.noise = ChunkNoise(head.policy.action_shape, head.in_keys[-1], generator)
+        self.generator = generator
+        self.in_keys, self.out_keys = list(head.policy.in_keys), ["action"]
+        self.chunk_len = head.act_steps
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with torch.no_grad():
+            drawn = self.head(self.noise(tensordict.select(*self.in_keys).clone()))
+            loc, scale = drawn.get("loc"), drawn.get("scale")
+            noise = torch.randn(loc.shape, generator=self.generator, device=loc.device)
+            return tensordict.set("action", (loc + scale * noise).clamp(-1.0, 1.0))

@@ -13,7 +13,10 @@ Per iteration ``k`` (:class:`~dm1.finetune.config.FinetuneConfig` names every kn
    fine-tuned policy, a checkpoint ``dm1-eval``, ``dm1-export`` and ``dm1-zoo`` take like any other, at
    the pretrained NFE) and a row of ``train_log.csv`` (and TensorBoard): success rate and return of the
    episodes that ended in the batch, exploration std, KL to the pretrained policy, value loss,
-   explained variance, clip fraction, decisions, environment steps and CPU minutes.
+   explained variance, clip fraction, decisions, environment steps and CPU minutes; at each kept
+   snapshot (``keep_every``) also MCAP logs of ``mcap_episodes`` episodes of the exploring policy as it
+   is then (``mcap/iteration_<k>/``, :class:`~dm1.finetune.exploration.ExploringPolicy`, 1 env, its
+   own scenes and generator, so the run's exactness is untouched).
 
 Because an iteration depends only on the weights it starts from and ``(seed, k)``, ``--resume`` from
 ``finetune.pt`` continues exactly: episodes do not run across iterations (each iteration's envs restart),
@@ -25,6 +28,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -38,7 +42,7 @@ from dm1.eval.seeds import EVAL_SEED_OFFSET
 from dm1.finetune.config import FinetuneConfig
 from dm1.finetune.critic import value_network
 from dm1.finetune.decisions import decision_env
-from dm1.finetune.exploration import collection_policy, exploration_actor
+from dm1.finetune.exploration import ExploringPolicy, collection_policy, exploration_actor
 from dm1.train.checkpoint import (
     CheckpointError,
     check_optimizer_state,
@@ -171,6 +175,8 @@ class Finetuner:
                 self.iteration += 1
                 row |= {"step": self.iteration, "train_minutes": round(self.train_seconds / 60, 3)}
                 self._save()
+                if self.config.mcap_episodes and self._keeps_snapshot():
+                    self._log_exploring_episodes()
                 for log in self.logs:
                     log.append(row)
                 rows.append(row)
@@ -280,8 +286,39 @@ class Finetuner:
             self.out / CHECKPOINT_NAME,
         )
         self.save_policy(self.out / POLICY_NAME)
-        if self.config.keep_every and self.iteration % self.config.keep_every == 0:
+        if self._keeps_snapshot():
             self.save_policy(self.out / SNAPSHOT_DIR / f"iteration_{self.iteration:05d}.pt")
+
+    def _keeps_snapshot(self) -> bool:
+        return bool(self.config.keep_every) and self.iteration % self.config.keep_every == 0
+
+    def _log_exploring_episodes(self) -> Path:
+        """``mcap_episodes`` episodes of the exploring policy as it is now, as MCAP logs in
+        ``<out>/mcap/iteration_<k>/`` (method ``<name>_exploring``): chunks drawn as PPO draws them,
+        noise included, on the evaluation scenes of seed ``config.seed`` (logged, never trained on)."""
+        from dm1.eval import EvalSetup, evaluate
+        from dm1.rollout_log import EpisodeRecorder
+
+        config = self.config
+        generator = torch.Generator().manual_seed(iteration_seed(config.seed, self.iteration))
+        policy = ExploringPolicy(self.actor.module[0], generator)
+        setup = EvalSetup.for_policy(
+            self.loaded,
+            episodes=config.mcap_episodes,
+            seed=config.seed,
+            act_steps=self.act_steps,
+            max_episode_steps=config.max_episode_steps,
+            method=f"{config.name}_exploring",
+        )
+        setup = replace(setup, chunk_len=self.act_steps)  # each drawn chunk is one decision, executed whole
+        folder = self.out / "mcap" / f"iteration_{self.iteration:05d}"
+        nfe = self.actor.module[0].policy.nfe
+        evaluate(
+            policy,
+            setup,
+            episode_callback=EpisodeRecorder.for_setup(folder, setup, config.mcap_episodes, nfe),
+        )
+        return folder
 
     def save_policy(self, path: Path) -> Path:
         """The fine-tuned policy as a checkpoint :func:`~dm1.train.load_policy` reads (its weights as the

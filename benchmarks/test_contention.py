@@ -9,10 +9,14 @@ interleaved over rounds, under these conditions:
   dm1's defaults: every core's threads, OpenMP's sleeping waits (``dm1/__init__.py``);
 - ``alone_spin`` / ``busy_spin``: the same with libgomp's own spin-then-sleep waits
   (``GOMP_SPINCOUNT=300000``, its default: what dm1 ran before it chose);
-- ``alone_t1`` / ``busy_t1``: one thread (no OpenMP team, nothing to wait for).
+- ``alone_t1`` / ``busy_t1``: one thread (no OpenMP team, nothing to wait for);
+- ``alone_eval`` / ``busy_eval``: ``dm1-eval``'s workers (2 env processes, 1 NFE, environment steps/s),
+  and ``alone_finetune`` / ``busy_finetune``: a fine-tuning run's collectors and learner (2 env workers,
+  PPO; environment steps/s), both at dm1's defaults (``benchmarks/contention_workloads.py``).
 
-Reported: median steps/s of each, each policy's busy / alone ratio (the target: ``busy_dm1`` keeps >= 0.40
-of ``alone_dm1``), and every condition over ``alone_spin`` (what dm1 gave up alone for it).
+Reported: median steps/s of each, each policy's and workload's busy / alone ratio (the target: each keeps
+>= 0.40 of its alone rate), and every training condition over ``alone_spin`` (what dm1 gave up alone for
+it).
 Command (nothing else running; the busy loop is the benchmark's own)::
 
     .venv/bin/python -m pytest benchmarks/test_contention.py --benchmark-enable -s
@@ -30,18 +34,26 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-WORKER = Path(__file__).resolve().with_name("test_train_cores.py")
+TRAINING = Path(__file__).resolve().with_name("test_train_cores.py")
+WORKLOADS = Path(__file__).resolve().with_name("contention_workloads.py")
 BUSY_LOOP = "while True: pass"
+#: the training loop's OpenMP policies: name -> (environment changes, --threads or None for dm1's default)
+TRAINING_POLICIES = {"dm1": ({}, None), "spin": ({"GOMP_SPINCOUNT": "300000"}, None), "t1": ({}, 1)}
+#: what else is timed beside the training loop, at dm1's defaults
+OTHER_WORKLOADS = ("eval", "finetune")
 
-#: condition -> (busy loop beside it, environment changes, --threads or None for dm1's default)
+#: condition -> (busy loop beside it, environment changes, the worker's arguments without --steps)
 CONDITIONS = {
-    f"{where}_{policy}": (where == "busy", env, threads)
-    for policy, env, threads in (
-        ("dm1", {}, None),
-        ("spin", {"GOMP_SPINCOUNT": "300000"}, None),
-        ("t1", {}, 1),
-    )
-    for where in ("alone", "busy")
+    **{
+        f"{where}_{policy}": (where == "busy", env, [str(TRAINING), *(["--threads", str(t)] if t else [])])
+        for policy, (env, t) in TRAINING_POLICIES.items()
+        for where in ("alone", "busy")
+    },
+    **{
+        f"{where}_{workload}": (where == "busy", {}, [str(WORKLOADS), workload])
+        for workload in OTHER_WORKLOADS
+        for where in ("alone", "busy")
+    },
 }
 
 
@@ -57,12 +69,10 @@ def _busy(enabled: bool):
 
 
 def _launch(condition: str, steps: int) -> float:
-    busy, changes, threads = CONDITIONS[condition]
+    busy, changes, args = CONDITIONS[condition]
     unset = ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
     env = {k: v for k, v in os.environ.items() if k not in unset} | changes
-    cmd = [sys.executable, str(WORKER), "--steps", str(steps)]
-    if threads is not None:
-        cmd += ["--threads", str(threads)]
+    cmd = [sys.executable, *args] + (["--steps", str(steps)] if args[0] == str(TRAINING) else [])
     with _busy(busy):
         out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])["steps_per_s"]
@@ -83,12 +93,19 @@ def test_contention(benchmark):
         machine=f"{available_cores()} cores; the benchmark's own busy loop is the only other process",
         recipe="mf_disp square, defaults, batch 256",
         timed_steps=steps,
+        other_workloads="eval: zoo/square_mf_disp.pt, 2 env workers, 4 episodes of <= 150 steps; finetune: "
+        "the same policy, 2 env workers, 3 PPO iterations of 100 decisions (env steps/s after the first)",
     )
     medians = payload["median_steps_per_s"]
     payload |= {
-        "busy_over_alone": {p: medians[f"busy_{p}"] / medians[f"alone_{p}"] for p in ("dm1", "spin", "t1")},
+        "busy_over_alone": {
+            name: medians[f"busy_{name}"] / medians[f"alone_{name}"]
+            for name in (*TRAINING_POLICIES, *OTHER_WORKLOADS)
+        },
         "over_alone_spin": {
-            condition: medians[condition] / medians["alone_spin"] for condition in CONDITIONS
+            f"{where}_{policy}": medians[f"{where}_{policy}"] / medians["alone_spin"]
+            for policy in TRAINING_POLICIES
+            for where in ("alone", "busy")
         },
     }
     write_result("contention", payload)

@@ -105,6 +105,36 @@ def test_clip_ppo_loss_puts_gradient_on_the_velocity_net_and_the_exploration_std
         assert grads and sum(g.abs().sum() for g in grads) > 0, name
 
 
+def test_the_dispersion_kept_in_fine_tuning_is_the_recipes_and_puts_gradient_on_cond_embed():
+    """On the embedding of the observation, from the same forward pass as PPO's ratio: its gradient
+    reaches ``cond_embed``'s parameters and nothing downstream of it."""
+    from dm1.finetune.ppo import fine_tuning_dispersion
+    from dm1.losses import Hinge, InfoNCEL2
+
+    policy = _policy()
+    net = policy.velocity_net
+    hinge = fine_tuning_dispersion(net, {"dispersion": "hinge", "dispersion_kwargs": {"margin": 2.0}}, 0.1)
+    assert isinstance(hinge.loss, Hinge) and hinge.loss.margin == 2.0 and hinge.layers == ["cond_embed"]
+    hinge.remove()
+    default = fine_tuning_dispersion(net, {"method": "mf"}, 0.1)  # a recipe without dispersion
+    assert isinstance(default.loss, InfoNCEL2)
+    default.remove()
+    actor = exploration_actor(policy)
+    critic = TensorDictModule(
+        nn.Sequential(nn.Flatten(-2), nn.Linear(3, 1)), ["observation"], ["state_value"]
+    )
+    td = collection_policy(actor)(_observation(16)).detach()
+    td["advantage"], td["value_target"] = torch.randn(16, 1), torch.randn(16, 1)
+    dispersion = fine_tuning_dispersion(net, {"dispersion": "infonce_l2"}, 0.5)
+    with dispersion.capture() as features:
+        ClipPPOLoss(actor, critic, entropy_bonus=False)(td)
+    dispersion(features)["loss_dispersive"].backward()
+    grads = [p.grad for p in net.cond_embed.parameters() if p.grad is not None]
+    assert grads and sum(g.abs().sum() for g in grads) > 0
+    downstream = [p for name, p in net.named_parameters() if not name.startswith("cond_embed")]
+    assert all(p.grad is None or not p.grad.any() for p in downstream)
+
+
 def test_a_policy_without_the_tensor_path_and_bad_std_bounds_are_refused():
     wrapped = FlowPolicy(
         TensorDictModule(nn.Identity(), ["observation", "x_t", "r", "t"], ["velocity"]),

@@ -142,7 +142,16 @@ def test_episode_statistics_count_the_episodes_that_ended_in_the_batch():
     assert _episode_stats(batch) == {"episodes": 2, "success_rate": 0.5, "return": 0.5}
 
 
+def test_a_run_with_the_dispersive_term_logs_it_after_the_critic_warm_up(pretrained, tmp_path):
+    rows = Finetuner(_config(pretrained, dispersion_weight=0.5), tmp_path / "run").run(progress=False)
+    assert rows[0]["loss_dispersive"] == 0.0 and rows[1]["loss_dispersive"] < 0  # warm-up: critic only
+    with open(tmp_path / "run" / "train_log.csv") as f:
+        assert "loss_dispersive" in next(csv.reader(f))
+
+
 def test_bad_settings_are_refused_by_name():
+    with pytest.raises(ValueError, match="freeze_encoder keeps fixed"):
+        FinetuneConfig(init="x", dispersion_weight=0.1, freeze_encoder=True)
     with pytest.raises(ValueError, match="multiple of num_envs"):
         FinetuneConfig(init="x", decisions=5, num_envs=2)
     with pytest.raises(ValueError, match="min_std < init_std < max_std"):

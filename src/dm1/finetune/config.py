@@ -21,7 +21,10 @@ class FinetuneConfig:
     and runs ``ppo_epochs`` passes of ``ClipPPOLoss`` over minibatches of ``minibatch`` decisions. The
     first ``critic_warmup`` iterations train the critic alone. ``bc_weight`` adds the squared distance
     of the executed chunk's mean to the pretrained policy's (same observation and stored noise), a
-    behaviour-cloning anchor; 0 turns it off.
+    behaviour-cloning anchor; 0 turns it off. ``dispersion_weight`` keeps a dispersive term during the
+    PPO updates: the pretrained recipe's regularizer (InfoNCE-L2 if it had none) on the observation
+    embedding ``cond_embed``, over each minibatch's observations, at this weight; 0 turns it off. (Only
+    ``cond_embed``: a 1-NFE chunk queries one ``(r, t)``, so the time embeddings' rows are all equal.)
     """
 
     name: str = field(default="ft", metadata={"flag": None})
@@ -41,6 +44,9 @@ class FinetuneConfig:
     min_std: float = flag_field(0.01, "smallest exploration std")
     max_std: float = flag_field(0.2, "largest exploration std")
     bc_weight: float = flag_field(0.0, "weight of the squared distance to the pretrained chunk")
+    dispersion_weight: float = flag_field(
+        0.0, "weight of the dispersive term on cond_embed during PPO (0: off)"
+    )
     critic_warmup: int = flag_field(2, "first iterations that train the critic only")
     freeze_encoder: bool = flag_field(False, "keep the observation encoder (cond_embed) fixed")
     max_grad_norm: float = flag_field(1.0, "gradient-norm clip of each step")
@@ -69,6 +75,11 @@ class FinetuneConfig:
         for key in ("actor_lr", "std_lr", "critic_lr", "clip_epsilon", "max_grad_norm"):
             check_range(key, getattr(self, key), low=0, low_inclusive=False)
         check_range("bc_weight", self.bc_weight, low=0)
+        check_range("dispersion_weight", self.dispersion_weight, low=0)
+        if self.dispersion_weight and self.freeze_encoder:
+            raise ValueError(
+                "dispersion_weight spreads cond_embed's outputs, which freeze_encoder keeps fixed: give one"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)

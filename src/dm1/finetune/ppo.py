@@ -8,7 +8,9 @@ Per iteration ``k`` (:class:`~dm1.finetune.config.FinetuneConfig` names every kn
    gathers ``decisions`` chunks with the stochastic actor (:func:`~dm1.finetune.collection_policy`);
 2. torchrl's ``GAE`` writes advantages and value targets per decision;
 3. ``ppo_epochs`` passes of torchrl's ``ClipPPOLoss`` (plus ``bc_weight`` times the squared distance of
-   the chunk's mean to the pretrained policy's) over shuffled minibatches (shuffled by ``(seed, k)``);
+   the chunk's mean to the pretrained policy's, and ``dispersion_weight`` times a dispersive term on the
+   observation embedding of the same forward pass, :func:`fine_tuning_dispersion`) over shuffled
+   minibatches (shuffled by ``(seed, k)``);
 4. the run folder gets ``finetune.pt`` (everything to resume, written atomically), ``policy.pt`` (the
    fine-tuned policy, a checkpoint ``dm1-eval``, ``dm1-export`` and ``dm1-zoo`` take like any other, at
    the pretrained NFE) and a row of ``train_log.csv`` (and TensorBoard): success rate and return of the
@@ -25,10 +27,11 @@ at the cost of the episodes cut at an iteration's end (bootstrapped by the criti
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import torch
@@ -43,6 +46,7 @@ from dm1.finetune.config import FinetuneConfig
 from dm1.finetune.critic import value_network
 from dm1.finetune.decisions import decision_env
 from dm1.finetune.exploration import ExploringPolicy, collection_policy, exploration_actor
+from dm1.losses import REGULARIZERS, Dispersion
 from dm1.train.checkpoint import (
     CheckpointError,
     check_optimizer_state,
@@ -50,12 +54,12 @@ from dm1.train.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from dm1.train.inference_checkpoint import POLICY_ENTRIES, load_policy
+from dm1.train.inference_checkpoint import POLICY_ENTRIES, load_policy, recipe_fields_now
 from dm1.train.logs import CSVLog, TensorBoardLog, tensorboard_available
 from dm1.train.trainer import NonFiniteLossError
 from dm1.utils.checks import check_range
 
-__all__ = ["CHECKPOINT_NAME", "POLICY_NAME", "Finetuner", "iteration_seed"]
+__all__ = ["CHECKPOINT_NAME", "POLICY_NAME", "Finetuner", "fine_tuning_dispersion", "iteration_seed"]
 
 CHECKPOINT_NAME = "finetune.pt"
 POLICY_NAME = "policy.pt"
@@ -73,6 +77,21 @@ def iteration_seed(seed: int, iteration: int) -> int:
     if value + _SEEDS_PER_ITERATION > EVAL_SEED_OFFSET:
         raise ValueError(f"seed {seed} with iteration {iteration} reaches the evaluation seeds")
     return value
+
+
+#: the layer the fine-tuning dispersion hooks (:attr:`FinetuneConfig.dispersion_weight`)
+DISPERSED_LAYER = "cond_embed"
+
+
+def fine_tuning_dispersion(net: torch.nn.Module, recipe: dict | None, weight: float) -> Dispersion:
+    """The dispersive term kept during fine-tuning: the pretrained ``recipe``'s regularizer (its stored
+    ``dispersion`` and ``dispersion_kwargs``; InfoNCE-L2 when it had none or none is stored) on
+    ``net``'s :data:`DISPERSED_LAYER`, at ``weight``."""
+    stored = recipe_fields_now(recipe) if isinstance(recipe, dict) else {}
+    name, options = stored.get("dispersion"), stored.get("dispersion_kwargs") or {}
+    if name is None:
+        name, options = "infonce_l2", {}
+    return Dispersion(net, [DISPERSED_LAYER], REGULARIZERS[name](**options), weight)
 
 
 class Finetuner:
@@ -111,6 +130,11 @@ class Finetuner:
         net = head.policy.velocity_net
         if config.freeze_encoder:
             net.cond_embed.requires_grad_(False)
+        self.dispersion = (
+            fine_tuning_dispersion(net, self.loaded.extra.get("recipe"), config.dispersion_weight)
+            if config.dispersion_weight
+            else None
+        )
         self.optimizer = torch.optim.AdamW(
             [
                 {"params": [p for p in net.parameters() if p.requires_grad], "lr": config.actor_lr},
@@ -141,7 +165,9 @@ class Finetuner:
     def _resume(self) -> None:
         path = self.out / CHECKPOINT_NAME
         state = load_checkpoint(path, required=("iteration", "actor", "critic", "optimizer", "config"))
-        stored = {k: v for k, v in state["config"].items() if k not in _RESUMABLE_CHANGES}
+        # a field added after the run was written held its default then
+        defaults = {f.name: f.default for f in fields(FinetuneConfig)}
+        stored = {k: v for k, v in (defaults | state["config"]).items() if k not in _RESUMABLE_CHANGES}
         asked = {k: v for k, v in self.config.to_dict().items() if k not in _RESUMABLE_CHANGES}
         if stored != asked:
             changed = sorted(k for k in asked if stored.get(k) != asked[k])
@@ -233,23 +259,35 @@ class Finetuner:
     def _update(self, flat: TensorDictBase, warmup: bool, generator: torch.Generator) -> dict:
         config = self.config
         params = [p for group in self.optimizer.param_groups for p in group["params"]]
-        sums = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_bc": 0.0, "clip_fraction": 0.0}
+        sums = {
+            "loss_objective": 0.0,
+            "loss_critic": 0.0,
+            "loss_bc": 0.0,
+            "loss_dispersive": 0.0,
+            "clip_fraction": 0.0,
+        }
         steps = 0
         for _ in range(config.ppo_epochs):
             for rows in torch.randperm(flat.shape[0], generator=generator).split(config.minibatch):
                 minibatch = flat[rows]
-                out = self.loss(minibatch)
+                dispersed = self.dispersion is not None and not warmup
+                with self.dispersion.capture() if dispersed else contextlib.nullcontext() as features:
+                    out = self.loss(minibatch)
                 loss = out["loss_critic"]
-                bc = torch.zeros(())
+                bc, dispersive = torch.zeros(()), torch.zeros(())
                 if not warmup:
                     loss = loss + out["loss_objective"]
                     if config.bc_weight:
                         bc = self._bc_loss(minibatch)
                         loss = loss + config.bc_weight * bc
+                    if dispersed:
+                        dispersive = self.dispersion(features)["loss_dispersive"]
+                        loss = loss + dispersive
                 if not torch.isfinite(loss):
                     terms = {key: float(out[key]) for key in ("loss_objective", "loss_critic")}
                     raise NonFiniteLossError(
-                        f"iteration {self.iteration}: the PPO loss is {float(loss)} ({terms}, bc {float(bc)})"
+                        f"iteration {self.iteration}: the PPO loss is {float(loss)} ({terms}, bc {float(bc)}, "
+                        f"dispersive {float(dispersive)})"
                     )
                 self.optimizer.zero_grad()
                 loss.backward()
@@ -259,6 +297,7 @@ class Finetuner:
                     ("loss_objective", out["loss_objective"]),
                     ("loss_critic", out["loss_critic"]),
                     ("loss_bc", bc),
+                    ("loss_dispersive", dispersive),
                     ("clip_fraction", out["clip_fraction"]),
                 ):
                     sums[key] += float(value.detach()) if torch.is_tensor(value) else float(value)

@@ -13,7 +13,7 @@ from torchrl.objectives import ClipPPOLoss
 
 from dm1.finetune import ExplorationHead, ExploringPolicy, collection_policy, exploration_actor
 from dm1.nn import FlowPolicy, FlowVelocityNet, MLPObsEncoder
-from dm1.samplers import EulerSampler, MeanFlowSampler
+from dm1.samplers import EulerSampler, MeanFlowSampler, ShortCutSampler
 
 
 def _policy(sampler=None) -> FlowPolicy:
@@ -83,8 +83,9 @@ def test_the_exploration_std_stays_in_its_bounds():
     torch.testing.assert_close(head.std()[:2], torch.tensor([[0.2, 0.2], [0.01, 0.01]]))
 
 
-def test_clip_ppo_loss_puts_gradient_on_the_velocity_net_and_the_exploration_std():
-    policy = _policy()
+@pytest.mark.parametrize("sampler", [MeanFlowSampler(1), EulerSampler(3), ShortCutSampler(2)])
+def test_clip_ppo_loss_puts_gradient_on_the_velocity_net_and_the_exploration_std(sampler):
+    policy = _policy(sampler)
     actor = exploration_actor(policy)
     critic = TensorDictModule(
         nn.Sequential(nn.Flatten(-2), nn.Linear(3, 1)), ["observation"], ["state_value"]

@@ -142,6 +142,27 @@ def test_episode_statistics_count_the_episodes_that_ended_in_the_batch():
     assert _episode_stats(batch) == {"episodes": 2, "success_rate": 0.5, "return": 0.5}
 
 
+@pytest.mark.parametrize(
+    ("objective", "name", "sampler", "nfe"), [("reflow", "rf", "euler", 3), ("shortcut", "sc", "shortcut", 2)]
+)
+def test_multi_step_reflow_and_shortcut_policies_fine_tune_through_the_same_loop(
+    objective, name, sampler, nfe, tmp_path
+):
+    """A K-step policy is the same stochastic actor (the chain from the stored noise, K network calls):
+    a run goes through, and its fine-tuned policy keeps its sampler and K (that PPO's gradient reaches
+    a K-step chain's network: ``tests/test_finetune.py``)."""
+    recipe = TINY.with_(
+        name=name, objective=objective, dispersion=None, nfe=(nfe,), eval_episodes=1, mcap_episodes=0
+    )
+    run(recipe.with_(act_steps=2, chunk_len=4), tmp_path / "pretrained", tmp_path / "data")
+    config = _config(str(tmp_path / "pretrained" / "checkpoint.pt"), critic_warmup=0, iterations=1)
+    start = load_policy(config.init)
+    (row,) = Finetuner(config, tmp_path / "ft").run(progress=False)
+    assert row["decisions"] == config.decisions and row["exploration_std"] > 0
+    tuned = load_policy(tmp_path / "ft" / POLICY_NAME)
+    assert (tuned.spec.sampler, tuned.policy.nfe) == (sampler, nfe) == (start.spec.sampler, start.policy.nfe)
+
+
 def test_a_run_with_the_dispersive_term_logs_it_after_the_critic_warm_up(pretrained, tmp_path):
     rows = Finetuner(_config(pretrained, dispersion_weight=0.5), tmp_path / "run").run(progress=False)
     assert rows[0]["loss_dispersive"] == 0.0 and rows[1]["loss_dispersive"] < 0  # warm-up: critic only

@@ -331,7 +331,7 @@ class Finetuner:
     def _keeps_snapshot(self) -> bool:
         return bool(self.config.keep_every) and self.iteration % self.config.keep_every == 0
 
-    def _log_exploring_episodes(self) -> Path:
+    def _log_exploring_episodes(self) -> None:
         """``mcap_episodes`` episodes of the exploring policy as it is now, as MCAP logs in
         ``<out>/mcap/iteration_<k>/`` (method ``<name>_exploring``): chunks drawn as PPO draws them,
         noise included, on the evaluation scenes of seed ``config.seed`` (logged, never trained on)."""
@@ -357,7 +357,6 @@ class Finetuner:
             setup,
             episode_callback=EpisodeRecorder.for_setup(folder, setup, config.mcap_episodes, nfe),
         )
-        return folder
 
     def save_policy(self, path: Path) -> Path:
         """The fine-tuned policy as a checkpoint :func:`~dm1.train.load_policy` reads (its weights as the
